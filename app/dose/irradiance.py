@@ -1,0 +1,82 @@
+"""The one irradiance function: what a lamp pose puts on surface points with normals.
+
+Everything that needs irradiance (the paper's kernel, the optimiser's cross-track profile, the
+predicted and the executed dose maps, the simulated UV sensors) calls :func:`irradiance_w_per_m2`.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from app.dose.lamp import Lamp
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+class Occluder(Protocol):
+    """Answers which points each lamp position sees directly (a world model's ray caster)."""
+
+    def visible(self, lamp_positions_m: FloatArray, points_m: FloatArray) -> BoolArray:
+        """Whether the straight segment from each lamp position to each point is free.
+
+        Args:
+            lamp_positions_m: Shape (M, 3) [m], world frame.
+            points_m: Shape (K, 3) [m], world frame.
+
+        Returns:
+            Shape (M, K): True where point k is lit by (not shadowed from) lamp position m.
+        """
+        ...
+
+
+def irradiance_w_per_m2(
+    lamp: Lamp,
+    lamp_positions_m: FloatArray,
+    lamp_axes: FloatArray,
+    points_m: FloatArray,
+    normals: FloatArray | None = None,
+    *,
+    occluder: Occluder | None = None,
+) -> FloatArray:
+    """Irradiance that each lamp pose puts on each point [W/m²].
+
+    The measured profile gives E⊥(r, h), the irradiance on a plane perpendicular to the optical axis
+    at axial distance h and radius r. A surface with normal n (pointing out of the surface, towards
+    the lamp) sees it scaled by the ratio of the cosines of incidence, cos(n) / cos(axis-plane) =
+    (−d̂·n)/(d̂·a), where d̂ is the unit ray from the lamp to the point: a perpendicular surface
+    (n = −a) gets E⊥, a tilted one less, a back-facing one nothing.
+
+    Args:
+        lamp: The lamp model.
+        lamp_positions_m: Centre of the emitting face, shape (M, 3) [m].
+        lamp_axes: Optical axis (light travels along it), shape (M, 3), normalised here.
+        points_m: Surface points, shape (N, 3) [m].
+        normals: Unit outward normals, shape (N, 3); None means each point faces the lamp squarely.
+        occluder: When given, points it reports shadowed get nothing.
+
+    Returns:
+        Irradiance, shape (M, N) [W/m²], before the lamp's power factor.
+    """
+    p = np.asarray(lamp_positions_m, dtype=np.float64).reshape(-1, 3)
+    a = np.asarray(lamp_axes, dtype=np.float64).reshape(-1, 3)
+    x = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    d = x[None, :, :] - p[:, None, :]  # (M, N, 3)
+    h = np.einsum("mnk,mk->mn", d, a)
+    dist2 = np.einsum("mnk,mnk->mn", d, d)
+    r = np.sqrt(np.maximum(dist2 - h * h, 0.0))
+    e = lamp.perpendicular_irradiance_w_per_m2(r, np.where(h > 0, h, 0.0))
+    if normals is not None:
+        n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        # (−d·n)/(d·a) = (−d·n)/h, both along the same ray d.
+        cos_n = -np.einsum("mnk,nk->mn", d, n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(h > 0, cos_n / h, 0.0)
+        e = e * np.clip(ratio, 0.0, None)
+    if occluder is not None:
+        e = np.where(occluder.visible(p, x), e, 0.0)
+    return e

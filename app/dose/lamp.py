@@ -1,0 +1,158 @@
+"""The lamp model: measured radial irradiance profiles at reference distances, and their scaling.
+
+The lamp frame has its origin at the centre of the emitting face and +z along the optical axis.
+A profile E0(r) is the irradiance on a plane perpendicular to the axis at axial distance h0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import numpy.typing as npt
+from scipy.interpolate import PchipInterpolator
+
+from app.exceptions import LampFileError
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RadialProfile:
+    """One measured profile: irradiance against radius on a plane perpendicular to the axis."""
+
+    height_m: float
+    """Axial distance from the emitting face to the measuring plane [m]."""
+    radius_m: FloatArray
+    """Radii of the measurements, strictly increasing, starting at 0 [m]. Shape (K,)."""
+    irradiance_w_per_m2: FloatArray
+    """Measured irradiance at each radius [W/m²]. Shape (K,)."""
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.radius_m, dtype=np.float64)
+        e = np.asarray(self.irradiance_w_per_m2, dtype=np.float64)
+        if r.ndim != 1 or e.shape != r.shape or r.size < 2:
+            raise LampFileError(
+                f"a lamp profile needs at least 2 (radius, irradiance) pairs of equal length; got {r.size} radii"
+                f" and {e.size} irradiances"
+            )
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(e))):
+            raise LampFileError("a lamp profile holds a value that is not a finite number")
+        if abs(r[0]) > 1e-12:
+            raise LampFileError(f"a lamp profile must start at radius 0 m; it starts at {r[0]} m")
+        if np.any(np.diff(r) <= 0):
+            bad = int(np.argmax(np.diff(r) <= 0)) + 1
+            raise LampFileError(f"lamp profile radii must increase strictly; radius {r[bad]} m follows {r[bad - 1]} m")
+        if np.any(e < 0):
+            raise LampFileError(f"irradiance must be ≥ 0; the profile holds {e.min()} W/m²")
+        if not self.height_m > 0:
+            raise LampFileError(f"a profile's height must be > 0 m; got {self.height_m} m")
+        r.setflags(write=False)
+        e.setflags(write=False)
+        object.__setattr__(self, "radius_m", r)
+        object.__setattr__(self, "irradiance_w_per_m2", e)
+
+    @property
+    def max_radius_m(self) -> float:
+        """The last measured radius [m]; the profile is zero beyond it."""
+        return float(self.radius_m[-1])
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Lamp:
+    """A lamp: one or more radial profiles, a wavelength, and an optional output decay curve."""
+
+    name: str
+    profiles: tuple[RadialProfile, ...]
+    """Profiles at distinct heights, sorted by height."""
+    wavelength_nm: float
+    """Peak emission wavelength [nm]."""
+    decay_time_s: FloatArray | None = None
+    """Times of the output decay curve [s], increasing, or None for a constant output. Shape (J,)."""
+    decay_factor: FloatArray | None = None
+    """Relative output at each decay time (1.0 at t = 0). Shape (J,)."""
+
+    def __post_init__(self) -> None:
+        if not self.profiles:
+            raise LampFileError(f"lamp '{self.name}' has no irradiance profile")
+        profiles = tuple(sorted(self.profiles, key=lambda p: p.height_m))
+        heights = [p.height_m for p in profiles]
+        if len(set(heights)) != len(heights):
+            raise LampFileError(f"lamp '{self.name}' has two profiles at the same height: {heights}")
+        object.__setattr__(self, "profiles", profiles)
+        if (self.decay_time_s is None) != (self.decay_factor is None):
+            raise LampFileError("a decay curve needs both times and factors")
+        if self.decay_time_s is not None and self.decay_factor is not None:
+            t = np.asarray(self.decay_time_s, dtype=np.float64)
+            f = np.asarray(self.decay_factor, dtype=np.float64)
+            if t.shape != f.shape or t.size < 2 or np.any(np.diff(t) <= 0) or np.any(f < 0):
+                raise LampFileError("a decay curve needs ≥ 2 points, increasing times and factors ≥ 0")
+            object.__setattr__(self, "decay_time_s", t)
+            object.__setattr__(self, "decay_factor", f)
+        # Interpolants, built once (PCHIP: monotone between the measured points, no overshoot).
+        object.__setattr__(
+            self,
+            "_interpolants",
+            tuple(PchipInterpolator(p.radius_m, p.irradiance_w_per_m2, extrapolate=False) for p in profiles),
+        )
+
+    def power_factor(self, time_s: npt.ArrayLike) -> FloatArray:
+        """Relative lamp output at the given times since switch-on (1.0 without a decay curve)."""
+        t = np.asarray(time_s, dtype=np.float64)
+        if self.decay_time_s is None or self.decay_factor is None:
+            return np.ones_like(t)
+        return np.interp(t, self.decay_time_s, self.decay_factor)
+
+    def footprint_radius_m(self, height_m: float) -> float:
+        """Radius beyond which the perpendicular irradiance is zero at axial distance ``height_m`` [m]."""
+        if len(self.profiles) == 1:
+            p = self.profiles[0]
+            return p.max_radius_m * height_m / p.height_m
+        return max(p.max_radius_m * height_m / p.height_m for p in self.profiles)
+
+    def _profile_at(self, index: int, radius_m: FloatArray, height_m: FloatArray) -> FloatArray:
+        p = self.profiles[index]
+        scale = p.height_m / height_m
+        rr = radius_m * scale
+        e = self._interpolants[index](rr)  # type: ignore[attr-defined]
+        e = np.where(np.isfinite(e), e, 0.0)  # NaN outside the measured radii: zero beyond the last
+        return np.maximum(e, 0.0) * scale * scale
+
+    def perpendicular_irradiance_w_per_m2(self, radius_m: npt.ArrayLike, height_m: npt.ArrayLike) -> FloatArray:
+        """Irradiance on a plane perpendicular to the axis, at radius r and axial distance h [W/m²].
+
+        With one profile the beam's similarity gives E(r, h) = E0(r·h0/h)·(h0/h)². With several, each
+        is scaled to h that way and the two nearest in height are blended linearly in h (outside the
+        measured heights the nearest profile alone is scaled).
+        """
+        r = np.asarray(radius_m, dtype=np.float64)
+        h = np.asarray(height_m, dtype=np.float64)
+        r, h = np.broadcast_arrays(r, h)
+        out = np.zeros(r.shape, dtype=np.float64)
+        ok = h > 0
+        if not np.any(ok):
+            return out
+        rr, hh = r[ok], h[ok]
+        if len(self.profiles) == 1:
+            out[ok] = self._profile_at(0, rr, hh)
+            return out
+        heights = np.array([p.height_m for p in self.profiles])
+        hi = np.clip(np.searchsorted(heights, hh), 1, len(heights) - 1)
+        lo = hi - 1
+        w = np.clip((hh - heights[lo]) / (heights[hi] - heights[lo]), 0.0, 1.0)
+        res = np.zeros(rr.shape)
+        for i in range(len(self.profiles)):
+            m_lo, m_hi = lo == i, hi == i
+            if np.any(m_lo):
+                res[m_lo] += (1 - w[m_lo]) * self._profile_at(i, rr[m_lo], hh[m_lo])
+            if np.any(m_hi):
+                res[m_hi] += w[m_hi] * self._profile_at(i, rr[m_hi], hh[m_hi])
+        out[ok] = res
+        return out
+
+    def flux_on_plane_w(self, height_m: float | None = None, *, n_radii: int = 20001) -> float:
+        """Radiant flux onto a perpendicular plane, Φ = ∫E dA [W] (height-invariant for one profile)."""
+        h = self.profiles[0].height_m if height_m is None else height_m
+        r = np.linspace(0.0, self.footprint_radius_m(h), n_radii)
+        e = self.perpendicular_irradiance_w_per_m2(r, np.full_like(r, h))
+        return float(np.trapezoid(2 * np.pi * r * e, r))
