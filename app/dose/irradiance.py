@@ -65,18 +65,18 @@ def irradiance_w_per_m2(
     a = np.asarray(lamp_axes, dtype=np.float64).reshape(-1, 3)
     x = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
     a = a / np.linalg.norm(a, axis=1, keepdims=True)
-    d = x[None, :, :] - p[:, None, :]  # (M, N, 3)
-    h = np.einsum("mnk,mk->mn", d, a)
-    dist2 = np.einsum("mnk,mnk->mn", d, d)
+    # With d = x − p: h = d·a and |d|² expand into matrix products (BLAS), no (M, N, 3) temporaries.
+    h = a @ x.T - np.einsum("mk,mk->m", p, a)[:, None]
+    dist2 = np.einsum("nk,nk->n", x, x)[None, :] - 2.0 * (p @ x.T) + np.einsum("mk,mk->m", p, p)[:, None]
     r = np.sqrt(np.maximum(dist2 - h * h, 0.0))
-    e = lamp.perpendicular_irradiance_w_per_m2(r, np.where(h > 0, h, 0.0))
+    e = lamp.perpendicular_irradiance_w_per_m2(r, h)
     if normals is not None:
         n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         # (−d·n)/(d·a) = (−d·n)/h, both along the same ray d.
-        cos_n = -np.einsum("mnk,nk->mn", d, n)
+        cos_n = (p @ n.T) - np.einsum("nk,nk->n", x, n)[None, :]
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(h > 0, cos_n / h, 0.0)
-        e = e * np.clip(ratio, 0.0, None)
+        e *= np.clip(ratio, 0.0, None)
     if occluder is not None:
         e = np.where(occluder.visible(p, x), e, 0.0)
     return e

@@ -1,0 +1,165 @@
+"""Dose accumulator: integrates irradiance over time at surface samples from a stream of lamp poses.
+
+The same accumulator computes the predicted map (fed the planned lamp path) and the executed map
+(fed the lamp poses that forward kinematics gives from the robot's actual joint states).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import numpy.typing as npt
+
+from app.dose.irradiance import FloatArray, Occluder, irradiance_w_per_m2
+from app.dose.lamp import Lamp
+from app.dose.surface import SurfaceSamples
+from app.exceptions import InputError
+from app.planning.path import LampPath
+
+_CHUNK = 24
+"""Sub-steps evaluated together: one candidate search per chunk, one (chunk × candidates) evaluation."""
+_LEVER_M = 0.5
+"""Lever arm used to turn an axis rotation into a footprint displacement when sub-stepping [m]."""
+
+
+class DoseAccumulator:
+    """Accumulates dose [J/m²] at surface samples, ∫E·dt, exactly between consecutive lamp samples.
+
+    Between two samples the lamp moves along a straight segment (axis interpolated); the interval is
+    cut into sub-steps so the footprint moves at most ``max_step_m`` per sub-step, and each sub-step is
+    integrated with the midpoint rule. Fast motion therefore cannot alias.
+    """
+
+    def __init__(
+        self,
+        lamp: Lamp,
+        surface: SurfaceSamples,
+        *,
+        occluder: Occluder | None = None,
+        apply_decay: bool = False,
+        max_step_m: float = 0.001,
+    ) -> None:
+        """Create an empty accumulator.
+
+        Args:
+            lamp: The lamp model.
+            surface: Where dose is accumulated.
+            occluder: World model ray caster; shadowed points get nothing from a lamp pose.
+            apply_decay: Scale the output by the lamp's measured decay, ``lamp.power_factor(t)``, with
+                t the sample time [s] since switch-on.
+            max_step_m: Largest footprint displacement per integration sub-step [m].
+        """
+        if not max_step_m > 0:
+            raise InputError(f"max_step_m must be > 0 m; got {max_step_m}")
+        self.lamp = lamp
+        self.surface = surface
+        self.occluder = occluder
+        self.apply_decay = apply_decay
+        self.max_step_m = float(max_step_m)
+        self._dose = np.zeros(surface.count)
+        self._last: tuple[float, FloatArray, FloatArray, bool] | None = None
+        self._lock = threading.Lock()
+        self._tan_cone = float(np.tan(min(lamp.cone_half_angle_rad, np.deg2rad(89.0))))
+        self.samples_integrated = 0
+
+    @property
+    def dose_j_per_m2(self) -> FloatArray:
+        """A copy of the accumulated dose at each sample [J/m²], shape (N,)."""
+        with self._lock:
+            return self._dose.copy()
+
+    def reset(self) -> None:
+        """Forget all dose and the last sample."""
+        with self._lock:
+            self._dose[:] = 0.0
+            self._last = None
+            self.samples_integrated = 0
+
+    def break_stream(self) -> None:
+        """Start a new stream: the next sample is not joined to the previous one (e.g. after a gap)."""
+        self._last = None
+
+    def add_path(self, path: LampPath) -> None:
+        """Integrate a whole lamp path as a new stream."""
+        self.break_stream()
+        self.add_samples(path.times_s, path.positions_m, path.axes, path.lamp_on)
+
+    def add_samples(
+        self,
+        times_s: npt.ArrayLike,
+        positions_m: npt.ArrayLike,
+        axes: npt.ArrayLike,
+        lamp_on: npt.ArrayLike | None = None,
+    ) -> None:
+        """Append samples to the stream and integrate every interval they close.
+
+        Args:
+            times_s: Shape (T,) [s], non-decreasing and after the previous sample.
+            positions_m: Shape (T, 3) [m].
+            axes: Shape (T, 3), unit optical axes.
+            lamp_on: Shape (T,): whether the lamp emits over [t_k, t_k+1); None means on.
+        """
+        t = np.asarray(times_s, dtype=np.float64).reshape(-1)
+        p = np.asarray(positions_m, dtype=np.float64).reshape(-1, 3)
+        a = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+        on = np.ones(t.shape, bool) if lamp_on is None else np.asarray(lamp_on, dtype=bool).reshape(-1)
+        if not (t.shape[0] == p.shape[0] == a.shape[0] == on.shape[0]):
+            raise InputError(f"times, positions, axes, lamp_on differ in length: {t.size}, {len(p)}, {len(a)}, {on.size}")
+        if t.size == 0:
+            return
+        if self._last is not None:
+            lt, lp, la, lon = self._last
+            t = np.concatenate([[lt], t])
+            p = np.vstack([lp, p])
+            a = np.vstack([la, a])
+            on = np.concatenate([[lon], on])
+        if np.any(np.diff(t) < 0) or not np.all(np.isfinite(t)):
+            raise InputError("lamp sample times must be finite and must not decrease")
+        self._last = (float(t[-1]), p[-1].copy(), a[-1].copy(), bool(on[-1]))
+        if t.size < 2:
+            return
+        self._integrate(t, p, a / np.linalg.norm(a, axis=1, keepdims=True), on)
+        self.samples_integrated += t.size - 1
+
+    def _integrate(self, t: FloatArray, p: FloatArray, a: FloatArray, on: FloatArray) -> None:
+        dt = np.diff(t)
+        live = on[:-1] & (dt > 0)
+        if not np.any(live):
+            return
+        t0, dt, p0, p1, a0, a1 = t[:-1][live], dt[live], p[:-1][live], p[1:][live], a[:-1][live], a[1:][live]
+        move = np.linalg.norm(p1 - p0, axis=1) + _LEVER_M * np.linalg.norm(a1 - a0, axis=1)
+        n_sub = np.maximum(1, np.ceil(move / self.max_step_m)).astype(np.intp)
+        seg = np.repeat(np.arange(n_sub.size), n_sub)
+        first = np.cumsum(n_sub) - n_sub
+        frac = (np.arange(seg.size) - first[seg] + 0.5) / n_sub[seg]
+        pos = p0[seg] + frac[:, None] * (p1[seg] - p0[seg])
+        ax = a0[seg] + frac[:, None] * (a1[seg] - a0[seg])
+        ax /= np.linalg.norm(ax, axis=1, keepdims=True)
+        w = dt[seg] / n_sub[seg]
+        if self.apply_decay:
+            w = w * self.lamp.power_factor(t0[seg] + frac * dt[seg])
+        for start in range(0, seg.size, _CHUNK):
+            sl = slice(start, start + _CHUNK)
+            self._add_chunk(pos[sl], ax[sl], w[sl])
+
+    def _add_chunk(self, pos: FloatArray, ax: FloatArray, w_s: FloatArray) -> None:
+        """Add the dose of a few neighbouring sub-steps; only points inside their light cones are evaluated."""
+        centre = pos.mean(axis=0)
+        mean_axis = ax.mean(axis=0)
+        mean_axis /= np.linalg.norm(mean_axis)
+        spread_m = float(np.max(np.linalg.norm(pos - centre, axis=1)))
+        spread_rad = float(np.max(np.arccos(np.clip(ax @ mean_axis, -1.0, 1.0))))
+        d = self.surface.points_m - centre
+        h = d @ mean_axis
+        r2 = np.einsum("ij,ij->i", d, d) - h * h
+        tan_cone = self._tan_cone if spread_rad == 0.0 else float(np.tan(min(np.arctan(self._tan_cone) + spread_rad, 1.55)))
+        reach = tan_cone * np.maximum(h, 0.0) + spread_m * (1.0 + tan_cone) + 1e-9
+        cand = np.flatnonzero((h > -spread_m) & (r2 <= reach * reach))
+        if cand.size == 0:
+            return
+        e = irradiance_w_per_m2(
+            self.lamp, pos, ax, self.surface.points_m[cand], self.surface.normals[cand], occluder=self.occluder
+        )
+        with self._lock:
+            self._dose[cand] += w_s @ e
