@@ -11,13 +11,15 @@ import threading
 import numpy as np
 import numpy.typing as npt
 
-from app.dose.irradiance import FloatArray, Occluder, irradiance_w_per_m2
+from app.dose.beam_kernel import accumulate, cone_candidates
+from app.dose.irradiance import FloatArray, Occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError
 from app.planning.path import LampPath
 
 _CHUNK = 24
+_ALL_VISIBLE = np.zeros((0, 0), dtype=bool)
 """Sub-steps evaluated together: one candidate search per chunk, one (chunk × candidates) evaluation."""
 _LEVER_M = 0.5
 """Lever arm used to turn an axis rotation into a footprint displacement when sub-stepping [m]."""
@@ -38,7 +40,7 @@ class DoseAccumulator:
         *,
         occluder: Occluder | None = None,
         apply_decay: bool = False,
-        max_step_m: float = 0.001,
+        max_step_m: float = 0.002,
     ) -> None:
         """Create an empty accumulator.
 
@@ -62,6 +64,7 @@ class DoseAccumulator:
         self._lock = threading.Lock()
         self._tan_cone = float(np.tan(min(lamp.cone_half_angle_rad, np.deg2rad(89.0))))
         self.samples_integrated = 0
+        self._normals = np.ascontiguousarray(surface.normals)
 
     @property
     def dose_j_per_m2(self) -> FloatArray:
@@ -150,16 +153,13 @@ class DoseAccumulator:
         mean_axis /= np.linalg.norm(mean_axis)
         spread_m = float(np.max(np.linalg.norm(pos - centre, axis=1)))
         spread_rad = float(np.max(np.arccos(np.clip(ax @ mean_axis, -1.0, 1.0))))
-        d = self.surface.points_m - centre
-        h = d @ mean_axis
-        r2 = np.einsum("ij,ij->i", d, d) - h * h
-        tan_cone = self._tan_cone if spread_rad == 0.0 else float(np.tan(min(np.arctan(self._tan_cone) + spread_rad, 1.55)))
-        reach = tan_cone * np.maximum(h, 0.0) + spread_m * (1.0 + tan_cone) + 1e-9
-        cand = np.flatnonzero((h > -spread_m) & (r2 <= reach * reach))
+        tan_cone = float(np.tan(min(np.arctan(self._tan_cone) + spread_rad, 1.55)))
+        points = self.surface.points_m
+        cand = cone_candidates(centre, mean_axis, tan_cone, spread_m, points)
         if cand.size == 0:
             return
-        e = irradiance_w_per_m2(
-            self.lamp, pos, ax, self.surface.points_m[cand], self.surface.normals[cand], occluder=self.occluder
-        )
+        pos = np.ascontiguousarray(pos)
+        ax = np.ascontiguousarray(ax)
+        visible = _ALL_VISIBLE if self.occluder is None else self.occluder.visible(pos, points[cand])
         with self._lock:
-            self._dose[cand] += w_s @ e
+            accumulate(*self.lamp.beam_tables, pos, ax, w_s, points, self._normals, cand, visible, self._dose)

@@ -11,6 +11,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from app.dose.beam_kernel import irradiance_matrix
 from app.dose.lamp import Lamp
 
 FloatArray = npt.NDArray[np.float64]
@@ -48,7 +49,8 @@ def irradiance_w_per_m2(
     at axial distance h and radius r. A surface with normal n (pointing out of the surface, towards
     the lamp) sees it scaled by the ratio of the cosines of incidence, cos(n) / cos(axis-plane) =
     (−d̂·n)/(d̂·a), where d̂ is the unit ray from the lamp to the point: a perpendicular surface
-    (n = −a) gets E⊥, a tilted one less, a back-facing one nothing.
+    (n = −a) gets E⊥, a tilted one less, a back-facing one nothing. The element maths is
+    :func:`app.dose.beam_kernel.irradiance_at`, which the accumulator's kernel calls too.
 
     Args:
         lamp: The lamp model.
@@ -61,22 +63,13 @@ def irradiance_w_per_m2(
     Returns:
         Irradiance, shape (M, N) [W/m²], before the lamp's power factor.
     """
-    p = np.asarray(lamp_positions_m, dtype=np.float64).reshape(-1, 3)
+    p = np.ascontiguousarray(lamp_positions_m, dtype=np.float64).reshape(-1, 3)
     a = np.asarray(lamp_axes, dtype=np.float64).reshape(-1, 3)
-    x = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-    a = a / np.linalg.norm(a, axis=1, keepdims=True)
-    # With d = x − p: h = d·a and |d|² expand into matrix products (BLAS), no (M, N, 3) temporaries.
-    h = a @ x.T - np.einsum("mk,mk->m", p, a)[:, None]
-    dist2 = np.einsum("nk,nk->n", x, x)[None, :] - 2.0 * (p @ x.T) + np.einsum("mk,mk->m", p, p)[:, None]
-    r = np.sqrt(np.maximum(dist2 - h * h, 0.0))
-    e = lamp.perpendicular_irradiance_w_per_m2(r, h)
-    if normals is not None:
-        n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-        # (−d·n)/(d·a) = (−d·n)/h, both along the same ray d.
-        cos_n = (p @ n.T) - np.einsum("nk,nk->n", x, n)[None, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(h > 0, cos_n / h, 0.0)
-        e *= np.clip(ratio, 0.0, None)
+    a = np.ascontiguousarray(a / np.linalg.norm(a, axis=1, keepdims=True))
+    x = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
+    use_normal = normals is not None
+    n = np.ascontiguousarray(normals, dtype=np.float64).reshape(-1, 3) if use_normal else np.zeros_like(x)
+    e = irradiance_matrix(*lamp.beam_tables, p, a, x, n, use_normal)
     if occluder is not None:
         e = np.where(occluder.visible(p, x), e, 0.0)
     return e

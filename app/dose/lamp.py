@@ -12,6 +12,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.interpolate import PchipInterpolator
 
+from app.dose.beam_kernel import perpendicular_grid
 from app.exceptions import LampFileError
 
 FloatArray = npt.NDArray[np.float64]
@@ -91,14 +92,24 @@ class Lamp:
             object.__setattr__(self, "decay_time_s", t)
             object.__setattr__(self, "decay_factor", f)
         # PCHIP (monotone between the measured points, no overshoot) tabulated once on a fine uniform
-        # radius grid: linear look-up is ~20x faster than evaluating the spline and differs from it by
-        # < 1e-6 of the peak (dr = r_max / 8192), far below the meter's ±4 %.
-        luts = []
-        for prof in profiles:
+        # radius grid: the compiled beam kernel looks it up linearly, which differs from the spline by
+        # < 1e-6 of the peak (dr = r_max / 8192), far below the meter's ±4 %. Two zeros pad the end:
+        # the profile is zero beyond its last radius.
+        luts = np.zeros((len(profiles), _LUT_SIZE + 2))
+        inv_dr = np.empty(len(profiles))
+        for i, prof in enumerate(profiles):
             radii = np.linspace(0.0, prof.max_radius_m, _LUT_SIZE)
-            values = PchipInterpolator(prof.radius_m, prof.irradiance_w_per_m2)(radii)
-            luts.append((np.append(np.maximum(values, 0.0), [0.0, 0.0]), (_LUT_SIZE - 1) / prof.max_radius_m))
-        object.__setattr__(self, "_luts", tuple(luts))
+            luts[i, :_LUT_SIZE] = np.maximum(PchipInterpolator(prof.radius_m, prof.irradiance_w_per_m2)(radii), 0.0)
+            inv_dr[i] = (_LUT_SIZE - 1) / prof.max_radius_m
+        heights = np.array([p.height_m for p in profiles])
+        for arr in (luts, inv_dr, heights):
+            arr.setflags(write=False)
+        object.__setattr__(self, "_tables", (luts, inv_dr, heights))
+
+    @property
+    def beam_tables(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(look-up tables (P, L), inverse radius steps (P,) [1/m], profile heights (P,) [m]) for the kernel."""
+        return self._tables  # type: ignore[attr-defined]
 
     def power_factor(self, time_s: npt.ArrayLike) -> FloatArray:
         """Relative lamp output at the given times since switch-on (1.0 without a decay curve)."""
@@ -119,47 +130,16 @@ class Lamp:
         """Half-angle of the cone outside which the lamp puts no light [rad]."""
         return max(float(np.arctan2(p.max_radius_m, p.height_m)) for p in self.profiles)
 
-    def _profile_at(self, index: int, radius_m: FloatArray, height_m: FloatArray) -> FloatArray:
-        """Profile ``index`` scaled to axial distance h by the beam's similarity; 0 where h ≤ 0."""
-        lut, inv_dr = self._luts[index]  # type: ignore[attr-defined]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            scale = np.where(height_m > 0, self.profiles[index].height_m / height_m, 0.0)
-        x = np.minimum(radius_m * scale * inv_dr, _LUT_SIZE)  # beyond the last radius: the zero pad
-        i = x.astype(np.intp)
-        frac = x - i
-        e = lut[i] + frac * (lut[i + 1] - lut[i])
-        return e * (scale * scale)
-
     def perpendicular_irradiance_w_per_m2(self, radius_m: npt.ArrayLike, height_m: npt.ArrayLike) -> FloatArray:
         """Irradiance on a plane perpendicular to the axis, at radius r and axial distance h [W/m²].
 
         With one profile the beam's similarity gives E(r, h) = E0(r·h0/h)·(h0/h)². With several, each
         is scaled to h that way and the two nearest in height are blended linearly in h (outside the
-        measured heights the nearest profile alone is scaled).
+        measured heights the nearest profile alone is scaled). Zero where h ≤ 0.
         """
-        r = np.asarray(radius_m, dtype=np.float64)
-        h = np.asarray(height_m, dtype=np.float64)
-        if len(self.profiles) == 1:
-            return self._profile_at(0, r, h)
-        r, h = np.broadcast_arrays(r, h)
-        out = np.zeros(r.shape, dtype=np.float64)
-        ok = h > 0
-        if not np.any(ok):
-            return out
-        rr, hh = r[ok], h[ok]
-        heights = np.array([p.height_m for p in self.profiles])
-        hi = np.clip(np.searchsorted(heights, hh), 1, len(heights) - 1)
-        lo = hi - 1
-        w = np.clip((hh - heights[lo]) / (heights[hi] - heights[lo]), 0.0, 1.0)
-        res = np.zeros(rr.shape)
-        for i in range(len(self.profiles)):
-            m_lo, m_hi = lo == i, hi == i
-            if np.any(m_lo):
-                res[m_lo] += (1 - w[m_lo]) * self._profile_at(i, rr[m_lo], hh[m_lo])
-            if np.any(m_hi):
-                res[m_hi] += w[m_hi] * self._profile_at(i, rr[m_hi], hh[m_hi])
-        out[ok] = res
-        return out
+        r, h = np.broadcast_arrays(np.asarray(radius_m, dtype=np.float64), np.asarray(height_m, dtype=np.float64))
+        flat = perpendicular_grid(*self.beam_tables, np.ascontiguousarray(r).ravel(), np.ascontiguousarray(h).ravel())
+        return flat.reshape(r.shape)
 
     def flux_on_plane_w(self, height_m: float | None = None, *, n_radii: int = 20001) -> float:
         """Radiant flux onto a perpendicular plane, Φ = ∫E dA [W] (height-invariant for one profile)."""
