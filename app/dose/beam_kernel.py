@@ -16,6 +16,10 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
+# OpenMP first: it is thread-safe (the web app integrates in a worker thread while planning in another)
+# and always present with gcc's libgomp; an old TBB would only be tried, and warned about, after it.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
 
 @numba.njit(cache=True, inline="always")
 def _profile(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, i: int, r: float, h: float) -> float:

@@ -1,0 +1,380 @@
+"""Coverage planning: lane spacing, speed and a boustrophedon lamp path that dose the whole region.
+
+Two speed rules share the same lamp model and the same dose accumulator:
+
+* ``paper`` — the seed paper's Algorithm 1: an N×N irradiance kernel, D_min = Σ(centre row)·E_t,
+  v = clip(D_min/D_req·V_max, v_min, V_max). It guarantees the dose only on a pass's centre line.
+* ``optimal`` (default) — lane spacing, speed and lane-end overshoot chosen from the lamp's cross-track
+  dose profile so that the minimum over the whole region (between lanes, at the edges, at lane ends)
+  is ≥ D_req x safety margin, at the least total time; then checked on the predicted dose map and
+  slowed down where that check falls short.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from shapely.geometry import box
+
+from app.dose.accumulator import DoseAccumulator
+from app.dose.irradiance import Occluder, irradiance_w_per_m2
+from app.dose.lamp import Lamp
+from app.dose.surface import SurfaceSamples
+from app.exceptions import InputError
+from app.planning.path import LampPath, LampWaypoints
+from app.planning.region import Region
+from app.planning.surface_grid import SurfaceOffset
+from app.planning.timing import time_waypoints
+
+FloatArray = npt.NDArray[np.float64]
+SpeedRule = Literal["optimal", "paper"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class CoverageParams:
+    """Knobs of the coverage planner."""
+
+    height_m: float = 0.30
+    """Working distance from the lamp's face to the surface, along the normal [m]."""
+    speed_rule: SpeedRule = "optimal"
+    safety_margin: float = 1.05
+    """The planned minimum dose is D_req times this (≥ 1)."""
+    max_speed_m_per_s: float = 0.5
+    """Fastest lamp speed the arm may be asked for over the surface (also the paper's V_max) [m/s]."""
+    min_speed_m_per_s: float = 0.01
+    """Slowest lamp speed (the paper's v_min) [m/s]."""
+    accel_m_per_s2: float = 0.5
+    """Lamp acceleration used for run-up, braking and turn-arounds [m/s²]."""
+    run_up_m: float = 0.05
+    """Straight run before and after each lane's dosing stretch, to be at speed on the surface [m]; at
+    least the braking distance v²/(2a). The lamp is slower there, so the run-up only adds dose."""
+    turn_speed_m_per_s: float = 0.25
+    """Speed limit on the sidestep between lanes [m/s]."""
+    min_clearance_m: float = 0.10
+    """The lamp stays at least this far above anything under its lane (objects on the table) [m]."""
+    paper_max_speed_m_per_s: float = 1.0
+    """The paper's V_max [m/s]."""
+    paper_kernel_cells: int = 21
+    paper_cell_m: float = 0.01
+    paper_radius_cells: float = 9.0
+    paper_row_cells: int = 11
+
+    def __post_init__(self) -> None:
+        if not 0.02 <= self.height_m <= 2.0:
+            raise InputError(f"working height {self.height_m} m is not allowed: use 0.02 … 2.0 m")
+        if self.speed_rule not in ("optimal", "paper"):
+            raise InputError(f"speed rule {self.speed_rule!r} unknown: use 'optimal' or 'paper'")
+        if not self.safety_margin >= 1.0:
+            raise InputError(f"safety margin {self.safety_margin} must be ≥ 1")
+        if not 0 < self.min_speed_m_per_s <= self.max_speed_m_per_s:
+            raise InputError(
+                f"speeds must satisfy 0 < min ({self.min_speed_m_per_s}) ≤ max ({self.max_speed_m_per_s}) m/s"
+            )
+        if self.run_up_m < 0 or not self.accel_m_per_s2 > 0:
+            raise InputError("run-up must be ≥ 0 m and acceleration > 0 m/s²")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PaperSpeed:
+    """The paper's Algorithm 1 for one lamp, height and dose."""
+
+    kernel_w_per_m2: FloatArray
+    """The N×N irradiance kernel (zero beyond the kernel radius) [W/m²]."""
+    d_min_j_per_m2: float
+    """Σ(centre row's middle cells)·E_t at V_max [J/m²]."""
+    speed_m_per_s: float
+    scale_factor: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Lane:
+    """One dosing stretch: from (u_start, v) to (u_end, v) in the plane frame, including overshoot."""
+
+    v_m: float
+    u_start_m: float
+    u_end_m: float
+    lamp_height_m: float
+    """Lamp height above the plane along its normal for this lane [m]."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class CoveragePlan:
+    """Where and how fast the lamp goes."""
+
+    rule: SpeedRule
+    speed_m_per_s: float
+    lane_spacing_m: float
+    overshoot_m: float
+    run_up_m: float
+    lanes: tuple[Lane, ...]
+    waypoints: LampWaypoints
+    path: LampPath
+    """The planned timed lamp path (Cartesian timing with the lamp's acceleration limit)."""
+    speed_notes: tuple[str, ...] = ()
+
+    @property
+    def duration_s(self) -> float:
+        """Planned duration [s]."""
+        return self.path.duration_s
+
+
+def _perpendicular_map(lamp: Lamp, height_m: float, step_m: float) -> tuple[FloatArray, FloatArray]:
+    """(axis coordinates, E[x, y]) on a plane square to the lamp at ``height_m``, from the one irradiance function."""
+    radius = lamp.footprint_radius_m(height_m)
+    c = np.arange(-radius - step_m, radius + 2 * step_m, step_m)
+    xx, yy = np.meshgrid(c, c, indexing="ij")
+    pts = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)])
+    e = irradiance_w_per_m2(lamp, np.array([[0.0, 0.0, height_m]]), np.array([[0.0, 0.0, -1.0]]), pts,
+                            np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1)))
+    return c, e.reshape(xx.shape)
+
+
+def cross_track_profile(lamp: Lamp, height_m: float, *, step_m: float = 0.001) -> tuple[FloatArray, FloatArray]:
+    """g(y) = ∫E(x, y) dx: one straight pass at 1 m/s gives the dose g(y) at cross-track offset y.
+
+    Returns:
+        (y [m], g [J/m² at 1 m/s]).
+    """
+    c, e = _perpendicular_map(lamp, height_m, step_m)
+    return c, np.trapezoid(e, c, axis=0)
+
+
+def paper_speed(lamp: Lamp, height_m: float, required_dose_j_per_m2: float, params: CoverageParams) -> PaperSpeed:
+    """The seed paper's Algorithm 1 (kernel of ``paper_kernel_cells``², radius in cells, centre row's middle cells)."""
+    n, cell = params.paper_kernel_cells, params.paper_cell_m
+    centre = n // 2
+    idx = np.arange(n) - centre
+    ii, jj = np.meshgrid(idx, idx, indexing="ij")
+    radius_cells = np.hypot(ii, jj)
+    pts = np.column_stack([ii.ravel() * cell, jj.ravel() * cell, np.zeros(ii.size)])
+    e = irradiance_w_per_m2(lamp, np.array([[0.0, 0.0, height_m]]), np.array([[0.0, 0.0, -1.0]]), pts,
+                            np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1))).reshape(n, n)
+    kernel = np.where(radius_cells <= params.paper_radius_cells, e, 0.0)
+    half = params.paper_row_cells // 2
+    v_max = params.paper_max_speed_m_per_s
+    exposure_time_s = cell / v_max  # E_t = e_size / V_max
+    d_min = float(kernel[centre, centre - half : centre + half + 1].sum() * exposure_time_s)
+    sf = d_min / required_dose_j_per_m2
+    v = float(np.clip(sf * v_max, params.min_speed_m_per_s, v_max))
+    return PaperSpeed(kernel_w_per_m2=kernel, d_min_j_per_m2=d_min, speed_m_per_s=v, scale_factor=sf)
+
+
+def _lane_dose(g_y: FloatArray, g: FloatArray, offsets: FloatArray, y: FloatArray) -> FloatArray:
+    """Σ_i g(y − offset_i) for every y (g zero outside its support). offsets (..., n) → (..., len(y))."""
+    rel = y[..., None, :] - offsets[..., :, None]
+    return np.interp(rel, g_y, g, left=0.0, right=0.0).sum(axis=-2)
+
+
+def _sidestep_time_s(dist_m: float, v_m_per_s: float, a_m_per_s2: float) -> float:
+    if dist_m <= v_m_per_s**2 / a_m_per_s2:
+        return 2.0 * np.sqrt(dist_m / a_m_per_s2)
+    return dist_m / v_m_per_s + v_m_per_s / a_m_per_s2
+
+
+def _optimal_layout(
+    lamp: Lamp, params: CoverageParams, d_target: float, width_m: float, length_m: float
+) -> tuple[int, float, float, float]:
+    """(lanes, spacing [m], speed [m/s], overshoot [m]) minimising the estimated time with min dose ≥ d_target."""
+    c, e = _perpendicular_map(lamp, params.height_m, 0.002)
+    g = np.trapezoid(e, c, axis=0)
+    # F[o, y]: dose at 1 m/s collected from a pass that stops o beyond the point (cumulative in x).
+    cum = np.concatenate([np.zeros((1, e.shape[1])), np.cumsum(0.5 * (e[1:] + e[:-1]) * np.diff(c)[:, None], axis=0)])
+    radius = lamp.footprint_radius_m(params.height_m)
+    y = np.linspace(-width_m / 2, width_m / 2, max(3, int(width_m / 0.002) + 1))
+    best: tuple[float, int, float, float, float] | None = None
+    n_lo = max(1, int(np.floor(width_m / (2 * radius))))
+    n_hi = max(n_lo, min(int(np.ceil(width_m / 0.01)) + 1, n_lo + 40))
+    a, ru = params.accel_m_per_s2, params.run_up_m
+    for n in range(n_lo, n_hi + 1):
+        if n == 1:
+            spacings = np.array([0.0])
+        else:
+            spacings = np.linspace(0.2 * width_m / (n - 1), min(2 * radius, 1.6 * width_m / (n - 1)), 48)
+        offsets = (np.arange(n) - (n - 1) / 2)[None, :] * spacings[:, None]
+        g_min = _lane_dose(c, g, offsets, y).min(axis=1)
+        for k in np.argsort(-g_min)[:3]:
+            if g_min[k] <= 0:
+                continue
+            s = float(spacings[k])
+            v_side = min(params.max_speed_m_per_s, g_min[k] / d_target)
+            for o in np.linspace(0.0, radius, 17):
+                # The lamp is at or below the lane speed over the run-up, so a lane end collects at
+                # least F(o + run-up); run-up is at least the braking distance.
+                ru_v = max(ru, v_side**2 / (2 * a))
+                f_o = cum[np.searchsorted(c, min(o + ru_v, c[-1]))]
+                end_min = _lane_dose(c, f_o, offsets[k], y).min()
+                v = min(v_side, end_min / d_target)
+                if v < params.min_speed_m_per_s:
+                    continue
+                ru_v = max(ru, v**2 / (2 * a))
+                lane_t = (length_m + 2 * o) / v + 4 * ru_v / v
+                total = n * lane_t + (n - 1) * _sidestep_time_s(max(s, 1e-3), params.turn_speed_m_per_s, a)
+                if best is None or total < best[0]:
+                    best = (total, n, s, v, float(o))
+    if best is None:
+        raise InputError(
+            f"no lane layout reaches {d_target:.1f} J/m² at ≥ {params.min_speed_m_per_s} m/s: lower the dose or the"
+            " height, or allow a slower minimum speed"
+        )
+    return best[1], best[2], best[3], best[4]
+
+
+def _lane_intervals(region: Region, v_m: float, half_band_m: float) -> list[tuple[float, float]]:
+    """The polygon's u-extents within the band v ± half_band (merged pieces), in increasing u."""
+    u0, v0, u1, v1 = region.shape.bounds
+    lo, hi = max(v_m - half_band_m, v0), min(v_m + half_band_m, v1)
+    if hi - lo < 1e-9:
+        lo, hi = max(min(v_m, v1), v0) - 1e-6, max(min(v_m, v1), v0) + 1e-6
+    piece = region.shape.intersection(box(u0 - 1, lo, u1 + 1, hi))
+    geoms = [g for g in getattr(piece, "geoms", [piece]) if not g.is_empty and g.area > 0]
+    return sorted((g.bounds[0], g.bounds[2]) for g in geoms)
+
+
+def _merge(intervals: list[tuple[float, float]], gap_m: float) -> list[tuple[float, float]]:
+    out: list[list[float]] = []
+    for a, b in intervals:
+        if out and a - out[-1][1] <= gap_m:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return [(a, b) for a, b in out]
+
+
+def _lane_height(region: Region, v_m: float, u_a: float, u_b: float, params: CoverageParams,
+                 surface_offset: SurfaceOffset | None, half_band_m: float) -> float:
+    """Lamp height above the plane for a lane: working height above the real surface, raised over objects."""
+    if surface_offset is None:
+        return params.height_m
+    uu, vv = np.meshgrid(np.arange(u_a, u_b + 1e-9, 0.01), np.linspace(v_m - half_band_m, v_m + half_band_m, 5))
+    uv = np.column_stack([uu.ravel(), vv.ravel()])
+    uv = uv[region.contains_uv(uv)] if np.any(region.contains_uv(uv)) else uv
+    lift = region.plane.to_world(np.column_stack([uv, np.full(len(uv), params.height_m + 0.5)]))
+    drop = surface_offset(lift, -region.plane.normal)
+    rise = params.height_m + 0.5 - drop[np.isfinite(drop)]
+    if rise.size == 0:
+        return params.height_m
+    return float(max(np.median(rise) + params.height_m, rise.max() + params.min_clearance_m))
+
+
+def build_waypoints(region: Region, lanes: list[Lane], speed_m_per_s: float, run_up_m: float,
+                    turn_speed_m_per_s: float) -> LampWaypoints:
+    """Boustrophedon waypoints: each lane with run-up before and after, sidesteps between lanes."""
+    pts: list[FloatArray] = []
+    speeds: list[float] = []
+    surf: list[bool] = []
+    for i, lane in enumerate(lanes):
+        forward = i % 2 == 0
+        a, b = (lane.u_start_m, lane.u_end_m) if forward else (lane.u_end_m, lane.u_start_m)
+        sgn = 1.0 if forward else -1.0
+        us = [a - sgn * run_up_m, a, b, b + sgn * run_up_m] if run_up_m > 0 else [a, b]
+        lane_pts = region.plane.to_world(np.column_stack([us, np.full(len(us), lane.v_m), np.full(len(us), lane.lamp_height_m)]))
+        if pts:
+            speeds.append(turn_speed_m_per_s)
+            surf.append(False)
+        for k, p in enumerate(lane_pts):
+            pts.append(p)
+            if k < len(lane_pts) - 1:
+                speeds.append(speed_m_per_s)
+                surf.append(run_up_m == 0 or k == 1)
+    positions = np.asarray(pts)
+    axes = np.tile(-region.plane.normal, (len(positions), 1))
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(positions, axis=0), axis=1) > 1e-9])
+    positions, axes = positions[keep], axes[keep]
+    seg_keep = keep[1:]
+    return LampWaypoints(positions_m=positions, axes=axes, speed_m_per_s=np.asarray(speeds)[seg_keep],
+                         on_surface=np.asarray(surf)[seg_keep])
+
+
+def plan_coverage(
+    region: Region,
+    lamp: Lamp,
+    required_dose_j_per_m2: float,
+    params: CoverageParams,
+    *,
+    surface: SurfaceSamples | None = None,
+    surface_offset: SurfaceOffset | None = None,
+    occluder: Occluder | None = None,
+    max_refinements: int = 4,
+) -> CoveragePlan:
+    """Plan lanes, speed and the timed lamp path for a region.
+
+    Args:
+        region: The region (its plane frame's u axis is the lane direction).
+        lamp: The lamp model.
+        required_dose_j_per_m2: D_req.
+        params: Planner knobs.
+        surface: When given (the region grid or the real surface points), the optimal rule checks the
+            predicted dose there and slows down until its minimum over the region is ≥ D_req x margin.
+        surface_offset: World-model query putting lanes at working height above the real surface.
+        occluder: World-model ray caster used for that check.
+        max_refinements: How often the check may lower the speed.
+    """
+    if not required_dose_j_per_m2 > 0:
+        raise InputError(f"required dose must be > 0 J/m²; got {required_dose_j_per_m2}")
+    u0, v0, u1, v1 = region.shape.bounds
+    width, length = v1 - v0, u1 - u0
+    notes: list[str] = []
+    if params.speed_rule == "paper":
+        ps = paper_speed(lamp, params.height_m, required_dose_j_per_m2, params)
+        speed, spacing, overshoot, run_up = ps.speed_m_per_s, params.paper_row_cells * params.paper_cell_m, 0.0, 0.0
+        n = max(1, int(np.ceil(width / spacing - 1e-9)))
+        notes.append(f"paper rule: D_min = {ps.d_min_j_per_m2:.2f} J/m² at V_max, SF = {ps.scale_factor:.3f}")
+        offsets = v0 + spacing / 2 + spacing * np.arange(n)
+        offsets += (v1 - offsets[-1] - spacing / 2) / 2 if n > 1 else (v0 + v1) / 2 - offsets[0]
+    else:
+        n, spacing, speed, overshoot = _optimal_layout(
+            lamp, params, required_dose_j_per_m2 * params.safety_margin, width, length
+        )
+        run_up = max(params.run_up_m, speed**2 / (2 * params.accel_m_per_s2))
+        offsets = (v0 + v1) / 2 + (np.arange(n) - (n - 1) / 2) * spacing
+    half_band = max(spacing / 2, 1e-3) if n > 1 else width / 2 + 1e-6
+    lanes: list[Lane] = []
+    for v_lane in offsets:
+        for a, b in _merge(_lane_intervals(region, float(v_lane), half_band), 2 * (overshoot + run_up)):
+            h = _lane_height(region, float(v_lane), a, b, params, surface_offset, half_band)
+            lanes.append(Lane(v_m=float(v_lane), u_start_m=a - overshoot, u_end_m=b + overshoot, lamp_height_m=h))
+    if not lanes:
+        raise InputError("the region is empty: no lane crosses it")
+
+    def build(v: float) -> tuple[LampWaypoints, LampPath]:
+        wp = build_waypoints(region, lanes, v, run_up, min(params.turn_speed_m_per_s, params.max_speed_m_per_s))
+        return wp, time_waypoints(wp, accel_m_per_s2=params.accel_m_per_s2)
+
+    waypoints, path = build(speed)
+    if params.speed_rule == "optimal" and surface is not None:
+        target = required_dose_j_per_m2 * params.safety_margin
+        for _ in range(max_refinements):
+            acc = DoseAccumulator(lamp, surface, occluder=occluder)
+            acc.add_path(path)
+            dmin = float(acc.dose_j_per_m2[surface.region_mask].min())
+            if target * (1 - 1e-3) <= dmin <= target * 1.02 or (dmin > target and speed >= params.max_speed_m_per_s):
+                break
+            if dmin <= 0:
+                notes.append("part of the region gets no light from the planned path (shadowed or out of the cone)")
+                break
+            # Dose scales as 1/speed: aim 0.5 % above the target.
+            new_speed = min(params.max_speed_m_per_s, speed * dmin / (target * 1.005))
+            if dmin < target:
+                notes.append(f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: speed {speed:.3f} → {new_speed:.3f} m/s")
+            speed = new_speed
+            if speed < params.min_speed_m_per_s:
+                raise InputError(
+                    f"the region needs a lamp speed of {speed:.4f} m/s, below the minimum {params.min_speed_m_per_s} m/s"
+                )
+            waypoints, path = build(speed)
+    return CoveragePlan(
+        rule=params.speed_rule,
+        speed_m_per_s=speed,
+        lane_spacing_m=spacing,
+        overshoot_m=overshoot,
+        run_up_m=run_up,
+        lanes=tuple(lanes),
+        waypoints=waypoints,
+        path=path,
+        speed_notes=tuple(notes),
+    )
+
+
