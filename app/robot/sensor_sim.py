@@ -1,0 +1,292 @@
+"""A simulated UV sensor array: virtual sensors in the scene that print the board's protocol on a pty.
+
+The sensors read the simulated lamp through the one irradiance function, with the real sensors'
+quirks (calibration within ±1 mW/cm², the firmware's noise gate, ADC steps, saturation), integrate
+like the firmware (dose += reading × loop time) and print the same "56.37, 46.34, ..." lines (CR LF) on
+a pseudo-terminal, so the app reads them through pyserial exactly as it reads the board.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from app.dose.irradiance import Occluder, irradiance_w_per_m2
+from app.dose.lamp import Lamp
+from app.exceptions import InputError
+from app.planning.path import LampPath
+from app.robot.pty_port import PtyPort
+
+FloatArray = npt.NDArray[np.float64]
+LampState = Callable[[float], tuple[FloatArray, FloatArray, bool]]
+"""lamp_state(t [s]) -> (position of the emitting face (3,) [m], optical axis (3,), lamp on)."""
+
+
+def default_sensor_bar(
+    center_m: npt.ArrayLike = (0.0, 0.0, 0.0),
+    direction: npt.ArrayLike = (1.0, 0.0, 0.0),
+    *,
+    length_m: float = 1.0,
+    count: int = 15,
+) -> FloatArray:
+    """The paper's array: ``count`` sensors evenly spaced on a bar, world frame.
+
+    Sensor i sits at (i + ½)·L/N − L/2 along the bar from its centre: pitch L/N (6.7 cm for the
+    paper's 15 on 1 m) with half a pitch to each end.
+
+    Args:
+        center_m: Centre of the bar, shape (3,) [m] (e.g. the demo table's top centre).
+        direction: Along the bar, shape (3,), normalised here.
+        length_m: Bar length [m].
+        count: Number of sensors.
+
+    Returns:
+        Sensor positions, shape (count, 3) [m].
+    """
+    c = np.asarray(center_m, dtype=np.float64).reshape(3)
+    d = np.asarray(direction, dtype=np.float64).reshape(3)
+    if not (np.linalg.norm(d) > 1e-12 and length_m > 0 and isinstance(count, int) and count >= 1):
+        raise InputError(
+            f"a sensor bar needs a non-zero direction, length > 0 and count ≥ 1; got {d}, {length_m}, {count}"
+        )
+    s = ((np.arange(count) + 0.5) / count - 0.5) * length_m
+    return c[None, :] + s[:, None] * (d / np.linalg.norm(d))[None, :]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SensorQuirks:
+    """The real sensors' imperfections (numbers and their reasons in docs/sensors.md)."""
+
+    tolerance_w_per_m2: float = 10.0
+    """The sensor's stated accuracy, ±1 mW/cm² [W/m²]; every reading stays within it up to ``tolerance_range``."""
+    tolerance_range_w_per_m2: float = 280.0
+    """Irradiance up to which the tolerance is guaranteed: the seed lamp's peak, 27 mW/cm² at 0.30 m [W/m²]."""
+    offset_max_w_per_m2: float = 3.0
+    """Largest calibration offset [W/m²]; below the noise gate, so a dark sensor reads exactly 0."""
+    gain_error_max: float = 0.024
+    """Largest relative calibration gain error."""
+    noise_gate_w_per_m2: float = 4.0
+    """Readings below this count as 0 (the firmware's gate; the recordings' smallest step is 4–4.7 W/m²)."""
+    saturation_w_per_m2: float = 400.0
+    """Highest reading (ADC full scale) [W/m²]; the recordings read 31 mW/cm² unclipped."""
+    adc_step_w_per_m2: float = 400.0 / 1023.0
+    """Reading resolution: full scale over a 10-bit ADC [W/m²]."""
+
+    def __post_init__(self) -> None:
+        """Check that the calibration spread fits inside the stated tolerance."""
+        for f in dataclasses.fields(self):
+            if not getattr(self, f.name) >= 0:
+                raise InputError(f"sensor quirk {f.name} = {getattr(self, f.name)} is not allowed: it must be ≥ 0")
+        worst = (
+            self.offset_max_w_per_m2 + self.gain_error_max * self.tolerance_range_w_per_m2 + self.adc_step_w_per_m2 / 2
+        )
+        if worst > self.tolerance_w_per_m2 + 1e-12:
+            raise InputError(
+                f"calibration spread up to {worst:.2f} W/m² exceeds the tolerance {self.tolerance_w_per_m2} W/m²:"
+                " lower offset_max_w_per_m2 or gain_error_max"
+            )
+
+    @staticmethod
+    def ideal() -> SensorQuirks:
+        """Perfect sensors: exact readings, no gate, no steps, no saturation."""
+        return SensorQuirks(
+            offset_max_w_per_m2=0.0,
+            gain_error_max=0.0,
+            noise_gate_w_per_m2=0.0,
+            saturation_w_per_m2=math.inf,
+            adc_step_w_per_m2=0.0,
+        )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SensorCalibration:
+    """Each sensor's fixed calibration error: reading = gain·E + offset (before gate, steps, saturation)."""
+
+    gain: FloatArray
+    """Shape (N,)."""
+    offset_w_per_m2: FloatArray
+    """Shape (N,) [W/m²]."""
+
+    @staticmethod
+    def draw(count: int, quirks: SensorQuirks, seed: int = 0) -> SensorCalibration:
+        """Uniform within the quirks' bounds, reproducible with ``seed``."""
+        rng = np.random.default_rng(seed)
+        g = 1.0 + rng.uniform(-quirks.gain_error_max, quirks.gain_error_max, count)
+        o = rng.uniform(-quirks.offset_max_w_per_m2, quirks.offset_max_w_per_m2, count)
+        return SensorCalibration(gain=g, offset_w_per_m2=o)
+
+
+def sensor_readings_w_per_m2(
+    true_w_per_m2: npt.ArrayLike, calibration: SensorCalibration, quirks: SensorQuirks
+) -> FloatArray:
+    """What the board reads for true irradiances, shape (..., N) [W/m²]: calibration, saturation, ADC steps, gate."""
+    e = np.asarray(true_w_per_m2, dtype=np.float64)
+    r = np.clip(calibration.gain * e + calibration.offset_w_per_m2, 0.0, quirks.saturation_w_per_m2)
+    if quirks.adc_step_w_per_m2 > 0:
+        r = np.round(r / quirks.adc_step_w_per_m2) * quirks.adc_step_w_per_m2
+    return np.where(r < quirks.noise_gate_w_per_m2, 0.0, r)
+
+
+def lamp_state_from_path(path: LampPath) -> LampState:
+    """Lamp poses along a timed path: positions and axes interpolated linearly, off outside it."""
+    t = path.times_s
+    on = path.lamp_on if path.lamp_on is not None else np.ones(t.shape, dtype=bool)
+
+    def state(time_s: float) -> tuple[FloatArray, FloatArray, bool]:
+        p = np.array([np.interp(time_s, t, path.positions_m[:, j]) for j in range(3)])
+        a = np.array([np.interp(time_s, t, path.axes[:, j]) for j in range(3)])
+        k = int(np.searchsorted(t, time_s, side="right")) - 1
+        lit = 0 <= k < t.size - 1 and bool(on[k])
+        return p, a / max(float(np.linalg.norm(a)), 1e-12), lit
+
+    return state
+
+
+class SimulatedSensorArray:
+    """Virtual sensors that print cumulative doses on a pseudo-terminal, one line per firmware loop."""
+
+    def __init__(
+        self,
+        lamp: Lamp,
+        sensor_positions_m: npt.ArrayLike,
+        lamp_state: LampState | LampPath,
+        *,
+        normals: npt.ArrayLike | None = None,
+        quirks: SensorQuirks | None = None,
+        seed: int = 0,
+        loop_period_s: float = 0.015,
+        time_scale: float = 1.0,
+        clock: Callable[[], float] | None = None,
+        duration_s: float | None = None,
+        occluder: Occluder | None = None,
+        apply_decay: bool = False,
+        decimals: int = 2,
+    ) -> None:
+        """Place the sensors (the pty exists from here on; ``device_path`` is what the reader opens).
+
+        Args:
+            lamp: The simulated lamp.
+            sensor_positions_m: Shape (N, 3) [m], world frame (see :func:`default_sensor_bar`).
+            lamp_state: lamp_state(t) -> (position, axis, on), or a LampPath.
+            normals: Sensor normals (N, 3); default +z (face up, towards a lamp above).
+            quirks: Sensor imperfections; default :class:`SensorQuirks`; ``SensorQuirks.ideal()`` for none.
+            seed: Seed of the calibration draw.
+            loop_period_s: Firmware loop time [s].
+            time_scale: Simulated seconds per wall second (1 real time, 20 faster, inf as fast as read).
+            clock: External simulated time [s] (e.g. the robot simulator's); None advances one loop per line.
+            duration_s: Stop after this much simulated time [s] (``done`` is set); None runs until ``stop``.
+            occluder: World model: shadowed sensors get nothing.
+            apply_decay: Scale the lamp by ``lamp.power_factor(t)``.
+            decimals: Decimals printed (the firmware prints 2).
+        """
+        x = np.array(sensor_positions_m, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] < 1:
+            raise InputError(f"sensor positions must have shape (N, 3); got {x.shape}")
+        n = np.tile([0.0, 0.0, 1.0], (x.shape[0], 1)) if normals is None else np.array(normals, dtype=np.float64)
+        if n.shape != x.shape:
+            raise InputError(f"sensor normals must have shape {x.shape}; got {n.shape}")
+        if not (loop_period_s > 0 and time_scale > 0):
+            raise InputError(f"loop period {loop_period_s} s and time scale {time_scale} must be > 0")
+        self.lamp = lamp
+        self.positions_m = x
+        self.normals = n / np.linalg.norm(n, axis=1, keepdims=True)
+        self.lamp_state = lamp_state_from_path(lamp_state) if isinstance(lamp_state, LampPath) else lamp_state
+        self.quirks = quirks or SensorQuirks()
+        self.calibration = SensorCalibration.draw(x.shape[0], self.quirks, seed)
+        self.loop_period_s = float(loop_period_s)
+        self.time_scale = float(time_scale)
+        self.clock = clock
+        self.duration_s = duration_s
+        self.occluder = occluder
+        self.apply_decay = apply_decay
+        self.decimals = decimals
+        self.port = PtyPort()
+        self.device_path = self.port.device_path
+        self.done = threading.Event()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._dose = np.zeros(x.shape[0])
+        self._t: float | None = None
+        self.loops = 0
+
+    @property
+    def count(self) -> int:
+        """Number of sensors."""
+        return int(self.positions_m.shape[0])
+
+    @property
+    def dose_j_per_m2(self) -> FloatArray:
+        """The firmware's totals so far (unrounded), shape (N,) [J/m²]."""
+        with self._lock:
+            return self._dose.copy()
+
+    def true_irradiance_w_per_m2(self, time_s: float) -> FloatArray:
+        """What the lamp puts on each sensor at a time, before the sensors' quirks, shape (N,) [W/m²]."""
+        p, a, on = self.lamp_state(time_s)
+        if not on:
+            return np.zeros(self.count)
+        e = irradiance_w_per_m2(
+            self.lamp, p[None, :], a[None, :], self.positions_m, self.normals, occluder=self.occluder
+        )[0]
+        return e * float(self.lamp.power_factor(time_s)) if self.apply_decay else e
+
+    def step(self, time_s: float) -> bytes:
+        """One firmware loop at simulated time ``time_s``: read, integrate since the last loop, format the line."""
+        reading = sensor_readings_w_per_m2(self.true_irradiance_w_per_m2(time_s), self.calibration, self.quirks)
+        with self._lock:
+            if self._t is not None and time_s > self._t:
+                self._dose += reading * (time_s - self._t)
+            if self._t is None or time_s > self._t:
+                self._t = time_s
+            dose = self._dose.copy()
+        self.loops += 1
+        return (", ".join(f"{v:.{self.decimals}f}" for v in dose) + "\r\n").encode()
+
+    def start(self) -> SimulatedSensorArray:
+        """Start the firmware loop in a background thread."""
+        self._thread = threading.Thread(target=self._run, name="simulated UV sensors", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        wall0 = time.monotonic()
+        fast = math.isinf(self.time_scale)
+        k = 0
+        while not self._stop.is_set():
+            t = self.clock() if self.clock is not None else k * self.loop_period_s
+            self.port.write_line(self.step(t), wait_s=1.0 if fast else 0.0)
+            k += 1
+            if self.duration_s is not None and t >= self.duration_s:
+                break
+            if not fast:
+                delay = wall0 + k * self.loop_period_s / self.time_scale - time.monotonic()
+                if delay > 0 and self._stop.wait(delay):
+                    break
+        self.done.set()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until ``duration_s`` of simulated time was printed; False on timeout."""
+        return self.done.wait(timeout_s)
+
+    def stop(self) -> None:
+        """Stop the loop and close the pseudo-terminal (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self.port.close()
+
+    def __enter__(self) -> SimulatedSensorArray:
+        """Nothing to do: start once the reader is open."""
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Stop on leaving a ``with`` block."""
+        self.stop()

@@ -1,0 +1,191 @@
+"""Tests for the simulated UV sensor array: geometry, quirks, and agreement with the analytic dose of a pass."""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import IntegrationWarning, quad
+from scipy.interpolate import PchipInterpolator
+
+from app.dose.lamp import Lamp, RadialProfile
+from app.exceptions import InputError
+from app.planning.path import LampPath
+from app.robot.sensor_sim import (
+    SensorCalibration,
+    SensorQuirks,
+    SimulatedSensorArray,
+    default_sensor_bar,
+    lamp_state_from_path,
+    sensor_readings_w_per_m2,
+)
+from app.robot.uv_sensors import SensorArrayReader
+
+HEIGHT_M = 0.30
+SPEED_M_PER_S = 0.4
+
+
+def _profile(shared_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    d = np.loadtxt(shared_dir / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
+    return d[:, 0], 10.0 * d[:, 1]  # mW/cm² → W/m²
+
+
+def _seed_lamp(shared_dir: Path) -> Lamp:
+    r, e = _profile(shared_dir)
+    profile = RadialProfile(height_m=HEIGHT_M, radius_m=r, irradiance_w_per_m2=e)
+    return Lamp(name="seed-flashlight", profiles=(profile,), wavelength_nm=365)
+
+
+def _read_through_pty(sim: SimulatedSensorArray) -> np.ndarray:
+    reader = SensorArrayReader(sim.device_path, count=sim.count).start()
+    sim.start()
+    assert sim.wait(30.0)
+    assert reader.wait_for_lines(sim.loops, 5.0)
+    snap = reader.snapshot()
+    reader.stop()
+    sim.stop()
+    assert snap.lines_bad == 0
+    assert snap.lines_ok == sim.loops
+    return snap.dose_j_per_m2
+
+
+def test_default_bar_geometry() -> None:
+    """15 sensors on a 1 m bar: pitch 1/15 m, centred, along the given direction, half a pitch to each end."""
+    bar = default_sensor_bar((1.0, 2.0, 0.72), (0.0, 2.0, 0.0))
+    assert bar.shape == (15, 3)
+    np.testing.assert_allclose(np.diff(bar[:, 1]), 1.0 / 15, rtol=1e-12)
+    np.testing.assert_allclose(bar.mean(axis=0), [1.0, 2.0, 0.72], atol=1e-12)
+    assert bar[-1, 1] - bar[0, 1] == pytest.approx(14 / 15, rel=1e-12)
+    with pytest.raises(InputError, match="direction"):
+        default_sensor_bar(direction=(0, 0, 0))
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), e=st.floats(0.0, 280.0))
+def test_readings_within_tolerance(seed: int, e: float) -> None:
+    """Every reading is within ±1 mW/cm² (10 W/m²) of the truth up to the seed lamp's peak, for any calibration."""
+    q = SensorQuirks()
+    cal = SensorCalibration.draw(15, q, seed)
+    r = sensor_readings_w_per_m2(np.full(15, e), cal, q)
+    assert np.all(np.abs(r - e) <= 10.0 + 1e-9)
+
+
+def test_dark_gate_and_saturation() -> None:
+    """A dark sensor reads exactly 0 despite its offset; 3 W/m² is gated to 0; 2000 W/m² reads full scale 400."""
+    q = SensorQuirks()
+    cal = SensorCalibration(gain=np.full(3, 1.02), offset_w_per_m2=np.full(3, 2.9))
+    r = sensor_readings_w_per_m2(np.array([0.0, 0.9, 2000.0]), cal, q)
+    np.testing.assert_allclose(r, [0.0, 0.0, 400.0], atol=1e-9)
+    with pytest.raises(InputError, match="exceeds the tolerance"):
+        SensorQuirks(gain_error_max=0.05)
+
+
+def test_lamp_state_from_path() -> None:
+    """A two-sample path is interpolated linearly, lit inside it and dark after its end."""
+    path = LampPath(times_s=[0.0, 2.0], positions_m=[[0, 0, 1], [2, 0, 1]], axes=[[0, 0, -1], [0, 0, -1]])
+    state = lamp_state_from_path(path)
+    p, a, on = state(0.5)
+    np.testing.assert_allclose(p, [0.5, 0, 1])
+    np.testing.assert_allclose(a, [0, 0, -1])
+    assert on
+    assert not state(2.5)[2]
+
+
+def _diagonal_pass() -> tuple[LampPath, np.ndarray, np.ndarray]:
+    """A straight pass 0.30 m above the bar at 0.4 m/s, angled so cross-track offsets span 0–0.12 m."""
+    bar = default_sensor_bar()
+    theta = math.atan2(0.12, bar[-1, 0])
+    u = np.array([math.cos(theta), math.sin(theta), 0.0])
+    half = 0.75  # the pass runs past the footprint (0.16 m) of the end sensors
+    up = np.array([0.0, 0.0, HEIGHT_M])
+    path = LampPath(
+        times_s=[0.0, 2 * half / SPEED_M_PER_S],
+        positions_m=[up - half * u, up + half * u],
+        axes=[[0, 0, -1], [0, 0, -1]],
+    )
+    y = np.abs(bar[:, 0] * math.sin(theta))
+    return path, bar, y
+
+
+def _analytic_dose(shared_dir: Path, y_m: np.ndarray) -> np.ndarray:
+    """D(y) = (1/v) ∫ E(√(x² + y²)) dx with the measured profile (PCHIP), by scipy quad."""
+    r, e = _profile(shared_dir)
+    f = PchipInterpolator(r, e)
+
+    def e_at(x: float, y: float) -> float:
+        rr = math.hypot(x, y)
+        return float(f(rr)) if rr <= r[-1] else 0.0
+
+    out = []
+    for y in y_m:
+        x_max = math.sqrt(max(r[-1] ** 2 - y**2, 0.0))
+        knots = [math.sqrt(k**2 - y**2) for k in r if k > y]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IntegrationWarning)
+            val = 2 * quad(e_at, 0.0, x_max, args=(y,), points=knots[:-1] or None, limit=200)[0]
+        out.append(val / SPEED_M_PER_S)
+    return np.array(out)
+
+
+def test_ideal_sensors_match_analytic_pass(shared_dir: Path) -> None:
+    """Ideal sensors read through the pty match the analytic pass dose within 0.1 J/m² + 0.5 %.
+
+    0.1 J/m² bounds the firmware's 15 ms rectangle rule at the profile's edge (a 3.2 W/m² step at
+    r = 0.16 m, once on each side) plus the 0.005 print rounding.
+    """
+    path, bar, y = _diagonal_pass()
+    truth = _analytic_dose(shared_dir, y)
+    lamp = _seed_lamp(shared_dir)
+    sim = SimulatedSensorArray(
+        lamp, bar, path, quirks=SensorQuirks.ideal(), time_scale=math.inf, duration_s=path.duration_s
+    )
+    measured = _read_through_pty(sim)
+    assert truth.max() == pytest.approx(41.0, abs=0.5)  # the centre sensor, right under the pass
+    np.testing.assert_array_less(np.abs(measured - truth), 0.1 + 0.005 * truth)
+
+
+def test_real_sensors_within_tolerance_of_analytic_pass(shared_dir: Path) -> None:
+    """With the sensors' quirks each dose is within the ±1 mW/cm² tolerance times the time under the footprint."""
+    path, bar, y = _diagonal_pass()
+    truth = _analytic_dose(shared_dir, y)
+    r_max = 0.16
+    t_footprint = 2 * np.sqrt(np.maximum(r_max**2 - y**2, 0.0)) / SPEED_M_PER_S
+    bound = 10.0 * t_footprint + 0.1
+    for seed in (0, 1, 2):
+        lamp = _seed_lamp(shared_dir)
+        sim = SimulatedSensorArray(lamp, bar, path, seed=seed, time_scale=math.inf, duration_s=path.duration_s)
+        measured = _read_through_pty(sim)
+        np.testing.assert_array_less(np.abs(measured - truth), bound)
+
+
+def test_saturated_static_lamp(shared_dir: Path) -> None:
+    """A lamp 0.15 m above a sensor (4 × 270 W/m²) reads full scale: 400 W/m² × 1.5 s = 600 J/m²."""
+    lamp = _seed_lamp(shared_dir)
+    pos = np.array([[0.0, 0.0, 0.0]])
+
+    def state(t: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        return np.array([0.0, 0.0, 0.15]), np.array([0.0, 0.0, -1.0]), True
+
+    sim = SimulatedSensorArray(lamp, pos, state, time_scale=math.inf, duration_s=1.5)
+    assert sim.true_irradiance_w_per_m2(0.0)[0] == pytest.approx(4 * 269.6, rel=1e-3)
+    np.testing.assert_allclose(_read_through_pty(sim), [600.0], atol=0.01)
+
+
+def test_real_time_pace_and_dark_room(shared_dir: Path) -> None:
+    """At real-time pace the loop prints about one line per 15 ms, and with the lamp off every dose stays 0."""
+
+    def off(t: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        return np.zeros(3), np.array([0.0, 0.0, -1.0]), False
+
+    sim = SimulatedSensorArray(_seed_lamp(shared_dir), default_sensor_bar(), off, duration_s=0.3)
+    t0 = time.monotonic()
+    measured = _read_through_pty(sim)
+    assert 0.28 <= time.monotonic() - t0 < 1.5
+    assert sim.loops == 21
+    np.testing.assert_array_equal(measured, 0.0)
