@@ -1,0 +1,1 @@
+"""The supervisor web app on viser: scene, corner editor, menu, heat map, session."""

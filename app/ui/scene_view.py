@@ -1,0 +1,141 @@
+"""The 3D scene: the coloured cloud (or its voxels), the Fetch from our URDF, the lamp's light cone, the base handle."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import viser
+import viser.transforms as vtf
+from viser.extras import ViserUrdf
+
+from app.robot.kinematics import DEFAULT_URDF, LAMP_FRAME, FetchKinematics, rotation_to_wxyz
+
+FloatArray = npt.NDArray[np.float64]
+
+CONE_SEGMENTS = 32
+CONE_RGB = (120, 80, 255)
+"""365 nm reads as violet."""
+
+
+def cone_mesh(radius_m: float, length_m: float, segments: int = CONE_SEGMENTS) -> tuple[FloatArray, np.ndarray]:
+    """An open cone with its apex at the origin, opening along +z to a circle of ``radius_m`` at ``length_m``.
+
+    Returns:
+        (vertices (segments + 1, 3) [m], faces (segments, 3)).
+    """
+    ang = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    ring = np.column_stack([radius_m * np.cos(ang), radius_m * np.sin(ang), np.full(segments, length_m)])
+    vertices = np.vstack([[0.0, 0.0, 0.0], ring])
+    idx = np.arange(segments)
+    faces = np.column_stack([np.zeros(segments, int), 1 + idx, 1 + (idx + 1) % segments])
+    return vertices, faces
+
+
+def T_to_wxyz_position(T: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """A 4x4 transform → (wxyz (4,), position (3,)) for a viser node."""
+    return rotation_to_wxyz(T[:3, :3]), np.asarray(T[:3, 3], dtype=np.float64)
+
+
+class SceneView:
+    """Owns the scene nodes that show the world and the robot; every tab sees the same nodes."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        *,
+        cloud_points_m: FloatArray,
+        cloud_colors: npt.NDArray[np.uint8],
+        voxel_centers_m: FloatArray | None = None,
+        voxel_size_m: float | None = None,
+        urdf_path: Path = DEFAULT_URDF,
+        kinematics: FetchKinematics | None = None,
+    ) -> None:
+        """Add the cloud, voxels (hidden), robot, lamp cone and base-pose handle to the scene.
+
+        Args:
+            server: The viser server.
+            cloud_points_m: Cloud in the world frame, shape (N, 3) [m].
+            cloud_colors: Shape (N, 3) uint8.
+            voxel_centers_m: Occupied voxel centres, shape (V, 3) [m], or None when the scene has no voxels.
+            voxel_size_m: Edge length of a voxel [m].
+            urdf_path: The robot description (ours, in assets/fetch_urdf).
+            kinematics: FK for the lamp pose; loaded from ``urdf_path`` when None.
+        """
+        self.server = server
+        self.kin = kinematics or FetchKinematics(urdf_path)
+        scene = server.scene
+        scene.set_up_direction("+z")
+        self.cloud = scene.add_point_cloud(
+            "/world/cloud", np.asarray(cloud_points_m, np.float32), np.asarray(cloud_colors, np.uint8), point_size=0.006
+        )
+        self.voxels: viser.BatchedMeshHandle | None = None
+        if voxel_centers_m is not None and voxel_size_m is not None and len(voxel_centers_m):
+            s = voxel_size_m / 2
+            corners = np.array([[x, y, z] for x in (-s, s) for y in (-s, s) for z in (-s, s)])
+            faces = np.array(
+                [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                 [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+            )  # fmt: skip
+            centers = np.asarray(voxel_centers_m, np.float32)
+            self.voxels = scene.add_batched_meshes_simple(
+                "/world/voxels",
+                vertices=corners,
+                faces=faces,
+                batched_wxyzs=np.tile(np.array([1.0, 0, 0, 0], np.float32), (len(centers), 1)),
+                batched_positions=centers,
+                batched_colors=(170, 170, 190),
+                visible=False,
+            )
+        self.base_frame = scene.add_frame("/fetch", show_axes=False)
+        self.urdf = ViserUrdf(server, Path(urdf_path), root_node_name="/fetch")
+        self._joint_names = self.urdf.get_actuated_joint_names()
+        self.lamp_frame = scene.add_frame("/lamp", show_axes=False)
+        self.cone: viser.MeshHandle | None = None
+        self.base_handle = scene.add_transform_controls(
+            "/base_handle", scale=0.35, active_axes=(True, True, False), disable_sliders=False, depth_test=False
+        )
+
+    def set_voxel_view(self, on: bool) -> None:
+        """Show voxels instead of points (no-op when the scene has no voxels)."""
+        if self.voxels is None:
+            return
+        self.voxels.visible = on
+        self.cloud.visible = not on
+
+    def set_cone(self, footprint_radius_m: float, height_m: float) -> None:
+        """(Re)draw the light cone: apex on the lamp face, reaching the footprint at the working height."""
+        v, f = cone_mesh(footprint_radius_m, height_m)
+        if self.cone is not None:
+            self.cone.remove()
+        self.cone = self.server.scene.add_mesh_simple(
+            "/lamp/cone", v, f, color=CONE_RGB, opacity=0.25, side="double", cast_shadow=False, receive_shadow=False
+        )
+
+    def set_robot(self, q: npt.ArrayLike, T_world_base: npt.ArrayLike | None = None) -> None:
+        """Move the drawn robot (planner joints q (8,) [m, rad]) and its base; the lamp cone follows."""
+        T_wb = np.eye(4) if T_world_base is None else np.asarray(T_world_base, dtype=np.float64)
+        cfg = self.kin.viewer_cfg(q)
+        T_wl = T_wb @ self.kin.fk(q, LAMP_FRAME)
+        with self.server.atomic():
+            self.base_frame.wxyz, self.base_frame.position = T_to_wxyz_position(T_wb)
+            self.urdf.update_cfg(np.array([cfg.get(name, 0.0) for name in self._joint_names]))
+            self.lamp_frame.wxyz, self.lamp_frame.position = T_to_wxyz_position(T_wl)
+
+    def set_base_handle(self, T_world_base: npt.ArrayLike) -> None:
+        """Put the base-pose handle at a base pose (4, 4)."""
+        self.base_handle.wxyz, self.base_handle.position = T_to_wxyz_position(np.asarray(T_world_base))
+
+    def base_handle_pose(self) -> FloatArray:
+        """The base pose the handle shows, T_world_base (4, 4), kept planar (z = 0, yaw only)."""
+        yaw = vtf.SO3(np.asarray(self.base_handle.wxyz)).compute_yaw_radians()
+        T = np.eye(4)
+        T[:3, :3] = vtf.SO3.from_z_radians(yaw).as_matrix()
+        T[:2, 3] = np.asarray(self.base_handle.position)[:2]
+        return T
+
+    def on_base_moved(self, callback: Callable[[FloatArray], None]) -> None:
+        """Call ``callback(T_world_base)`` when the handle is dragged."""
+        self.base_handle.on_update(lambda _: callback(self.base_handle_pose()))

@@ -1,0 +1,90 @@
+"""A headless stand-in for a browser tab: talks viser's websocket protocol (the same bytes the page sends)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import msgspec
+import viser
+import zstandard
+from viser import _messages
+from websockets.sync.client import connect
+
+
+class WsTab:
+    """One connected tab: receives every message the server sends and can send the page's messages."""
+
+    def __init__(self, port: int) -> None:
+        """Connect to ``ws://127.0.0.1:port`` with viser's version subprotocol."""
+        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+        self.messages: list[dict[str, Any]] = []
+        self.frames: list[tuple[float, int]] = []
+        """(arrival time [s], bytes) of every websocket frame."""
+        self._lock = threading.Lock()
+        self._dctx = zstandard.ZstdDecompressor()
+        self._thread = threading.Thread(target=self._recv_loop, daemon=True)
+        self._thread.start()
+
+    def _recv_loop(self) -> None:
+        try:
+            for raw in self.ws:
+                assert isinstance(raw, bytes)
+                inner_len = int.from_bytes(raw[:8], "little")
+                comp_len = int.from_bytes(raw[8:16], "little")
+                inner = self._dctx.decompress(raw[16 : 16 + comp_len], max_output_size=inner_len)
+                batch = msgspec.msgpack.decode(inner)
+                with self._lock:
+                    self.frames.append((time.monotonic(), len(raw)))
+                    self.messages.extend(batch["messages"])
+        except Exception:  # connection closed
+            return
+
+    def send(self, message: _messages.Message) -> None:
+        """Send a client → server message, serialised as the page does."""
+        self.ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+
+    def click_button(self, handle: viser.GuiButtonHandle | viser.GuiButtonGroupHandle, value: Any = True) -> None:
+        """What the page sends when a button (or a button-group option) is clicked."""
+        self.send(_messages.GuiUpdateMessage(handle.id, {"value": value}))
+
+    def set_value(self, handle: Any, value: Any) -> None:
+        """What the page sends when an input (slider, dropdown, checkbox) changes."""
+        self.send(_messages.GuiUpdateMessage(handle.id, {"value": value}))
+
+    def click_scene(self, ray_origin: tuple[float, float, float], ray_direction: tuple[float, float, float]) -> None:
+        """A click on the canvas: the page casts the ray from the camera through the pixel."""
+        self.send(
+            _messages.ScenePointerMessage(
+                event_type="click",
+                ray_origin=ray_origin,
+                ray_direction=ray_direction,
+                screen_pos=((0.5, 0.5),),
+                modifier=None,
+            )
+        )
+
+    def drag_handle(self, name: str, position: tuple[float, float, float]) -> None:
+        """A drag of a transform-controls handle to a new position."""
+        self.send(_messages.TransformControlsUpdateMessage(name=name, wxyz=(1.0, 0.0, 0.0, 0.0), position=position))
+
+    def of_type(self, type_name: str) -> list[dict[str, Any]]:
+        """Received messages of one type, oldest first."""
+        with self._lock:
+            return [m for m in self.messages if m["type"] == type_name]
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+        """Poll until ``predicate()`` holds."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.02)
+        return False
+
+    def close(self) -> None:
+        """Close the tab."""
+        self.ws.close()
+        self._thread.join(timeout=2.0)
