@@ -1,0 +1,475 @@
+"""Time parameterization: lamp waypoints (world) → dense IK → a joint trajectory at the planned lamp speed.
+
+Lamp paths go through TOPP-RA (toppra) on the dense IK samples, with the arc length as a virtual joint whose
+velocity limit is the commanded lamp speed; joint-space transfers (lamp off) go through ruckig.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+import numpy.typing as npt
+import toppra
+import toppra.algorithm
+import toppra.constraint
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from app.exceptions import InputError, UnreachableError
+from app.planning.path import LampWaypoints
+from app.robot.ik import IkResult, LampIk
+from app.robot.kinematics import PLANNER_JOINTS
+
+FloatArray = npt.NDArray[np.float64]
+logging.getLogger("toppra").setLevel(logging.WARNING)
+
+ACCELERATION_LIMITS = np.array([0.5, 1.5, 1.0, 1.5, 1.5, 1.5, 2.5, 2.5])
+"""Joint acceleration limits [m/s², rad/s²] in PLANNER_JOINTS order. The URDF has none; these are the
+moderate values of the Fetch's motion-planning configuration (assumed, configurable)."""
+ACCELERATION_LIMITS.setflags(write=False)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TimingParams:
+    """Settings of the time parameterization."""
+
+    step_m: float = 0.01
+    """Spacing of the dense IK samples along the lamp path [m]."""
+    sample_dt_s: float = 0.01
+    """Sample period of the output trajectory [s] (100 Hz)."""
+    velocity_scale: float = 0.95
+    """Fraction of the URDF velocity limits that plans may use (margin for tracking)."""
+    acceleration_limits: FloatArray = dataclasses.field(default_factory=lambda: ACCELERATION_LIMITS.copy())
+    """Joint acceleration limits [m/s², rad/s²], shape (8,)."""
+    acceleration_scale: float = 0.95
+    """Fraction of the acceleration limits that plans may use."""
+    jerk_factor_per_s: float = 10.0
+    """Jerk limit of joint-space transfers = this × the acceleration limit [1/s]."""
+    base_speed_m_per_s: float = 0.3
+    """Base driving speed between parts [m/s]."""
+    base_yaw_rate_rad_per_s: float = 0.5
+    """Base turning rate between parts [rad/s]."""
+    max_joint_jump_rad: float = 0.25
+    """Largest joint change between neighbouring dense IK samples before the path counts as needing a
+    reconfiguration (which a lane cannot do) [rad, m]."""
+    corner_radius_m: float = 0.03
+    """Turn-around corners (between off-surface segments) are rounded with this radius [m]."""
+
+    def __post_init__(self) -> None:
+        acc = np.array(self.acceleration_limits, dtype=np.float64).reshape(-1)
+        if acc.shape != (len(PLANNER_JOINTS),) or np.any(~(acc > 0)):
+            raise InputError(f"acceleration_limits must be 8 values > 0; got {acc}")
+        object.__setattr__(self, "acceleration_limits", acc)
+        for name in ("step_m", "sample_dt_s", "corner_radius_m", "base_speed_m_per_s", "base_yaw_rate_rad_per_s", "jerk_factor_per_s"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"TimingParams.{name} = {getattr(self, name)}; must be > 0")
+        for name in ("velocity_scale", "acceleration_scale"):
+            if not 0 < getattr(self, name) <= 1:
+                raise InputError(f"TimingParams.{name} = {getattr(self, name)}; must be in (0, 1]")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class JointTrajectory:
+    """A timed joint trajectory of the planner's joints, with the base pose and lamp state per sample."""
+
+    times_s: FloatArray
+    """Sample times, increasing, shape (T,) [s]."""
+    q: FloatArray
+    """Joint positions in PLANNER_JOINTS order, shape (T, 8) [m, rad]."""
+    qd: FloatArray
+    """Joint velocities, shape (T, 8) [m/s, rad/s]."""
+    Ts_world_base: FloatArray
+    """Base pose per sample, shape (T, 4, 4) (constant within a part, moving between parts)."""
+    lamp_on: npt.NDArray[np.bool_]
+    """Lamp emits over [t_k, t_k+1), shape (T,)."""
+    lamp_speed_m_per_s: FloatArray
+    """Planned lamp speed along its path, shape (T,) [m/s] (0 where the lamp is off)."""
+    part_index: npt.NDArray[np.int64]
+    """Which base part each sample belongs to (−1 while the base drives), shape (T,)."""
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.times_s, dtype=np.float64)
+        n = t.shape[0]
+        if self.q.shape != (n, 8) or self.qd.shape != (n, 8) or self.Ts_world_base.shape != (n, 4, 4):
+            raise InputError(
+                f"trajectory arrays disagree: {n} times, q {self.q.shape}, qd {self.qd.shape},"
+                f" Ts_world_base {self.Ts_world_base.shape}"
+            )
+        if n > 1 and np.any(np.diff(t) <= 0):
+            raise InputError("trajectory times must increase strictly")
+        for name in ("times_s", "q", "qd", "Ts_world_base", "lamp_on", "lamp_speed_m_per_s", "part_index"):
+            getattr(self, name).setflags(write=False)
+
+    @property
+    def duration_s(self) -> float:
+        """Duration [s]."""
+        return float(self.times_s[-1] - self.times_s[0])
+
+    @staticmethod
+    def concatenate(trajs: list[JointTrajectory]) -> JointTrajectory:
+        """Join trajectories in order, shifting each to start one sample period after the previous ends."""
+        if not trajs:
+            raise InputError("no trajectories to concatenate")
+        out_t, t0 = [], 0.0
+        for k, tr in enumerate(trajs):
+            dt = float(np.median(np.diff(tr.times_s))) if tr.times_s.size > 1 else 0.01
+            shift = (t0 + (dt if k else 0.0)) - tr.times_s[0]
+            out_t.append(tr.times_s + shift)
+            t0 = float(out_t[-1][-1])
+        return JointTrajectory(
+            times_s=np.concatenate(out_t),
+            q=np.concatenate([t.q for t in trajs]),
+            qd=np.concatenate([t.qd for t in trajs]),
+            Ts_world_base=np.concatenate([t.Ts_world_base for t in trajs]),
+            lamp_on=np.concatenate([t.lamp_on for t in trajs]),
+            lamp_speed_m_per_s=np.concatenate([t.lamp_speed_m_per_s for t in trajs]),
+            part_index=np.concatenate([t.part_index for t in trajs]),
+        )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SpeedChange:
+    """An on-surface segment whose commanded speed the arm cannot hold: it was lowered."""
+
+    segment: int
+    """Index of the segment in the LampWaypoints."""
+    commanded_m_per_s: float
+    achieved_m_per_s: float
+    limiting_joint: str
+    """The joint whose velocity limit binds."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TimedPath:
+    """The result of timing one part's lamp path."""
+
+    trajectory: JointTrajectory
+    ik: IkResult
+    """IK of the dense samples along the path."""
+    sample_segment: npt.NDArray[np.int64]
+    """Waypoint segment of each dense IK sample, shape (S,)."""
+    speed_changes: tuple[SpeedChange, ...]
+    """Lanes slowed below their commanded speed (empty when every speed holds)."""
+    max_path_deviation_m: float
+    """Largest distance of the timed lamp (FK of the trajectory) from the straight-segment path [m]."""
+
+    def summary(self) -> str:
+        """One line about speed changes."""
+        if not self.speed_changes:
+            return "every lane runs at its commanded speed"
+        worst = min(self.speed_changes, key=lambda c: c.achieved_m_per_s / c.commanded_m_per_s)
+        return (
+            f"{len(self.speed_changes)} lane segment(s) slowed to respect joint velocity limits; worst: segment"
+            f" {worst.segment} from {worst.commanded_m_per_s:.3f} to {worst.achieved_m_per_s:.3f} m/s"
+            f" ({worst.limiting_joint}); the dose is recomputed from the actual motion"
+        )
+
+
+def fillet_corners(
+    waypoints: LampWaypoints, *, radius_m: float = 0.03
+) -> tuple[LampWaypoints, npt.NDArray[np.int64]]:
+    """Round the corners between two off-surface segments (turn-arounds) with circular arcs.
+
+    A sharp corner would force the lamp to stop there and makes the joint path's curvature spike; lanes
+    (on-surface segments) and the joins between a lane and its run-up/run-out stay exactly as planned.
+    """
+    P, A = waypoints.positions_m, waypoints.axes
+    v, on = waypoints.speed_m_per_s, waypoints.on_surface
+    pts, axs, spd, srf, orig = [P[0]], [A[0]], [], [], []
+    for i in range(1, P.shape[0] - 1):
+        a, b = P[i] - P[i - 1], P[i + 1] - P[i]
+        la, lb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+        cosang = float(a @ b / (la * lb)) if la > 1e-9 and lb > 1e-9 else 1.0
+        if on[i - 1] or on[i] or cosang > np.cos(np.radians(5)):
+            pts.append(P[i])
+            axs.append(A[i])
+            spd.append(v[i - 1])
+            srf.append(on[i - 1])
+            orig.append(i - 1)
+            continue
+        ua, ub = a / la, b / lb
+        half = 0.5 * np.arccos(np.clip(cosang, -1.0, 1.0))  # half the turning angle
+        cut = min(radius_m * np.tan(half), 0.45 * la, 0.45 * lb)
+        r = cut / np.tan(half)
+        p0, p1 = P[i] - ua * cut, P[i] + ub * cut
+        bis = ub - ua
+        centre = P[i] + bis / np.linalg.norm(bis) * (r / np.cos(half))
+        n_arc = max(2, int(np.ceil(2 * half * r / 0.005)))
+        e0, e1 = p0 - centre, p1 - centre
+        ang = np.arccos(np.clip(e0 @ e1 / (np.linalg.norm(e0) * np.linalg.norm(e1)), -1, 1))
+        for t in np.linspace(0.0, 1.0, n_arc + 1):
+            # slerp between e0 and e1 keeps the arc on the circle
+            e = (np.sin((1 - t) * ang) * e0 + np.sin(t * ang) * e1) / np.sin(ang)
+            pts.append(centre + e)
+            axs.append(A[i])
+            spd.append(v[i - 1] if t == 0.0 else v[i])
+            srf.append(False)
+            orig.append(i - 1 if t == 0.0 else i)
+    pts.append(P[-1])
+    axs.append(A[-1])
+    spd.append(v[-1])
+    srf.append(on[-1])
+    orig.append(P.shape[0] - 2)
+    rounded = LampWaypoints(positions_m=np.array(pts), axes=np.array(axs), speed_m_per_s=np.array(spd),
+                            on_surface=np.array(srf))
+    return rounded, np.array(orig, dtype=np.int64)
+
+
+def densify(waypoints: LampWaypoints, step_m: float) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64]]:
+    """Points every ≤ step_m along the straight segments (waypoints included), their axes and segment index.
+
+    The axis is interpolated linearly and renormalised between waypoints. Segment index k labels the
+    interval from dense sample k to k+1 (the last sample repeats the last segment).
+    """
+    P, A = waypoints.positions_m, waypoints.axes
+    pts, axs, seg = [P[:1]], [A[:1]], []
+    for i in range(P.shape[0] - 1):
+        n = max(1, int(np.ceil(np.linalg.norm(P[i + 1] - P[i]) / step_m)))
+        u = np.linspace(0.0, 1.0, n + 1)[1:, None]
+        pts.append(P[i] + u * (P[i + 1] - P[i]))
+        a = A[i] + u * (A[i + 1] - A[i])
+        axs.append(a / np.linalg.norm(a, axis=1, keepdims=True))
+        seg += [i] * n
+    seg.append(seg[-1])
+    return np.vstack(pts), np.vstack(axs), np.array(seg, dtype=np.int64)
+
+
+def to_base(T_world_base: FloatArray, positions_m: FloatArray, axes: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """World-frame lamp positions and axes → base frame."""
+    T = np.asarray(T_world_base, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise InputError(f"T_world_base must be 4x4; got {T.shape}")
+    R, t = T[:3, :3], T[:3, 3]
+    return (positions_m - t) @ R, axes @ R
+
+
+def time_lamp_path(
+    ik: LampIk,
+    waypoints: LampWaypoints,
+    T_world_base: FloatArray,
+    *,
+    q_start: npt.ArrayLike | None = None,
+    params: TimingParams | None = None,
+    part_index: int = 0,
+) -> TimedPath:
+    """IK and time-parameterize one part's lamp path (the base stands still at T_world_base).
+
+    Args:
+        ik: The lamp IK solver (holds the kinematics).
+        waypoints: The lamp path in the world frame.
+        T_world_base: The base pose for this part, 4x4.
+        q_start: Warm start for the first waypoint (e.g. the previous part's last q); None = cold start.
+        params: Timing settings.
+        part_index: Written into the trajectory's part_index.
+
+    Returns:
+        TimedPath: the trajectory (lamp on throughout, starting and ending at rest), IK details, speed changes.
+
+    Raises:
+        UnreachableError: Some dense sample has no IK solution; the message says which segments and why.
+    """
+    prm = params or TimingParams()
+    kin = ik.kin
+    rounded, seg_orig = fillet_corners(waypoints, radius_m=prm.corner_radius_m)
+    P_w, A_w, seg_r = densify(rounded, prm.step_m)
+    seg = seg_orig[seg_r]
+    P_b, A_b = to_base(T_world_base, P_w, A_w)
+    res = ik.solve_path(P_b, A_b, q_start=q_start)
+    if not np.all(res.success):
+        bad = sorted({int(seg[i]) for i in np.flatnonzero(~res.success)})
+        raise UnreachableError(
+            f"part {part_index}: {res.summary()}; segments {bad[:10]}{' …' if len(bad) > 10 else ''} of the lamp path"
+            " cannot be reached from this base pose"
+        )
+    jumps = np.flatnonzero(np.abs(np.diff(res.q, axis=0)).max(axis=1) > prm.max_joint_jump_rad)
+    if jumps.size:
+        raise UnreachableError(
+            f"part {part_index}: the arm would have to reconfigure mid-path (a joint jumps by more than"
+            f" {prm.max_joint_jump_rad} rad between lamp samples {int(jumps[0])} and {int(jumps[0]) + 1}, segment"
+            f" {int(seg[jumps[0]])}); a joint limit blocks the continuous solution: move the base or split the part"
+        )
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P_w, axis=0), axis=1))])
+    keep = np.concatenate([[True], np.diff(s) > 1e-9])
+    s, Q = s[keep], res.q[keep]
+    vmax = kin.velocity_limit * prm.velocity_scale
+    amax = prm.acceleration_limits * prm.acceleration_scale
+    # Per-segment commanded speed; on lanes, lowered to the joint-velocity cap so the lane speed stays constant.
+    path = toppra.SplineInterpolator(s, Q)
+    dq_ds = np.abs(path(s, 1))
+    cap = np.min(vmax / np.maximum(dq_ds, 1e-12), axis=1)
+    limiting = np.argmin(vmax / np.maximum(dq_ds, 1e-12), axis=1)
+    v_seg = np.array(rounded.speed_m_per_s, dtype=np.float64)
+    seg_rk = seg_r[keep]
+    changes: list[SpeedChange] = []
+    for i in np.flatnonzero(rounded.on_surface):
+        m = seg_rk == i
+        if not np.any(m):
+            continue
+        k = int(np.argmin(np.where(m, cap, np.inf)))
+        if cap[k] < v_seg[i] * (1 - 1e-6):
+            changes.append(SpeedChange(segment=int(seg_orig[i]), commanded_m_per_s=float(v_seg[i]),
+                                       achieved_m_per_s=float(cap[k]), limiting_joint=PLANNER_JOINTS[limiting[k]]))
+            v_seg[i] = cap[k]
+    v_grid = v_seg[seg_rk]
+    # The arc length is a virtual 9th joint (ds/ds = 1): its velocity limit is the lamp speed.
+    path9 = toppra.SplineInterpolator(s, np.column_stack([Q, s]))
+
+    def vlim(ss: float) -> FloatArray:
+        j = min(int(np.searchsorted(s, ss, side="right")) - 1, len(s) - 1)
+        out = np.empty((9, 2))
+        out[:8, 0], out[:8, 1] = -vmax, vmax
+        out[8] = (-v_grid[max(j, 0)], v_grid[max(j, 0)])
+        return out
+
+    grid = np.sort(np.concatenate([s, 0.5 * (s[1:] + s[:-1])]))  # constraints checked between IK samples too
+    # TOPP-RA enforces the limits at grid points only; check the sampled result by finite differences (as the
+    # tests do) and tighten the acceleration limit of any joint that overshoots, a few times at most.
+    a_plan = amax.copy()
+    hard_a = prm.acceleration_limits
+    hard_v = kin.velocity_limit
+    for _attempt in range(5):
+        ts, X, Xd = _run_toppra(vlim, a_plan, path9, grid, prm.sample_dt_s, part_index)
+        dt = np.diff(ts)
+        v_fd = np.abs(np.diff(X[:, :8], axis=0)) / dt[:, None]
+        a_fd = np.abs(np.diff(v_fd * np.sign(np.diff(X[:, :8], axis=0)), axis=0)) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
+        ratio_a = a_fd.max(axis=0, initial=0.0) / hard_a
+        ratio_v = v_fd.max(axis=0, initial=0.0) / hard_v
+        if np.all(ratio_a <= 1.0) and np.all(ratio_v <= 1.0):
+            break
+        a_plan = np.where(ratio_a > 1.0, a_plan / ratio_a * 0.97, a_plan)
+        if np.any(ratio_v > 1.0):
+            vmax = np.where(ratio_v > 1.0, vmax / ratio_v * 0.97, vmax)
+    else:
+        raise UnreachableError(f"part {part_index}: the timed path keeps exceeding the joint limits; ratios"
+                               f" a {np.round(ratio_a, 3)}, v {np.round(ratio_v, 3)}")
+    q, qd = X[:, :8], Xd[:, :8]
+    # Lanes where the acceleration limits (curvature of the joint path) still pull the speed down: report them.
+    seg_t = seg_rk[np.clip(np.searchsorted(s, X[:, 8], side="right") - 1, 0, len(s) - 1)]
+    lowered = {c.segment for c in changes}
+    for i in np.flatnonzero(rounded.on_surface):
+        m = seg_t == i
+        if np.any(m) and int(seg_orig[i]) not in lowered:
+            v_min = float(np.abs(Xd[m, 8]).min())
+            if v_min < v_seg[i] * 0.99:
+                changes.append(SpeedChange(segment=int(seg_orig[i]), commanded_m_per_s=float(v_seg[i]),
+                                           achieved_m_per_s=v_min, limiting_joint="acceleration"))
+    p_fk, _ = kin.lamp_poses(q)
+    dev = _deviation_from_polyline(p_fk, P_b)
+    traj = JointTrajectory(
+        times_s=ts, q=q, qd=qd, Ts_world_base=np.broadcast_to(np.asarray(T_world_base, float), (ts.size, 4, 4)).copy(),
+        lamp_on=np.ones(ts.size, dtype=bool), lamp_speed_m_per_s=np.abs(Xd[:, 8]),
+        part_index=np.full(ts.size, part_index, dtype=np.int64),
+    )
+    return TimedPath(trajectory=traj, ik=res, sample_segment=seg, speed_changes=tuple(changes),
+                     max_path_deviation_m=dev)
+
+
+def _run_toppra(
+    vlim, a_plan: FloatArray, path9, grid: FloatArray, dt_s: float, part_index: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One TOPP-RA solve, sampled uniformly (≤ dt_s) from rest to rest. Returns times, X (T, 9), Xd (T, 9)."""
+    a9 = np.concatenate([a_plan, [1e3]])
+    constraints = [
+        toppra.constraint.JointVelocityConstraintVarying(vlim),
+        toppra.constraint.JointAccelerationConstraint(np.column_stack([-a9, a9])),
+    ]
+    algo = toppra.algorithm.TOPPRA(constraints, path9, gridpoints=grid, parametrizer="ParametrizeConstAccel")
+    jt = algo.compute_trajectory(0.0, 0.0)
+    if jt is None:
+        raise UnreachableError(f"part {part_index}: no time parameterization within the joint limits exists")
+    n = int(np.ceil(jt.duration / dt_s)) + 1
+    ts = np.linspace(0.0, jt.duration, n)  # uniform, ≤ dt_s apart, ending exactly at rest
+    return ts, jt(ts), jt(ts, 1)
+
+
+def _deviation_from_polyline(points: FloatArray, polyline: FloatArray) -> float:
+    """Largest distance of points (T, 3) from a polyline (S, 3) [m] (point-to-segment, chunked)."""
+    a, ab = polyline[:-1], np.diff(polyline, axis=0)
+    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    worst = 0.0
+    for c in range(0, points.shape[0], 256):
+        p = points[c : c + 256, None, :]
+        u = np.clip(np.einsum("tsj,sj->ts", p - a, ab) / ab2, 0.0, 1.0)
+        d = np.linalg.norm(p - (a + u[..., None] * ab), axis=2).min(axis=1)
+        worst = max(worst, float(d.max()))
+    return worst
+
+
+def transfer(
+    q_from: npt.ArrayLike,
+    q_to: npt.ArrayLike,
+    T_world_base: FloatArray,
+    *,
+    velocity_limit: FloatArray,
+    params: TimingParams | None = None,
+    part_index: int = 0,
+) -> JointTrajectory:
+    """A jerk-limited joint-space move from rest to rest (ruckig), lamp off, base standing still."""
+    prm = params or TimingParams()
+    a, b = np.asarray(q_from, np.float64).reshape(8), np.asarray(q_to, np.float64).reshape(8)
+    otg = Ruckig(8)
+    inp = InputParameter(8)
+    inp.current_position, inp.target_position = a.tolist(), b.tolist()
+    inp.current_velocity = inp.current_acceleration = [0.0] * 8
+    inp.target_velocity = inp.target_acceleration = [0.0] * 8
+    acc = prm.acceleration_limits * prm.acceleration_scale
+    inp.max_velocity = (np.asarray(velocity_limit) * prm.velocity_scale).tolist()
+    inp.max_acceleration = acc.tolist()
+    inp.max_jerk = (acc * prm.jerk_factor_per_s).tolist()
+    traj = Trajectory(8)
+    if otg.calculate(inp, traj) not in (Result.Working, Result.Finished):
+        raise InputError(f"ruckig could not plan a transfer from {a} to {b}")
+    n = max(2, int(np.ceil(traj.duration / prm.sample_dt_s)) + 1)
+    ts = np.linspace(0.0, max(traj.duration, prm.sample_dt_s), n)
+    states = [traj.at_time(float(t)) for t in ts]
+    q = np.array([s[0] for s in states])
+    qd = np.array([s[1] for s in states])
+    return JointTrajectory(
+        times_s=ts, q=q, qd=qd, Ts_world_base=np.broadcast_to(np.asarray(T_world_base, float), (n, 4, 4)).copy(),
+        lamp_on=np.zeros(n, dtype=bool), lamp_speed_m_per_s=np.zeros(n), part_index=np.full(n, part_index),
+    )
+
+
+def base_drive(
+    q: npt.ArrayLike, T_world_from: FloatArray, T_world_to: FloatArray, *, params: TimingParams | None = None
+) -> JointTrajectory:
+    """The base drives from one pose to the next (turn, straight, turn), arm still, lamp off."""
+    prm = params or TimingParams()
+    x0, y0, yaw0 = _xy_yaw(T_world_from)
+    x1, y1, yaw1 = _xy_yaw(T_world_to)
+    dist = float(np.hypot(x1 - x0, y1 - y0))
+    heading = float(np.arctan2(y1 - y0, x1 - x0)) if dist > 1e-6 else yaw0
+    legs = [(x0, y0, yaw0), (x0, y0, heading), (x1, y1, heading), (x1, y1, yaw1)]
+    durations = [abs(_wrap(heading - yaw0)) / prm.base_yaw_rate_rad_per_s, dist / prm.base_speed_m_per_s,
+                 abs(_wrap(yaw1 - heading)) / prm.base_yaw_rate_rad_per_s]
+    total = max(sum(durations), prm.sample_dt_s)
+    n = max(2, int(np.ceil(total / prm.sample_dt_s)) + 1)
+    ts = np.linspace(0.0, total, n)
+    knots = np.concatenate([[0.0], np.cumsum(durations)])
+    poses = np.array(legs)
+    yaw_unwrapped = yaw0 + np.concatenate([[0.0], np.cumsum([_wrap(poses[i + 1, 2] - poses[i, 2]) for i in range(3)])])
+    Ts = np.zeros((n, 4, 4))
+    for k, t in enumerate(ts):
+        x = np.interp(t, knots, poses[:, 0])
+        y = np.interp(t, knots, poses[:, 1])
+        yaw = np.interp(t, knots, yaw_unwrapped)
+        Ts[k] = planar_pose(x, y, yaw, z=float(np.asarray(T_world_from)[2, 3]))
+    qq = np.broadcast_to(np.asarray(q, float).reshape(8), (n, 8)).copy()
+    return JointTrajectory(times_s=ts, q=qq, qd=np.zeros((n, 8)), Ts_world_base=Ts, lamp_on=np.zeros(n, bool),
+                           lamp_speed_m_per_s=np.zeros(n), part_index=np.full(n, -1))
+
+
+def planar_pose(x_m: float, y_m: float, yaw_rad: float, *, z: float = 0.0) -> FloatArray:
+    """T_world_base (4, 4) of a base at (x, y) on the floor, turned by yaw about +z."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.array([[c, -s, 0, x_m], [s, c, 0, y_m], [0, 0, 1, z], [0, 0, 0, 1.0]])
+
+
+def _xy_yaw(T: FloatArray) -> tuple[float, float, float]:
+    T = np.asarray(T, dtype=np.float64)
+    return float(T[0, 3]), float(T[1, 3]), float(np.arctan2(T[1, 0], T[0, 0]))
+
+
+def _wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
