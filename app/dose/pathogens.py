@@ -10,6 +10,7 @@ import dataclasses
 import difflib
 import functools
 import math
+import warnings
 
 import numpy as np
 
@@ -95,9 +96,12 @@ def pathogen_library() -> dict[str, Pathogen]:
     Each entry is the median k1 of that group's rows (k1 [cm²/mJ] x 0.1 = k [m²/J]), with the
     reference of the row nearest the median.
     """
-    from guv_calcs.efficacy.data import InactivationData  # pandas-heavy: imported on first use
+    with warnings.catch_warnings():
+        # guv-calcs sets a pandas option that pandas 3 deprecates; nothing for our users to act on.
+        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
+        from guv_calcs.efficacy.data import InactivationData  # pandas-heavy: imported on first use
 
-    df = InactivationData.get_full()
+        df = InactivationData.get_full()
     df = df[np.isfinite(df["k1 [cm2/mJ]"].astype(float)) & (df["k1 [cm2/mJ]"].astype(float) > 0)]
     lib: dict[str, Pathogen] = {
         SEED_PATHOGEN: Pathogen(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -123,7 +124,9 @@ def lamp_from_ies(path: Path, *, reference_height_m: float = 1.0, wavelength_nm:
     profile at ``reference_height_m`` describes every distance. Intensities are taken in the units
     the file's [_INTENSITYUNITS] states (mW/sr by default for UV files).
     """
-    import photompy
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
+        import photompy
 
     try:
         ies = photompy.IESFile.read(str(path))

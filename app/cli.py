@@ -1,0 +1,223 @@
+"""The ``uvbot`` command line: required dose, plan (and execute) a job, serve the web app, read UV sensors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from app.exceptions import InputError, UvAppError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that exits with code 2 and one line on bad input (its default), never a traceback."""
+
+
+def parse_corners(text: str) -> np.ndarray:
+    """ "x,y,z x,y,z ..." → (P, 3) corners [m]."""
+    corners = []
+    for token in text.replace(";", " ").split():
+        parts = token.split(",")
+        try:
+            xyz = [float(v) for v in parts]
+        except ValueError:
+            raise InputError(f"corner {token!r} is not three numbers x,y,z (metres, base frame)") from None
+        if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
+            raise InputError(f"corner {token!r} must be three finite numbers x,y,z (metres, base frame)")
+        corners.append(xyz)
+    if len(corners) < 3:
+        raise InputError(f"{len(corners)} corner(s) given in {text!r}: a region needs at least 3 corners")
+    return np.asarray(corners)
+
+
+def _reduction(text: str) -> float:
+    from app.dose.pathogens import survival_fraction
+
+    survival_fraction(text)
+    return float(text)
+
+
+def _add_dose_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--k", type=str, help="custom UV rate constant k [m²/J]")
+    g.add_argument("--pathogen", help="a pathogen of the library (e.g. 'Ebola Sudan (seed paper)', 'Staphylococcus aureus')")
+    p.add_argument("--reduction", required=True, type=str, help="disinfection rate in percent, in (0, 100), e.g. 99.9")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = _Parser(prog="uvbot", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("dose", help="the UV dose that a reduction needs")
+    _add_dose_args(d)
+    d.add_argument("--lamp", default="seed-flashlight", help="lamp (for the wavelength check)")
+
+    p = sub.add_parser("plan", help="plan (and with --execute, run) a disinfection job; writes a report")
+    p.add_argument("--scene", default="demo", help="'demo' or a point cloud file (.pcd .ply .xyz .npz)")
+    p.add_argument("--cloud-to-base", default=None, help="'x y z roll pitch yaw' of the cloud frame in base_link [m, rad]")
+    p.add_argument("--corners", required=True, help="'x,y,z x,y,z ...' in base_link [m], or 'auto'")
+    _add_dose_args(p)
+    p.add_argument("--lamp", default="seed-flashlight", help="'seed-flashlight' or a lamp file (.csv profile, .ies)")
+    p.add_argument("--height", type=float, default=0.30, help="working distance lamp → surface [m]")
+    p.add_argument("--speed-rule", choices=["optimal", "paper"], default="optimal")
+    p.add_argument("--margin", type=float, default=1.05, help="safety margin on the planned minimum dose (≥ 1)")
+    p.add_argument("--cell", type=float, default=0.005, help="dose grid cell size [m]")
+    p.add_argument("--base", default=None, help="'x y yaw' base pose by hand [m, m, rad] (default: planned)")
+    p.add_argument("--execute", action="store_true", help="run the plan on the simulated robot")
+    p.add_argument("--lamp-decay", action="store_true", help="apply the lamp's measured output decay")
+    p.add_argument("--adaptive-speed", action="store_true", help="slow down as the lamp fades (with --lamp-decay)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors")
+    p.add_argument("--out", type=Path, default=Path("out"), help="report folder")
+
+    s = sub.add_parser("serve", help="start the supervisor web app")
+    s.add_argument("--scene", default="demo")
+    s.add_argument("--cloud-to-base", default=None)
+    s.add_argument("--host", default="127.0.0.1", help="interface to bind (localhost unless asked)")
+    s.add_argument("--port", type=int, default=8080)
+
+    try:  # TEMP until the sensor CLI lands
+        from app.cli_sensors import add_sensors_parser
+
+        add_sensors_parser(sub)
+    except ModuleNotFoundError:
+        pass
+    return parser
+
+
+def _cmd_dose(args: argparse.Namespace) -> int:
+    from app.dose.pathogens import check_k, find_pathogen, required_dose_j_per_m2
+    from app.io.lamp_files import load_lamp
+
+    lamp = load_lamp(args.lamp)
+    warnings: list[str] = []
+    if args.pathogen:
+        pathogen = find_pathogen(args.pathogen, lamp_wavelength_nm=lamp.wavelength_nm)
+        k, name = pathogen.k_m2_per_j, pathogen.name
+        warnings = pathogen.warnings_for(lamp.wavelength_nm)
+    else:
+        k, name = check_k(args.k), "custom"
+    reduction = _reduction(args.reduction)
+    dose = required_dose_j_per_m2(k, reduction)
+    out = {"pathogen": name, "k_m2_per_j": k, "reduction_percent": reduction, "required_dose_j_per_m2": dose,
+           "warnings": warnings}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{name}: k = {k:.4g} m²/J, {reduction:g} % reduction needs D = {dose:.1f} J/m² ({dose / 10:.2f} mJ/cm²)")
+        for w in warnings:
+            print(f"warning: {w}")
+    return 0
+
+
+def _parse_base(text: str | None) -> tuple[float, float, float] | None:
+    if text is None:
+        return None
+    try:
+        x, y, yaw = (float(v) for v in text.replace(",", " ").split())
+    except ValueError:
+        raise InputError(f"--base {text!r} must be three numbers 'x y yaw' [m, m, rad]") from None
+    return (x, y, yaw)
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from app.io.report import build_report, write_report
+    from app.job import JobRequest, execute_job, plan_job
+    from app.scene import load_scene
+
+    reduction = _reduction(args.reduction)
+    scene = load_scene(args.scene, cloud_to_base=args.cloud_to_base, seed=args.seed)
+    if args.corners.strip().lower() == "auto":
+        from app.world.surface_helpers import auto_corners
+
+        corners = auto_corners(scene.cloud)
+    else:
+        corners = parse_corners(args.corners)
+    request = JobRequest(
+        corners_world_m=corners,
+        reduction_percent=reduction,
+        k_m2_per_j=None if args.k is None else float(_k(args.k)),
+        pathogen=args.pathogen,
+        lamp=args.lamp,
+        height_m=args.height,
+        speed_rule=args.speed_rule,
+        safety_margin=args.margin,
+        cell_m=args.cell,
+        base_pose_xy_yaw=_parse_base(args.base),
+        lamp_decay=args.lamp_decay,
+        adaptive_speed=args.adaptive_speed,
+    )
+    plan = plan_job(scene, request)
+    result = None
+    if args.execute:
+        result = execute_job(plan, time_scale=math.inf, scene=scene).wait()
+    report = write_report(args.out, plan, result, build_report(plan, result), images=True)
+    if args.json:
+        print(json.dumps(report, default=float))
+    else:
+        print(_summary(report, args.out))
+    return 0
+
+
+def _k(text: str) -> float:
+    from app.dose.pathogens import check_k
+
+    return check_k(text)
+
+
+def _summary(r: dict, out: Path) -> str:
+    lines = [
+        f"required dose  {r['required_dose_j_per_m2']:.1f} J/m²  (k = {r['k_m2_per_j']:.4g} m²/J, {r['reduction_percent']:g} %)",
+        f"region         {r['region_area_m2']:.3f} m², plane RMS {r['plane_rms_m'] * 1000:.1f} mm, {r['parts']} part(s)",
+        f"plan           {r['speed_rule']}: {r['speed_m_per_s']:.3f} m/s, lanes {r['lane_spacing_m'] * 100:.1f} cm apart,"
+        f" {r['path_length_m']:.2f} m, {r['planned_duration_s']:.1f} s, reachable {r['reachable_fraction'] * 100:.1f} %",
+    ]
+    for key in ("predicted", "executed"):
+        if key in r:
+            b = r[key]
+            lines.append(
+                f"{key:<14} min {b['min_dose_j_per_m2']:.1f}  mean {b['mean_dose_j_per_m2']:.1f}  max {b['max_dose_j_per_m2']:.1f}"
+                f" J/m², coverage {b['coverage_fraction'] * 100:.2f} % ({b['judged_on']})"
+            )
+    lines.append(f"verdict        {r['verdict'].upper()}" + (f", failing area {r['failing_area_m2'] * 1e4:.1f} cm²" if r["verdict"] != "pass" else ""))
+    lines += [f"warning: {w}" for w in r["warnings"]]
+    lines.append(f"report         {out / 'report.json'}")
+    return "\n".join(lines)
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from app.ui.server import serve
+
+    serve(args.scene, cloud_to_base=args.cloud_to_base, host=args.host, port=args.port)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``uvbot``; returns the exit code (2 for bad input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "dose":
+            return _cmd_dose(args)
+        if args.command == "plan":
+            return _cmd_plan(args)
+        if args.command == "serve":
+            return _cmd_serve(args)
+        from app.cli_sensors import run_sensors
+
+        return run_sensors(args)
+    except UvAppError as exc:
+        print(f"uvbot {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"uvbot {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,159 @@
+"""Run reports at the edge: report.json, dose maps (.npz), a heat-map PNG and a CSV of cells, written atomically."""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.io.lamp_files import lamp_to_dict
+
+
+def _verdict_block(maps: Any) -> dict[str, Any]:
+    v = maps.verdict
+    out = v.to_dict()
+    out["judged_on"] = "real surface points" if maps.surface_verdict is not None else "region grid on the plane"
+    out["grid"] = maps.grid_verdict.to_dict()
+    if maps.surface_verdict is not None:
+        out["surface"] = maps.surface_verdict.to_dict()
+    return out
+
+
+def build_report(plan: Any, result: Any = None, *, supervisor: str | None = None, note: str = "",
+                 sensors: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The JSON-ready report of a job (``plan``: JobPlan, ``result``: ExecutionResult or None).
+
+    ``verdict`` is "pass" only if every cell of the region reached D_req in the executed map (the
+    predicted one when not executed).
+    """
+    req = plan.request
+    robot = plan.robot
+    judged = result.executed if result is not None else plan.predicted
+    v = judged.verdict
+    report: dict[str, Any] = {
+        "created_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "pathogen": None if plan.pathogen is None else {
+            "name": plan.pathogen.name, "medium": plan.pathogen.medium,
+            "wavelength_nm": plan.pathogen.wavelength_nm, "reference": plan.pathogen.reference,
+        },
+        "k_m2_per_j": plan.k_m2_per_j,
+        "reduction_percent": req.reduction_percent,
+        "required_dose_j_per_m2": plan.required_dose_j_per_m2,
+        "lamp": lamp_to_dict(plan.lamp),
+        "height_m": req.height_m,
+        "speed_rule": req.speed_rule,
+        "safety_margin": req.safety_margin,
+        "speed_m_per_s": plan.speed_m_per_s,
+        "lane_spacing_m": plan.lane_spacing_m,
+        "path_length_m": plan.path_length_m,
+        "planned_duration_s": plan.planned_duration_s,
+        "plane_rms_m": plan.region.plane.rms_m,
+        "region_area_m2": plan.region.area_m2,
+        "region_corners_world_m": np.asarray(plan.region.corners_world_m).tolist(),
+        "reachable_fraction": 1.0 if robot is None else robot.reachable_fraction,
+        "base_poses_xy_yaw": [] if robot is None else [list(p) for p in robot.base_poses_xy_yaw],
+        "parts": len(plan.coverage),
+        "warnings": list(plan.warnings),
+        "predicted": _verdict_block(plan.predicted),
+        "planning_time_s": plan.planning_time_s,
+    }
+    if result is not None:
+        report["executed"] = {**_verdict_block(result.executed), "duration_s": result.duration_s,
+                              "stopped_early": result.stopped_early, "notes": list(result.notes)}
+    if sensors is not None:
+        report["sensors"] = sensors
+    report["verdict"] = "pass" if v.passed and not (result is not None and result.stopped_early) else "fail"
+    report["failing_area_m2"] = v.failing_area_m2
+    if result is not None and result.stopped_early:
+        report["verdict_reason"] = "execution was stopped before the end"
+    if sensors is not None and sensors.get("below_required"):
+        report["sensor_note"] = f"sensors below D_req: {sensors['below_required']}"
+    if supervisor is not None:
+        report["supervisor"] = {"decision": supervisor, "note": note,
+                                "at_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
+    return report
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _npz_bytes(maps: Any) -> bytes:
+    arrays: dict[str, np.ndarray] = {
+        "grid_points_m": maps.grid.points_m,
+        "grid_dose_j_per_m2": maps.grid_dose_j_per_m2,
+        "grid_inside": maps.grid.region_mask,
+        "grid_shape": np.asarray(maps.grid.grid_shape or (0, 0)),
+        "grid_cell_m": np.asarray(maps.grid.cell_m or 0.0),
+        "T_world_grid": maps.grid.T_world_grid if maps.grid.T_world_grid is not None else np.eye(4),
+    }
+    if maps.surface is not None:
+        arrays.update(surface_points_m=maps.surface.points_m, surface_normals=maps.surface.normals,
+                      surface_area_m2=maps.surface.area_m2, surface_dose_j_per_m2=maps.surface_dose_j_per_m2,
+                      surface_inside=maps.surface.region_mask)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return buf.getvalue()
+
+
+def _cells_csv(maps: Any, d_req: float) -> bytes:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["x_m", "y_m", "z_m", "dose_j_per_m2", "inside_region", "below_required"])
+    for p, d, inside in zip(maps.grid.points_m, maps.grid_dose_j_per_m2, maps.grid.region_mask, strict=True):
+        w.writerow([f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}", f"{d:.3f}", int(inside), int(inside and d < d_req)])
+    return buf.getvalue().encode()
+
+
+def _heatmap_png(maps: Any, d_req: float) -> bytes:
+    from app.ui.heatmap import HeatmapStyle, grid_image, png_bytes
+
+    return png_bytes(grid_image(maps.grid, maps.grid_dose_j_per_m2, HeatmapStyle(required_dose_j_per_m2=d_req)))
+
+
+def write_report(out_dir: Path, plan: Any, result: Any = None, report: dict[str, Any] | None = None,
+                 *, images: bool = True) -> dict[str, Any]:
+    """Write report.json, dose_predicted.npz (+ dose_executed.npz), and with ``images`` a heat-map PNG and
+    a CSV of cells into ``out_dir``; each file is replaced atomically, report.json last."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = build_report(plan, result) if report is None else report
+    d_req = plan.required_dose_j_per_m2
+    _atomic_write_bytes(out_dir / "dose_predicted.npz", _npz_bytes(plan.predicted))
+    final = result.executed if result is not None else plan.predicted
+    if result is not None:
+        _atomic_write_bytes(out_dir / "dose_executed.npz", _npz_bytes(result.executed))
+    if images:
+        _atomic_write_bytes(out_dir / "heatmap.png", _heatmap_png(final, d_req))
+        _atomic_write_bytes(out_dir / "cells.csv", _cells_csv(final, d_req))
+    _atomic_write_bytes(out_dir / "report.json", json.dumps(report, indent=2, default=float).encode())
+    return report
+
+
+def write_report_folder(parent: Path, plan: Any, result: Any, report: dict[str, Any]) -> Path:
+    """A new report folder ``parent/<UTC time>_<decision>``, published atomically (built aside, then renamed)."""
+    parent = Path(parent)
+    parent.mkdir(parents=True, exist_ok=True)
+    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%S_%fZ")
+    decision = report.get("supervisor", {}).get("decision", "report")
+    tmp = Path(tempfile.mkdtemp(dir=parent, prefix=".incomplete-"))
+    write_report(tmp, plan, result, report)
+    final = parent / f"{stamp}_{decision}"
+    os.rename(tmp, final)
+    return final

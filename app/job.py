@@ -1,0 +1,354 @@
+"""A disinfection job end to end: request → plan (region, lanes, speed, robot motion, predicted dose)
+→ execution on a robot backend with the executed dose accumulated live → verdict → report.
+
+The CLI and the web app both drive jobs through this module and nothing else.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from app.dose.accumulator import DoseAccumulator
+from app.dose.lamp import Lamp
+from app.dose.pathogens import Pathogen, check_k, find_pathogen, required_dose_j_per_m2
+from app.dose.surface import SurfaceSamples
+from app.dose.verdict import Verdict, judge
+from app.exceptions import CloudError, InputError
+from app.io.lamp_files import load_lamp
+from app.planning.coverage import CoverageParams, CoveragePlan, SpeedRule, plan_coverage
+from app.planning.path import LampPath
+from app.planning.region import Region, make_region
+from app.planning.surface_grid import region_grid
+from app.scene import Scene
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class JobRequest:
+    """What the supervisor asked for."""
+
+    corners_world_m: FloatArray
+    """Region corners in the world (= base at start) frame, in order around the boundary, shape (P, 3) [m]."""
+    reduction_percent: float
+    """Disinfection rate, e.g. 99.9 [%]."""
+    k_m2_per_j: float | None = None
+    """Custom rate constant [m²/J]; otherwise the pathogen's."""
+    pathogen: str | None = None
+    lamp: str = "seed-flashlight"
+    height_m: float = 0.30
+    speed_rule: SpeedRule = "optimal"
+    safety_margin: float = 1.05
+    cell_m: float = 0.005
+    base_pose_xy_yaw: tuple[float, float, float] | None = None
+    """Base pose chosen by hand (x [m], y [m], yaw [rad]); None lets the planner place the base."""
+    use_robot: bool = True
+    """Plan and execute on the (simulated) Fetch; False flies the lamp path directly (no arm)."""
+    lamp_decay: bool = False
+    """Apply the lamp's measured output decay over the job."""
+    adaptive_speed: bool = False
+    """Slow the motion as the lamp fades so the dose stays ≥ D_req."""
+    real_surface_dose: bool = True
+    """Also accumulate dose on the real surface points (cloud) with occlusion, when a scene exists."""
+
+    def __post_init__(self) -> None:
+        if (self.k_m2_per_j is None) == (self.pathogen is None):
+            raise InputError("give either a pathogen or a custom k (m²/J), not both and not neither")
+        if self.k_m2_per_j is not None:
+            check_k(self.k_m2_per_j)
+        if not 0.001 <= self.cell_m <= 0.05:
+            raise InputError(f"cell size {self.cell_m} m is not allowed: use 0.001 … 0.05 m")
+        object.__setattr__(self, "corners_world_m", np.asarray(self.corners_world_m, dtype=np.float64))
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DoseMaps:
+    """A dose map on the region grid and, when a world model exists, on the real surface points."""
+
+    grid: SurfaceSamples
+    grid_dose_j_per_m2: FloatArray
+    grid_verdict: Verdict
+    surface: SurfaceSamples | None = None
+    surface_dose_j_per_m2: FloatArray | None = None
+    surface_verdict: Verdict | None = None
+
+    @property
+    def verdict(self) -> Verdict:
+        """The verdict that counts: on the real surface when it is known, else on the plane grid."""
+        return self.surface_verdict if self.surface_verdict is not None else self.grid_verdict
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class JobPlan:
+    """Everything planned for a request, with the dose the plan predicts."""
+
+    request: JobRequest
+    lamp: Lamp
+    pathogen: Pathogen | None
+    k_m2_per_j: float
+    required_dose_j_per_m2: float
+    region: Region
+    coverage: tuple[CoveragePlan, ...]
+    """One coverage plan per base pose (part of the region)."""
+    robot: object | None
+    """The robot plan (``app.robot`` parts with base poses and joint trajectories), when use_robot."""
+    planned_path: LampPath
+    """The whole job's planned lamp path, world frame."""
+    predicted: DoseMaps
+    warnings: tuple[str, ...]
+    planning_time_s: float
+
+    @property
+    def speed_m_per_s(self) -> float:
+        """Planned lamp speed over the surface (the slowest part's) [m/s]."""
+        return min(c.speed_m_per_s for c in self.coverage)
+
+    @property
+    def lane_spacing_m(self) -> float:
+        """Lane spacing (the narrowest part's) [m]."""
+        return min(c.lane_spacing_m for c in self.coverage)
+
+    @property
+    def path_length_m(self) -> float:
+        """Length of the lamp path [m]."""
+        p = self.planned_path.positions_m
+        return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+    @property
+    def planned_duration_s(self) -> float:
+        """Duration of the planned motion [s]."""
+        return self.planned_path.duration_s
+
+
+def _surface_samples_3d(scene: Scene, region: Region) -> SurfaceSamples | None:
+    from app.world.surface_samples_3d import region_surface_samples
+
+    return region_surface_samples(scene.cloud, region)  # type: ignore[arg-type]
+
+
+def _dose_maps(
+    lamp: Lamp,
+    grid: SurfaceSamples,
+    surface: SurfaceSamples | None,
+    d_req: float,
+    *,
+    occluder: object | None,
+    apply_decay: bool,
+    paths: list[LampPath],
+) -> tuple[DoseMaps, DoseAccumulator, DoseAccumulator | None]:
+    acc_grid = DoseAccumulator(lamp, grid, apply_decay=apply_decay)
+    acc_surf = DoseAccumulator(lamp, surface, occluder=occluder, apply_decay=apply_decay) if surface else None  # type: ignore[arg-type]
+    for p in paths:
+        acc_grid.add_path(p)
+        if acc_surf is not None:
+            acc_surf.add_path(p)
+    return maps_from(acc_grid, acc_surf, d_req), acc_grid, acc_surf
+
+
+def maps_from(acc_grid: DoseAccumulator, acc_surf: DoseAccumulator | None, d_req: float) -> DoseMaps:
+    """Snapshot accumulators into dose maps with verdicts."""
+    g = acc_grid.dose_j_per_m2
+    out = DoseMaps(grid=acc_grid.surface, grid_dose_j_per_m2=g, grid_verdict=judge(acc_grid.surface, g, d_req))
+    if acc_surf is not None:
+        s = acc_surf.dose_j_per_m2
+        out = dataclasses.replace(
+            out, surface=acc_surf.surface, surface_dose_j_per_m2=s, surface_verdict=judge(acc_surf.surface, s, d_req)
+        )
+    return out
+
+
+def resolve_dose(request: JobRequest, lamp: Lamp) -> tuple[Pathogen | None, float, float, list[str]]:
+    """(pathogen, k [m²/J], D_req [J/m²], warnings) for a request."""
+    pathogen = None
+    warnings: list[str] = []
+    if request.pathogen is not None:
+        pathogen = find_pathogen(request.pathogen, lamp_wavelength_nm=lamp.wavelength_nm)
+        k = pathogen.k_m2_per_j
+        warnings += pathogen.warnings_for(lamp.wavelength_nm)
+    else:
+        k = check_k(request.k_m2_per_j)
+    return pathogen, k, required_dose_j_per_m2(k, request.reduction_percent), warnings
+
+
+def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
+    """Plan a job: region, lanes and speed per base pose, robot motion, predicted dose.
+
+    Raises:
+        UvAppError: bad corners, constants, lamp file, an unreachable region, no surface under the corners.
+    """
+    t0 = time.perf_counter()
+    lamp = load_lamp(request.lamp, with_decay=request.lamp_decay)
+    pathogen, k, d_req, warnings = resolve_dose(request, lamp)
+    region = make_region(request.corners_world_m)
+    params = CoverageParams(height_m=request.height_m, speed_rule=request.speed_rule, safety_margin=request.safety_margin)
+    surface_offset = scene.surface_offset if scene is not None else None
+    if scene is not None:
+        probe = region.plane.to_world(region.polygon_uv_m)
+        probe = np.vstack([probe, region.plane.origin_m])
+        drop = scene.surface_offset(probe, -region.plane.normal)
+        if not np.any(np.isfinite(drop)):
+            raise CloudError(
+                "the corners are not above any surface of the scene (no point within 0.3 m below the marked plane);"
+                " mark corners on a surface of the cloud"
+            )
+    grid = region_grid(region, cell_m=request.cell_m, surface_offset=surface_offset)
+    surface3d = _surface_samples_3d(scene, region) if scene is not None and request.real_surface_dose else None
+    occluder = scene.occluder if scene is not None else None
+    from app.job_robot import plan_robot  # the robot side: base poses, parts, IK, timing
+
+    coverage, robot, paths, robot_warnings = plan_robot(
+        region, lamp, d_req, params, grid=grid, scene=scene, use_robot=request.use_robot,
+        base_pose_xy_yaw=request.base_pose_xy_yaw, cell_m=request.cell_m,
+    )
+    warnings += robot_warnings
+    for c in coverage:
+        warnings += [n for n in c.speed_notes if "paper rule" not in n]
+    predicted, _, _ = _dose_maps(
+        lamp, grid, surface3d, d_req, occluder=occluder, apply_decay=request.lamp_decay, paths=paths
+    )
+    return JobPlan(
+        request=request,
+        lamp=lamp,
+        pathogen=pathogen,
+        k_m2_per_j=k,
+        required_dose_j_per_m2=d_req,
+        region=region,
+        coverage=tuple(coverage),
+        robot=robot,
+        planned_path=LampPath.concatenate(paths),
+        predicted=predicted,
+        warnings=tuple(dict.fromkeys(warnings)),
+        planning_time_s=time.perf_counter() - t0,
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ExecutionResult:
+    """What the executed motion delivered."""
+
+    executed: DoseMaps
+    duration_s: float
+    """Duration of the executed motion (robot time) [s]."""
+    stopped_early: bool
+    executed_path: LampPath
+    notes: tuple[str, ...] = ()
+
+
+@dataclasses.dataclass
+class ExecState:
+    """A live snapshot for the UI: progress, the robot's state, the dose so far."""
+
+    progress_fraction: float
+    robot_time_s: float
+    q: FloatArray | None
+    T_world_base: FloatArray | None
+    lamp_position_m: FloatArray | None
+    finished: bool
+
+
+class JobExecution:
+    """A job running on a robot backend in its own thread; stop() at any time keeps the dose so far."""
+
+    def __init__(self, plan: JobPlan, *, time_scale: float = 1.0, on_state: Callable[[ExecState], None] | None = None,
+                 scene: Scene | None = None) -> None:
+        """Prepare (not start) an execution of ``plan``; ``time_scale`` > 1 runs faster than real time."""
+        if not time_scale > 0:
+            raise InputError(f"time scale must be > 0; got {time_scale}")
+        self.plan = plan
+        self.time_scale = float(time_scale)
+        self.on_state = on_state
+        occluder = scene.occluder if scene is not None else None
+        pred = plan.predicted
+        self.acc_grid = DoseAccumulator(plan.lamp, pred.grid, apply_decay=plan.request.lamp_decay)
+        self.acc_surface = (
+            DoseAccumulator(plan.lamp, pred.surface, occluder=occluder, apply_decay=plan.request.lamp_decay)  # type: ignore[arg-type]
+            if pred.surface is not None
+            else None
+        )
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._samples: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = []
+        self.state = ExecState(0.0, 0.0, None, None, None, False)
+        self.result: ExecutionResult | None = None
+        self.error: BaseException | None = None
+
+    @property
+    def dose_j_per_m2(self) -> FloatArray:
+        """The executed dose on the region grid so far [J/m²]."""
+        return self.acc_grid.dose_j_per_m2
+
+    def start(self) -> JobExecution:
+        """Start the worker thread."""
+        self._thread = threading.Thread(target=self._run, name="uvbot-execute", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """E-stop: the robot halts, the dose delivered so far is kept."""
+        self._stop.set()
+
+    def wait(self, timeout_s: float | None = None) -> ExecutionResult | None:
+        """Wait for the run to end; its result (None on timeout)."""
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        if self.error is not None:
+            raise self.error
+        return self.result
+
+    @property
+    def running(self) -> bool:
+        """Whether the worker is still running."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def _on_samples(self, times_s: FloatArray, positions_m: FloatArray, axes: FloatArray, lamp_on: FloatArray,
+                    state: ExecState) -> None:
+        """Called by the robot side with the lamp poses from the actual joint states (world frame)."""
+        self.acc_grid.add_samples(times_s, positions_m, axes, lamp_on)
+        if self.acc_surface is not None:
+            self.acc_surface.add_samples(times_s, positions_m, axes, lamp_on)
+        with self._lock:
+            self._samples.append((np.asarray(times_s), np.asarray(positions_m), np.asarray(axes), np.asarray(lamp_on)))
+            self.state = state
+        if self.on_state is not None:
+            self.on_state(state)
+
+    def _run(self) -> None:
+        from app.job_robot import execute_robot
+
+        try:
+            duration, notes = execute_robot(
+                self.plan, time_scale=self.time_scale, stop_event=self._stop, on_samples=self._on_samples
+            )
+            with self._lock:
+                t = np.concatenate([s[0] for s in self._samples]) if self._samples else np.zeros(1)
+                p = np.concatenate([s[1] for s in self._samples]) if self._samples else np.zeros((1, 3))
+                a = np.concatenate([s[2] for s in self._samples]) if self._samples else np.tile([0, 0, -1.0], (1, 1))
+                on = np.concatenate([s[3] for s in self._samples]) if self._samples else np.zeros(1, bool)
+            executed = maps_from(self.acc_grid, self.acc_surface, self.plan.required_dose_j_per_m2)
+            self.result = ExecutionResult(
+                executed=executed,
+                duration_s=duration,
+                stopped_early=self._stop.is_set(),
+                executed_path=LampPath(times_s=t, positions_m=p, axes=a, lamp_on=on),
+                notes=tuple(notes),
+            )
+            with self._lock:
+                self.state = dataclasses.replace(self.state, finished=True,
+                                                 progress_fraction=1.0 if not self._stop.is_set() else self.state.progress_fraction)
+            if self.on_state is not None:
+                self.on_state(self.state)
+        except BaseException as exc:  # handed to whoever waits; the UI turns it into a notification
+            self.error = exc
+
+
+def execute_job(plan: JobPlan, *, time_scale: float = 1.0, on_state: Callable[[ExecState], None] | None = None,
+                scene: Scene | None = None) -> JobExecution:
+    """Start executing a plan on the simulated robot; returns the running execution."""
+    return JobExecution(plan, time_scale=time_scale, on_state=on_state, scene=scene).start()

@@ -1,0 +1,78 @@
+"""The scene a job runs in: the demo room seen by the simulated head camera, or a real cloud from a file."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from app.exceptions import InputError
+
+FloatArray = npt.NDArray[np.float64]
+
+DEMO_HEAD_PANS_RAD = (-0.55, 0.0, 0.55)
+"""The demo robot looks left, ahead and right to see the whole table (the Carmine's FoV is 58°)."""
+DEMO_HEAD_TILT_RAD = 0.75
+"""Head tilt for the demo scan (down towards the table) [rad]."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Scene:
+    """A cloud in the world frame, the world model built from it, and (for the demo) its ground truth."""
+
+    name: str
+    cloud: object
+    """An ``app.world.Cloud`` (world frame)."""
+    voxel_resolution_m: float = 0.01
+    demo: object | None = None
+    """The ``app.world.DemoScene`` ground truth when the scene is the demo."""
+    Ts_world_camera: FloatArray | None = None
+    """Camera poses of the scan (V, 4, 4), when known."""
+
+    @cached_property
+    def voxels(self):  # noqa: ANN201 - app.world.VoxelModel
+        """The occupancy grid of the cloud."""
+        from app.world.voxel_model import VoxelModel
+
+        return VoxelModel.from_points(self.cloud.points_m, resolution_m=self.voxel_resolution_m)  # type: ignore[attr-defined]
+
+    @cached_property
+    def occluder(self):  # noqa: ANN201 - app.world.VoxelOccluder
+        """Shadow test against the voxels."""
+        from app.world.occluder import VoxelOccluder
+
+        return VoxelOccluder(self.voxels)
+
+    def surface_offset(self, points_m: FloatArray, direction: FloatArray) -> FloatArray:
+        """Distance along ``direction`` to the real surface under each point (NaN where none) [m]."""
+        return self.voxels.surface_offset_m(points_m, direction, max_range_m=0.3, start_above_m=0.05)
+
+
+def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: int = 0) -> Scene:
+    """``demo`` (the simulated room, seen by the simulated head camera) or a cloud file.
+
+    Args:
+        spec: "demo" or a .pcd/.ply/.xyz/.npz path.
+        cloud_to_base: "x y z roll pitch yaw" of the cloud's frame in the robot base frame (file clouds).
+        seed: Seed of the simulated sensor's noise.
+    """
+    from app.io.cloud_io import load_cloud, parse_cloud_to_base, voxel_downsample
+
+    if spec == "demo":
+        if cloud_to_base is not None:
+            raise InputError("--cloud-to-base applies to a cloud file, not to the demo scene")
+        from app.robot.kinematics import FetchKinematics
+        from app.world import build_demo_scene, scan_scene
+
+        demo = build_demo_scene()
+        kin = FetchKinematics()
+        Ts = np.stack([kin.T_base_head_camera((pan, DEMO_HEAD_TILT_RAD)) for pan in DEMO_HEAD_PANS_RAD])
+        cloud = voxel_downsample(scan_scene(demo, Ts, seed=seed), 0.005)
+        return Scene(name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts)
+    path = Path(spec)
+    T = parse_cloud_to_base(cloud_to_base) if cloud_to_base is not None else None
+    cloud = load_cloud(path, T_world_cloud=T, voxel_m=0.005)
+    return Scene(name=path.name, cloud=cloud)

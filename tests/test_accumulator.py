@@ -1,0 +1,140 @@
+"""The dose accumulator against analytic truth: line integral, energy conservation, inverse square, tilt."""
+
+import numpy as np
+import pytest
+from scipy.integrate import simpson
+from scipy.interpolate import PchipInterpolator
+
+from app.dose.accumulator import DoseAccumulator
+from app.dose.irradiance import irradiance_w_per_m2
+from app.dose.surface import SurfaceSamples
+from app.dose.verdict import judge
+from app.io.lamp_files import load_lamp
+from app.planning.path import LampPath
+from app.planning.region import make_region
+from app.planning.surface_grid import region_grid
+from tests.conftest import SHARED
+
+LAMP = load_lamp("seed-flashlight")
+
+
+def _measured_e():
+    d = np.loadtxt(SHARED / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
+    f = PchipInterpolator(d[:, 0], d[:, 1] * 10)
+    return lambda r: float(f(r)) if r <= d[-1, 0] else 0.0
+
+
+def _straight_pass(v: float, x0: float, x1: float, y: float, z: float, dt: float = 0.01) -> LampPath:
+    t = np.arange(0, (x1 - x0) / v + dt / 2, dt)
+    x = x0 + v * t
+    return LampPath(times_s=t, positions_m=np.column_stack([x, np.full_like(x, y), np.full_like(x, z)]),
+                    axes=np.tile([0.0, 0.0, -1.0], (len(t), 1)))
+
+
+def _table_grid(cell: float = 0.005):
+    return region_grid(make_region([[0, 0, 0.72], [1.0, 0, 0.72], [1.0, 0.6, 0.72], [0, 0.6, 0.72]]), cell_m=cell)
+
+
+def test_line_integral(shared_dir) -> None:
+    """A lamp moving straight at constant v gives D(y) = (1/v)∫E(√(x²+y²))dx within 0.5 %."""
+    e = _measured_e()
+    grid = _table_grid()
+    v = 0.2
+    acc = DoseAccumulator(LAMP, grid)
+    acc.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 1.02))
+    dose = acc.dose_j_per_m2.reshape(grid.grid_shape)
+    pts = grid.points_m.reshape(*grid.grid_shape, 3)
+    col = 100
+    for row in (60, 62, 66, 70, 75, 80, 85, 90):
+        y = pts[row, col, 1] - 0.3
+        xs = np.sqrt(max(0.16**2 - y * y, 0.0))
+        x = np.linspace(-xs, xs, 200_001)
+        truth = simpson([e(np.hypot(s, y)) for s in x[::10]], x=x[::10]) / v if xs > 0 else 0.0
+        assert dose[row, col] == pytest.approx(truth, rel=5e-3, abs=1e-6), f"row {row}, y = {y:.4f} m"
+
+
+def test_fast_motion_does_not_alias(shared_dir) -> None:
+    """Samples 10 cm apart (fast motion, slow sensor) still integrate the line exactly (sub-stepping).
+
+    The measured profile stops abruptly at 16 cm (3.2 W/m² → 0), which a 2 mm sub-step resolves to
+    ≤ 3.2 W/m² x 1 mm / v per crossing: hence the absolute tolerance of 0.05 J/m².
+    """
+    grid = _table_grid()
+    v = 0.2
+    coarse = DoseAccumulator(LAMP, grid)
+    coarse.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 1.02, dt=0.5))
+    fine = DoseAccumulator(LAMP, grid)
+    fine.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 1.02, dt=0.005))
+    inside = grid.points_m[:, 0] > 0.25
+    np.testing.assert_allclose(coarse.dose_j_per_m2[inside], fine.dose_j_per_m2[inside], rtol=3e-3, atol=0.05)
+
+
+def test_energy_conservation() -> None:
+    """Σ dose·cell area = lamp flux on the plane x time within 1 % when the footprint stays on the grid."""
+    grid = _table_grid()
+    path = _straight_pass(0.1, 0.25, 0.75, 0.3, 1.02)
+    acc = DoseAccumulator(LAMP, grid)
+    acc.add_path(path)
+    energy = float(np.sum(acc.dose_j_per_m2 * grid.area_m2))
+    assert energy == pytest.approx(LAMP.flux_on_plane_w() * path.duration_s, rel=0.01)
+
+
+def test_stationary_lamp_inverse_square_and_cosine() -> None:
+    """A lamp held still for 10 s: dose = E·t, and at twice the height the on-axis dose is a quarter."""
+    pts = np.array([[0.0, 0.0, 0.0]])
+    normals = np.array([[0.0, 0.0, 1.0]])
+    surf = SurfaceSamples(points_m=pts, normals=normals, area_m2=np.ones(1))
+    for h, expected in ((0.3, 269.6 * 10), (0.6, 269.6 / 4 * 10)):
+        acc = DoseAccumulator(LAMP, surf)
+        acc.add_samples([0.0, 10.0], [[0, 0, h]] * 2, [[0, 0, -1.0]] * 2)
+        assert acc.dose_j_per_m2[0] == pytest.approx(expected, rel=1e-6)
+
+
+def test_tilted_surface_gets_cosine_of_incidence() -> None:
+    """A surface tilted by θ about the ray (on axis) receives E·cos θ; a back-facing one nothing."""
+    theta = np.deg2rad(40)
+    p = np.array([[0.0, 0.0, 0.3]])
+    a = np.array([[0.0, 0.0, -1.0]])
+    x = np.zeros((3, 3))
+    n = np.array([[0, 0, 1.0], [np.sin(theta), 0, np.cos(theta)], [0, 0, -1.0]])
+    e = irradiance_w_per_m2(LAMP, p, a, x, n)[0]
+    assert e[1] == pytest.approx(e[0] * np.cos(theta), rel=1e-9)
+    assert e[2] == 0.0
+
+
+def test_lamp_off_and_decay() -> None:
+    """No dose while the lamp is off; with the decay curve the dose scales by the measured output."""
+    surf = SurfaceSamples(points_m=np.zeros((1, 3)), normals=np.array([[0, 0, 1.0]]), area_m2=np.ones(1))
+    acc = DoseAccumulator(LAMP, surf)
+    acc.add_samples([0.0, 5.0, 10.0], [[0, 0, 0.3]] * 3, [[0, 0, -1.0]] * 3, lamp_on=[False, True, True])
+    assert acc.dose_j_per_m2[0] == pytest.approx(269.6 * 5, rel=1e-6)
+    decaying = load_lamp("seed-flashlight", with_decay=True)
+    acc = DoseAccumulator(decaying, surf, apply_decay=True)
+    acc.add_samples([1790.0, 1800.0], [[0, 0, 0.3]] * 2, [[0, 0, -1.0]] * 2)
+    factor = float(decaying.power_factor(1795.0))
+    assert 0.6 < factor < 0.7  # the battery curve loses a third of its output in 30 min
+    assert acc.dose_j_per_m2[0] == pytest.approx(269.6 * 10 * factor, rel=2e-3)
+
+
+def test_streaming_equals_batch() -> None:
+    """Feeding the same path in pieces gives the same dose as in one go."""
+    grid = _table_grid(0.01)
+    path = _straight_pass(0.3, 0.0, 1.0, 0.3, 1.02)
+    one = DoseAccumulator(LAMP, grid)
+    one.add_path(path)
+    pieces = DoseAccumulator(LAMP, grid)
+    for sl in np.array_split(np.arange(len(path.times_s)), 7):
+        pieces.add_samples(path.times_s[sl], path.positions_m[sl], path.axes[sl])
+    np.testing.assert_allclose(pieces.dose_j_per_m2, one.dose_j_per_m2, rtol=1e-9, atol=1e-9)
+
+
+def test_verdict_statistics() -> None:
+    """min/mean/max, coverage, failing area and uniformity follow from the numbers."""
+    surf = SurfaceSamples(points_m=np.zeros((4, 3)), normals=np.tile([0, 0, 1.0], (4, 1)), area_m2=np.full(4, 0.25),
+                          inside=np.array([True, True, True, False]))
+    v = judge(surf, np.array([10.0, 20.0, 30.0, 0.0]), 15.0)
+    assert (v.min_dose_j_per_m2, v.mean_dose_j_per_m2, v.max_dose_j_per_m2) == (10.0, 20.0, 30.0)
+    assert v.coverage_fraction == pytest.approx(2 / 3)
+    assert v.failing_area_m2 == pytest.approx(0.25)
+    assert v.uniformity == pytest.approx(3.0)
+    assert not v.passed
