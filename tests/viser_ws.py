@@ -27,6 +27,13 @@ class WsTab:
         self._dctx = zstandard.ZstdDecompressor()
         self._thread = threading.Thread(target=self._recv_loop, daemon=True)
         self._thread.start()
+        # The page announces its camera first; viser counts a client as connected from then on.
+        self.send(
+            _messages.ViewerCameraMessage(
+                wxyz=(1.0, 0.0, 0.0, 0.0), position=(-1.0, 0.0, 1.8), fov=1.0, near=0.01, far=100.0,
+                image_height=720, image_width=1280, look_at=(0.7, 0.0, 0.7), up_direction=(0.0, 0.0, 1.0),
+            )
+        )  # fmt: skip
 
     def _recv_loop(self) -> None:
         try:
@@ -48,11 +55,11 @@ class WsTab:
 
     def click_button(self, handle: viser.GuiButtonHandle | viser.GuiButtonGroupHandle, value: Any = True) -> None:
         """What the page sends when a button (or a button-group option) is clicked."""
-        self.send(_messages.GuiUpdateMessage(handle.id, {"value": value}))
+        self.send(_messages.GuiUpdateMessage(handle._impl.uuid, {"value": value}))
 
     def set_value(self, handle: Any, value: Any) -> None:
         """What the page sends when an input (slider, dropdown, checkbox) changes."""
-        self.send(_messages.GuiUpdateMessage(handle.id, {"value": value}))
+        self.send(_messages.GuiUpdateMessage(handle._impl.uuid, {"value": value}))
 
     def click_scene(self, ray_origin: tuple[float, float, float], ray_direction: tuple[float, float, float]) -> None:
         """A click on the canvas: the page casts the ray from the camera through the pixel."""

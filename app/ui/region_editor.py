@@ -78,8 +78,8 @@ class RegionEditor:
         """Show these corners and their fitted polygon; returns (region or None, a status line)."""
         with self.server.atomic():
             while len(self._handles) > len(corners_world_m):
+                self._labels.pop().remove()  # the label is the handle's child: remove it first
                 self._handles.pop().remove()
-                self._labels.pop().remove()
             for i, c in enumerate(corners_world_m):
                 if i == len(self._handles):
                     self._handles.append(self._new_handle(i))
@@ -114,5 +114,7 @@ class RegionEditor:
         )
         ring = region.plane.to_world(np.column_stack([region.polygon_uv_m, np.full(len(region.polygon_uv_m), 0.004)]))
         segs = np.stack([ring, np.roll(ring, -1, axis=0)], axis=1)
-        self._poly_line = self.server.scene.add_line_segments("/region/outline", segs, colors=REGION_RGB, line_width=3)
+        self._poly_line = self.server.scene.add_line_segments(
+            "/region/outline", segs, colors=REGION_RGB, thickness=3.0, thickness_units="screen"
+        )
         return region, f"plane RMS {region.plane.rms_m * 1000:.1f} mm · area {region.area_m2:.3f} m²"

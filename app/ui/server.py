@@ -1,0 +1,259 @@
+"""The supervisor web app: one viser server, one session, views that render from it, callbacks that wire to it."""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import viser
+
+from app.planning.region import make_region
+from app.scene import load_scene
+from app.exceptions import InputError, UvAppError
+from app.io.lamp_files import load_lamp
+from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
+from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
+from app.ui.region_editor import RegionEditor, pick_cloud_point
+from app.ui.scene_view import SceneView
+from app.ui.session import Phase, Session, Topic
+
+log = logging.getLogger(__name__)
+
+PATH_RGB = (30, 90, 255)
+LOCALHOST = ("127.0.0.1", "localhost", "::1")
+
+
+class UvApp:
+    """The web app on a running viser server: builds the page, keeps it in step with the session."""
+
+    def __init__(self, server: viser.ViserServer, scene: Any, *, report_root: Path, time_scale: float = 1.0) -> None:
+        """Build the page for a loaded scene (``app.job.load_scene``)."""
+        self.server = server
+        self.scene = scene
+        self.session = Session(scene, report_root=report_root, time_scale=time_scale)
+        cloud = scene.cloud
+        colors = cloud.colors_rgb if cloud.colors_rgb is not None else np.full(cloud.points_m.shape, 160, np.uint8)
+        self.view = SceneView(
+            server,
+            cloud_points_m=cloud.points_m,
+            cloud_colors=colors,
+            voxel_centers_m=scene.voxels.voxel_centers_m(),
+            voxel_size_m=scene.voxel_resolution_m,
+        )
+        self.editor = RegionEditor(server, cloud.points_m)
+        self.panel = Panel(server, has_voxels=True)
+        self.heatmap = HeatmapLayer(server)
+        self._path_nodes: list[Any] = []
+        self._q = np.asarray(INITIAL_POSE, dtype=np.float64)
+        self._lamp_cache: dict[str, Any] = {}
+        self.plan_shown_at: float | None = None
+        self._wire()
+        self.session.subscribe(self._render)
+        self.view.set_robot(self._q, np.eye(4))
+        self.view.set_base_handle(np.eye(4))
+        for topic in (Topic.SETTINGS, Topic.CORNERS, Topic.PHASE):
+            self._render(topic)
+
+    # ---- wiring (each callback calls the session or a view in 1–3 lines) -----------------------
+    def _wire(self) -> None:
+        p, s = self.panel, self.session
+        wire(p.gui_suggest, "Suggested corners", self._suggest)
+        wire(p.gui_snap, "Snap to surface", self._snap)
+        wire(p.gui_remove_last, "Remove corner", s.remove_corner)
+        wire(p.gui_clear, "Clear corners", lambda: s.set_corners(np.zeros((0, 3))))
+        wire(p.gui_voxels, "Voxel view", lambda: self.view.set_voxel_view(p.gui_voxels.value))
+        for h in (p.gui_k, p.gui_rate, p.gui_lamp, p.gui_height, p.gui_speed_rule):
+            wire(h, "Settings", lambda: s.update_settings(**_fields(p.settings_from_widgets(s.settings))))
+        wire(p.gui_pathogen, "Pathogen", self._pick_pathogen)
+        wire(p.gui_plan, "Plan path", self._plan)
+        wire(p.gui_execute, "Execute path", s.execute)
+        wire(p.gui_stop, "Stop", s.stop)
+        wire(p.gui_touch_up, "Touch up", s.touch_up)
+        wire(p.gui_approve, "Approve", lambda: s.decide("approved"))
+        wire(p.gui_reject, "Reject", lambda: s.decide("rejected"))
+        wire(p.gui_initial_pose, "Initial pose", lambda: self._pose(INITIAL_POSE))
+        wire(p.gui_tuck, "Tuck arm", lambda: self._pose(TUCK_POSE))
+        self.editor.on_corner_moved = self._corner_moved
+        self.view.on_base_moved(self._base_moved)
+        self.server.scene.on_click()(self._clicked)
+
+    def _suggest(self) -> None:
+        if self.scene.demo is None:
+            raise InputError("this scene has no suggested corners; click on the surface to place them")
+        self.session.set_corners(self.scene.demo.table_top_corners_m)
+
+    def _snap(self) -> None:
+        self.session.set_corners(make_region(np.asarray(self.session.corners)).polygon_world_m)
+
+    def _pick_pathogen(self) -> None:
+        entry = self.panel.library[self.panel.gui_pathogen.value]
+        self.session.update_settings(pathogen=entry.name, k_m2_per_j=entry.k_m2_per_j)
+
+    def _plan(self) -> None:
+        t0 = time.perf_counter()
+        self.session.make_plan()
+        self.plan_shown_at = time.perf_counter() - t0
+
+    def _pose(self, q: npt.NDArray[np.float64]) -> None:
+        if self.session.phase == Phase.EXECUTING:
+            raise InputError("the robot is executing: stop it before moving the arm")
+        self._q = np.asarray(q, dtype=np.float64)
+        self.view.set_robot(
+            self._q, self.session.base_pose if self.session.base_pose is not None else self.scene.T_world_base
+        )
+
+    def _clicked(self, event: viser.SceneClickEvent) -> None:
+        if not self.panel.gui_click_mode.value:
+            return
+        try:
+            p = pick_cloud_point(event.ray_origin, event.ray_direction, self.editor.cloud_points_m)
+            if p is None:
+                raise InputError("no point of the cloud under the click; click on the surface itself")
+            self.session.add_corner(p)
+        except Exception as exc:
+            if not isinstance(exc, UvAppError):
+                log.exception("click failed")
+            notify_error(event.client, "Add corner", exc)
+
+    def _corner_moved(self, index: int, p_world_m: npt.NDArray[np.float64]) -> None:
+        try:
+            self.session.move_corner(index, p_world_m)
+        except UvAppError:
+            self._render(Topic.CORNERS)  # put the handle back where the session has it
+
+    def _base_moved(self, T_world_base: npt.NDArray[np.float64]) -> None:
+        try:
+            self.session.set_base_pose(T_world_base)
+            self.view.set_robot(self._q, T_world_base)
+        except UvAppError:
+            self.view.set_base_handle(self.session.base_pose if self.session.base_pose is not None else np.eye(4))
+
+    # ---- rendering (from the session only) ----------------------------------------------------
+    def _render(self, topic: Topic) -> None:
+        s = self.session
+        if topic == Topic.CORNERS:
+            _, status = self.editor.render(list(s.corners))
+            self.panel.gui_region_text.content = status
+        elif topic == Topic.SETTINGS:
+            lamp = self._lamp(s.settings.lamp)
+            self.panel.show_settings(s.settings, None if lamp is None else lamp.wavelength_nm)
+            if lamp is not None:
+                self.view.set_cone(lamp.footprint_radius_m(s.settings.height_m), s.settings.height_m)
+            self.panel.gui_legend.content = legend_html(
+                HeatmapStyle(required_dose_j_per_m2=s.settings.required_dose_j_per_m2)
+            )
+        elif topic == Topic.PHASE:
+            self.panel.show_phase(s.phase, has_plan=s.plan is not None, corners=len(s.corners))
+            if s.plan is None:
+                self._clear_plan()
+        elif topic == Topic.PLAN:
+            self._show_plan(s.plan)
+        elif topic == Topic.LIVE:
+            self._show_live()
+        elif topic == Topic.RESULT:
+            self.panel.show_result_text(result_summary(s.result, s.decision) if s.result is not None else "")
+        elif topic == Topic.ERROR and s.last_error is not None:
+            for client in self.server.get_clients().values():
+                notify_error(client, "Execution", s.last_error)
+
+    def _lamp(self, name: str) -> Any:
+        if name not in self._lamp_cache:
+            try:
+                self._lamp_cache[name] = load_lamp(name)
+            except UvAppError:
+                self._lamp_cache[name] = None
+        return self._lamp_cache[name]
+
+    def _clear_plan(self) -> None:
+        for node in self._path_nodes:
+            node.remove()
+        self._path_nodes.clear()
+        self.heatmap.clear()
+        self.panel.show_plan_text("")
+        self.panel.show_result_text("")
+        self.panel.show_progress(0.0)
+
+    def _show_plan(self, plan: Any) -> None:
+        with self.server.atomic():
+            self._clear_plan()
+            path = plan.planned_path
+            on = path.lamp_on if path.lamp_on is not None else np.ones(path.times_s.shape, bool)
+            segs = np.stack([path.positions_m[:-1], path.positions_m[1:]], axis=1)
+            colors = np.where(on[:-1, None, None], PATH_RGB, (150, 170, 220)).astype(np.uint8)
+            self._path_nodes.append(
+                self.server.scene.add_line_segments(
+                    "/plan/path",
+                    segs,
+                    colors=np.broadcast_to(colors, segs.shape).copy(),
+                    thickness=3.0,
+                    thickness_units="screen",
+                )
+            )
+            self.panel.show_plan_text(plan_summary(plan))
+            self._show_dose(plan.predicted.grid, plan.predicted.grid_dose_j_per_m2, plan.required_dose_j_per_m2)
+
+    def _show_dose(self, samples: Any, dose: npt.ArrayLike, d_req: float) -> None:
+        self.heatmap.show(samples, dose, HeatmapStyle(required_dose_j_per_m2=d_req))
+
+    def _show_live(self) -> None:
+        s = self.session
+        execution, plan = s.execution, s.plan
+        if execution is None or plan is None:
+            return
+        with self.server.atomic():
+            self._show_dose(plan.predicted.grid, execution.dose_j_per_m2, plan.required_dose_j_per_m2)
+            state = execution.state
+            if state.q is not None:
+                self.view.set_robot(state.q, state.T_world_base)
+            self.panel.show_progress(state.progress_fraction)
+
+
+def _fields(settings: Any) -> dict[str, Any]:
+    return {f: getattr(settings, f) for f in settings.__dataclass_fields__}
+
+
+def start(
+    scene_spec: str = "demo",
+    *,
+    cloud_to_base: str | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    report_root: Path | None = None,
+    time_scale: float = 1.0,
+) -> tuple[viser.ViserServer, UvApp]:
+    """Load the scene, start the viser server and build the page; returns at once (for tests and the bench)."""
+    scene = load_scene(scene_spec, cloud_to_base=cloud_to_base)
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    server.gui.configure_theme(control_width="large", dark_mode=False)
+    root = Path(report_root) if report_root is not None else Path(tempfile.gettempdir()) / "uvbot-reports"
+    app = UvApp(server, scene, report_root=root, time_scale=time_scale)
+    return server, app
+
+
+def serve(
+    scene_spec: str = "demo",
+    *,
+    cloud_to_base: str | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    report_root: Path | None = None,
+) -> None:
+    """`uvbot serve`: start the app and block until Ctrl-C. Binds localhost unless another host is asked for."""
+    if host not in LOCALHOST:
+        print(f"warning: serving on {host}: anyone who can reach this address can drive the robot")
+    server, app = start(scene_spec, cloud_to_base=cloud_to_base, host=host, port=port, report_root=report_root)
+    print(f"uvbot: open http://{'127.0.0.1' if host in LOCALHOST else host}:{server.get_port()} in a browser")
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.session.close()
+        server.stop()

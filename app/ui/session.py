@@ -1,0 +1,336 @@
+"""The one state object of the web app: corners, settings, plan, execution and verdict behind one lock.
+
+Phases: idle → planned → executing → done → approved / rejected. Execution runs in its own worker
+thread; a ticker thread publishes the live state (dose so far, robot joints, progress) at a fixed rate.
+Views subscribe to topics and render from the session, so every tab shows the same thing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import enum
+import logging
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from app import job
+from app.dose.pathogens import pathogen_library, required_dose_j_per_m2
+from app.exceptions import InputError
+
+FloatArray = npt.NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+
+class Phase(str, enum.Enum):
+    """Where the supervisor is in the flow."""
+
+    IDLE = "idle"
+    PLANNED = "planned"
+    EXECUTING = "executing"
+    DONE = "done"
+    APPROVED = "approved"
+    REJECTED = "rejected"
+
+
+class Topic(str, enum.Enum):
+    """What changed, so a view redraws only its part."""
+
+    CORNERS = "corners"
+    SETTINGS = "settings"
+    PHASE = "phase"
+    PLAN = "plan"
+    LIVE = "live"
+    """Published by the ticker while executing (and once after): dose so far, joints, progress."""
+    RESULT = "result"
+    ERROR = "error"
+    """A failure outside any callback (the execution worker); ``Session.last_error`` says what."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class JobSettings:
+    """The menu's values."""
+
+    pathogen: str = "Ebola Sudan (seed paper)"
+    k_m2_per_j: float = 0.0867
+    """Rate constant [m²/J] (from the pathogen, or moved with the slider)."""
+    reduction_percent: float = 99.9
+    lamp: str = "seed-flashlight"
+    height_m: float = 0.30
+    """Lamp face above the surface [m]."""
+    speed_rule: str = "optimal"
+
+    @property
+    def required_dose_j_per_m2(self) -> float:
+        """D_req [J/m²] from the core's formula."""
+        return required_dose_j_per_m2(self.k_m2_per_j, self.reduction_percent)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Decision:
+    """The supervisor's verdict on a run."""
+
+    verdict: str
+    """"approved" or "rejected"."""
+    timestamp: str
+    """ISO 8601, local time with offset."""
+    report_dir: Path
+
+
+def base_xy_yaw(T_world_base: FloatArray) -> tuple[float, float, float]:
+    """A planar base pose (4, 4) as the request's (x [m], y [m], yaw [rad])."""
+    return (
+        float(T_world_base[0, 3]),
+        float(T_world_base[1, 3]),
+        float(np.arctan2(T_world_base[1, 0], T_world_base[0, 0])),
+    )
+
+
+class Session:
+    """Shared state of every tab, guarded by one lock; callbacks call its methods, views subscribe to it."""
+
+    def __init__(self, scene: Any, *, report_root: Path, time_scale: float = 1.0, live_rate_hz: float = 10.0) -> None:
+        """Create an idle session on a loaded scene.
+
+        Args:
+            scene: The result of ``app.job.load_scene``.
+            report_root: Approved/rejected runs are written under this folder.
+            time_scale: Execution speed-up (1 = real time).
+            live_rate_hz: Rate of the live updates (heat map, robot, progress) while executing [Hz].
+        """
+        if not live_rate_hz > 0:
+            raise InputError(f"live update rate must be > 0 Hz; got {live_rate_hz}")
+        self.scene = scene
+        self.report_root = Path(report_root)
+        self.time_scale = float(time_scale)
+        self.live_period_s = 1.0 / live_rate_hz
+        self._lock = threading.RLock()
+        self._listeners: list[Callable[[Topic], None]] = []
+        self.phase = Phase.IDLE
+        self.corners: list[FloatArray] = []
+        self.settings = JobSettings()
+        self.base_pose: FloatArray | None = None
+        self.plan: Any = None
+        self.execution: Any = None
+        self.result: Any = None
+        self.decision: Decision | None = None
+        self.last_error: BaseException | None = None
+        self.live_pushes = 0
+        self._stop_ticker = threading.Event()
+        self._ticker = threading.Thread(target=self._tick_loop, name="uvbot-live", daemon=True)
+        self._ticker.start()
+
+    # ---- subscription -------------------------------------------------------------------------
+    def subscribe(self, listener: Callable[[Topic], None]) -> None:
+        """Call ``listener(topic)`` after every change (outside the lock)."""
+        self._listeners.append(listener)
+
+    def _publish(self, *topics: Topic) -> None:
+        for topic in topics:
+            for fn in list(self._listeners):
+                try:
+                    fn(topic)
+                except Exception:
+                    log.exception("view failed to render %s", topic.value)
+
+    def close(self) -> None:
+        """Stop a running execution and the ticker."""
+        self.stop()
+        self._stop_ticker.set()
+        self._ticker.join(timeout=2.0)
+
+    # ---- corners and settings -----------------------------------------------------------------
+    def set_corners(self, corners_world_m: npt.ArrayLike) -> None:
+        """Replace all corners (shape (P, 3) [m]); forgets a plan made for other corners."""
+        c = np.asarray(corners_world_m, dtype=np.float64).reshape(-1, 3)
+        with self._lock:
+            self._require_editable()
+            self.corners = [p.copy() for p in c]
+            self._forget_plan()
+        self._publish(Topic.CORNERS, Topic.PHASE)
+
+    def add_corner(self, p_world_m: npt.ArrayLike) -> None:
+        """Append a corner (3,) [m]."""
+        with self._lock:
+            self._require_editable()
+            self.corners.append(np.asarray(p_world_m, dtype=np.float64).reshape(3).copy())
+            self._forget_plan()
+        self._publish(Topic.CORNERS, Topic.PHASE)
+
+    def move_corner(self, index: int, p_world_m: npt.ArrayLike) -> None:
+        """Move corner ``index`` to a new position (3,) [m]."""
+        with self._lock:
+            self._require_editable()
+            if not 0 <= index < len(self.corners):
+                raise InputError(f"corner {index + 1} does not exist; there are {len(self.corners)}")
+            self.corners[index] = np.asarray(p_world_m, dtype=np.float64).reshape(3).copy()
+            self._forget_plan()
+        self._publish(Topic.CORNERS, Topic.PHASE)
+
+    def remove_corner(self, index: int | None = None) -> None:
+        """Remove corner ``index`` (the last one when None)."""
+        with self._lock:
+            self._require_editable()
+            if not self.corners:
+                raise InputError("there are no corners to remove")
+            i = len(self.corners) - 1 if index is None else index
+            if not 0 <= i < len(self.corners):
+                raise InputError(f"corner {i + 1} does not exist; there are {len(self.corners)}")
+            self.corners.pop(i)
+            self._forget_plan()
+        self._publish(Topic.CORNERS, Topic.PHASE)
+
+    def update_settings(self, **changes: Any) -> None:
+        """Change menu values (fields of JobSettings); a plan made with the old values is dropped."""
+        with self._lock:
+            new = dataclasses.replace(self.settings, **changes)
+            _ = new.required_dose_j_per_m2  # validates k and the reduction
+            if new == self.settings:
+                return
+            self.settings = new
+            if self.phase == Phase.PLANNED:
+                self._forget_plan()
+        self._publish(Topic.SETTINGS, Topic.PHASE)
+
+    def set_base_pose(self, T_world_base: npt.ArrayLike | None) -> None:
+        """Fix the base pose the plan must use (4, 4), or None to let the planner choose."""
+        with self._lock:
+            self._require_editable()
+            self.base_pose = None if T_world_base is None else np.asarray(T_world_base, dtype=np.float64).copy()
+            self._forget_plan()
+        self._publish(Topic.PHASE)
+
+    def _require_editable(self) -> None:
+        if self.phase == Phase.EXECUTING:
+            raise InputError("the robot is executing: stop it before changing the job")
+
+    def _forget_plan(self) -> None:
+        if self.phase in (Phase.PLANNED, Phase.DONE, Phase.APPROVED, Phase.REJECTED):
+            self.plan = self.result = self.decision = None
+            self.execution = None
+            self.phase = Phase.IDLE
+
+    # ---- plan / execute / stop ----------------------------------------------------------------
+    def request(self) -> job.JobRequest:
+        """The core's job request for the current corners and settings (the pathogen's name while k is its own)."""
+        s = self.settings
+        named = pathogen_library().get(s.pathogen)
+        use_name = named is not None and named.k_m2_per_j == s.k_m2_per_j
+        base = None if self.base_pose is None else base_xy_yaw(self.base_pose)
+        return job.JobRequest(
+            corners_world_m=np.asarray(self.corners).reshape(-1, 3),
+            pathogen=s.pathogen if use_name else None,
+            k_m2_per_j=None if use_name else s.k_m2_per_j,
+            reduction_percent=s.reduction_percent,
+            lamp=s.lamp,
+            height_m=s.height_m,
+            speed_rule=s.speed_rule,  # type: ignore[arg-type]
+            base_pose_xy_yaw=base,
+        )
+
+    def make_plan(self) -> Any:
+        """Plan the job for the current corners and settings (UvAppError when impossible)."""
+        with self._lock:
+            self._require_editable()
+            plan = job.plan_job(self.scene, self.request())
+            self.plan, self.result, self.decision, self.execution = plan, None, None, None
+            self.phase = Phase.PLANNED
+        self._publish(Topic.PLAN, Topic.PHASE)
+        return plan
+
+    def touch_up(self) -> Any:
+        """Plan a pass over the cells the executed run left below D_req."""
+        with self._lock:
+            if self.phase != Phase.DONE or self.result is None:
+                raise InputError(f"touch up needs a finished run; the session is {self.phase.value}")
+            plan = job.plan_touch_up(self.scene, self.plan, self.result)
+            self.plan, self.result, self.execution = plan, None, None
+            self.phase = Phase.PLANNED
+        self._publish(Topic.PLAN, Topic.PHASE)
+        return plan
+
+    def execute(self) -> None:
+        """Start executing the plan in a worker thread; returns at once."""
+        with self._lock:
+            if self.phase != Phase.PLANNED or self.plan is None:
+                raise InputError(f"nothing to execute: plan a path first (the session is {self.phase.value})")
+            self.execution = job.execute_job(self.plan, time_scale=self.time_scale, scene=self.scene)
+            self.phase = Phase.EXECUTING
+            execution = self.execution
+        threading.Thread(target=self._watch, args=(execution,), name="uvbot-exec", daemon=True).start()
+        self._publish(Topic.PHASE)
+
+    def _watch(self, execution: Any) -> None:
+        error: BaseException | None = None
+        try:
+            execution.wait()
+        except Exception as exc:
+            log.exception("execution failed")
+            error = exc
+        with self._lock:
+            if self.execution is not execution:
+                return
+            self.result = execution.result
+            self.last_error = error
+            self.phase = Phase.DONE if self.result is not None else Phase.PLANNED
+        self._publish(Topic.LIVE, Topic.RESULT, Topic.PHASE, *((Topic.ERROR,) if error is not None else ()))
+
+    def stop(self) -> None:
+        """Stop a running execution (the run ends early with what it has dosed)."""
+        with self._lock:
+            execution = self.execution if self.phase == Phase.EXECUTING else None
+        if execution is not None:
+            execution.stop()
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Block until no execution runs (True) or the timeout passes (False)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.phase != Phase.EXECUTING:
+                return True
+            time.sleep(0.02)
+        return False
+
+    # ---- live state ---------------------------------------------------------------------------
+    def live_dose(self) -> FloatArray | None:
+        """The dose to draw now [J/m²]: live while executing, executed when done, predicted when planned."""
+        with self._lock:
+            if self.phase == Phase.EXECUTING and self.execution is not None:
+                return np.asarray(self.execution.dose_j_per_m2)
+            if self.result is not None:
+                return np.asarray(self.result.executed.grid_dose_j_per_m2)
+            if self.plan is not None:
+                return np.asarray(self.plan.predicted.grid_dose_j_per_m2)
+            return None
+
+    def _tick_loop(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop_ticker.is_set():
+            next_t += self.live_period_s
+            if self.phase == Phase.EXECUTING:
+                self._publish(Topic.LIVE)
+                self.live_pushes += 1
+            self._stop_ticker.wait(max(0.0, next_t - time.monotonic()))
+            next_t = max(next_t, time.monotonic() - self.live_period_s)
+
+    # ---- verdict ------------------------------------------------------------------------------
+    def decide(self, verdict: str) -> Decision:
+        """Record "approved" or "rejected" with a timestamp and write the report folder atomically."""
+        if verdict not in ("approved", "rejected"):
+            raise InputError(f"verdict {verdict!r} unknown; use 'approved' or 'rejected'")
+        with self._lock:
+            if self.phase != Phase.DONE or self.result is None:
+                raise InputError(f"approve/reject needs a finished run; the session is {self.phase.value}")
+            now = datetime.datetime.now().astimezone()
+            out = self.report_root / f"{now.strftime('%Y%m%d-%H%M%S')}-{verdict}"
+            job.write_report_folder(out, self.plan, self.result, verdict=verdict, decided_at=now.isoformat())
+            self.decision = Decision(verdict=verdict, timestamp=now.isoformat(), report_dir=out)
+            self.phase = Phase.APPROVED if verdict == "approved" else Phase.REJECTED
+        self._publish(Topic.RESULT, Topic.PHASE)
+        return self.decision

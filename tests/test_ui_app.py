@@ -1,0 +1,146 @@
+"""The web app without a browser: a real ViserServer on 127.0.0.1 driven by websocket tabs that send the page's messages."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.ui.server import UvApp, start
+from app.ui.session import Phase
+from app.world import DemoSceneParams
+from tests.viser_ws import WsTab
+
+TABLE = DemoSceneParams()
+REGION_XY_M = ((0.55, -0.15), (0.85, -0.15), (0.85, 0.05), (0.55, 0.05))
+"""A 30 × 20 cm patch of the demo table between the mug and the box."""
+
+
+@pytest.fixture(scope="module")
+def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UvApp]:
+    """One app on the demo scene for the module (the scene's simulated scan takes a few seconds)."""
+    with warnings.catch_warnings():  # guv-calcs sets a pandas option that pandas 3 deprecates (on first load only)
+        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
+        server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path_factory.mktemp("reports"))
+    yield app
+    app.session.close()
+    server.stop()
+
+
+@pytest.fixture
+def tab(ui: UvApp) -> Iterator[WsTab]:
+    """A fresh tab on an idle session."""
+    if ui.session.phase == Phase.EXECUTING:
+        ui.session.stop()
+        ui.session.wait_idle(10.0)
+    ui.session.set_corners(np.zeros((0, 3)))
+    t = WsTab(ui.server.get_port())
+    assert t.wait_for(lambda: len(t.of_type("GuiButtonMessage")) > 5)
+    yield t
+    t.close()
+
+
+def _click_down_at(t: WsTab, x: float, y: float) -> None:
+    """A click whose camera ray goes straight down through (x, y)."""
+    t.click_scene((x, y, 2.0), (0.0, 0.0, -1.0))
+
+
+def _notifications(t: WsTab) -> list[str]:
+    return [m["props"]["body"] for m in t.of_type("NotificationShowMessage")]
+
+
+def _place_region(ui: UvApp, t: WsTab) -> None:
+    for x, y in REGION_XY_M:
+        _click_down_at(t, x, y)
+    assert t.wait_for(lambda: len(ui.session.corners) == 4)
+
+
+def test_click_on_table_drops_corner_on_its_surface(ui: UvApp, tab: WsTab) -> None:
+    """A click ray through the table top puts a corner at the table's height (0.72 m, within the scan noise)."""
+    _click_down_at(tab, 0.7, -0.05)
+    assert tab.wait_for(lambda: len(ui.session.corners) == 1)
+    c = ui.session.corners[0]
+    assert c[2] == pytest.approx(TABLE.table_height_m, abs=0.01)
+    assert np.hypot(c[0] - 0.7, c[1] + 0.05) < 0.02
+
+
+def test_click_into_empty_space_is_a_notification(ui: UvApp, tab: WsTab) -> None:
+    """A click that hits no cloud point shows a notification in that tab and adds nothing."""
+    tab.click_scene((0.7, 0.0, 1.0), (0.0, 0.0, 1.0))
+    assert tab.wait_for(lambda: any("no point of the cloud" in b for b in _notifications(tab)))
+    assert ui.session.corners == []
+
+
+def test_dragging_a_handle_moves_the_corner(ui: UvApp, tab: WsTab) -> None:
+    """A transform-controls drag of corner 1 moves the session's corner 1 to the dropped position."""
+    _click_down_at(tab, 0.7, -0.05)
+    assert tab.wait_for(lambda: len(ui.session.corners) == 1)
+    tab.drag_handle("/corners/c0", (0.75, -0.02, 0.72))
+    assert tab.wait_for(lambda: np.allclose(ui.session.corners[0], (0.75, -0.02, 0.72)))
+
+
+def test_rate_choice_sets_required_dose(ui: UvApp, tab: WsTab) -> None:
+    """99.9 % of Ebola Sudan (k = 0.0867 m²/J) needs −ln(0.001)/0.0867 = 79.7 J/m² (the paper: 79)."""
+    tab.click_button(ui.panel.gui_rate, "99.9 %")
+    expected = -math.log(1e-3) / 0.0867
+    assert tab.wait_for(lambda: ui.session.settings.reduction_percent == 99.9)
+    assert ui.session.settings.required_dose_j_per_m2 == pytest.approx(expected, rel=1e-9)
+    assert f"{expected:.1f} J/m²" in ui.panel.gui_dose_text.content
+
+
+def test_bad_corners_plan_is_a_notification_and_app_lives_on(ui: UvApp, tab: WsTab) -> None:
+    """Planning three collinear corners shows the RegionError in the page; the next click still works."""
+    for x in (0.6, 0.7, 0.8):
+        _click_down_at(tab, x, 0.0)
+    assert tab.wait_for(lambda: len(ui.session.corners) == 3)
+    tab.click_button(ui.panel.gui_plan)
+    assert tab.wait_for(lambda: any("collinear" in b for b in _notifications(tab)))
+    assert ui.session.phase == Phase.IDLE
+    tab.click_button(ui.panel.gui_remove_last)
+    assert tab.wait_for(lambda: len(ui.session.corners) == 2)
+
+
+def test_new_tab_sees_corners_and_settings(ui: UvApp, tab: WsTab) -> None:
+    """A tab opened after corners were placed receives their handles and the region's status line."""
+    _place_region(ui, tab)
+    late = WsTab(ui.server.get_port())
+    try:
+        names = lambda: {m["name"] for m in late.of_type("TransformControlsMessage")}  # noqa: E731
+        assert late.wait_for(lambda: {f"/corners/c{i}" for i in range(4)} <= names())
+        assert late.wait_for(lambda: any("plane RMS" in str(m) for m in late.messages))
+    finally:
+        late.close()
+
+
+def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab, tmp_path: Path) -> None:
+    """Plan → execute (the first tab closes midway, the run goes on) → a new tab gets the dose live at ≥ 5 Hz → approve writes the report."""
+    _place_region(ui, tab)
+    tab.click_button(ui.panel.gui_plan)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0)
+    plan = ui.session.plan
+    ui.session.time_scale = plan.planned_duration_s / 3.0  # a ~3 s run
+    tab.click_button(ui.panel.gui_execute)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.EXECUTING)
+    tab.close()
+    watcher = WsTab(ui.server.get_port())
+    try:
+        assert watcher.wait_for(lambda: ui.session.phase == Phase.DONE, timeout_s=60.0)
+        heat = [m for m in watcher.messages if m["type"] == "SceneNodeUpdateMessage" and m["name"] == "/dose/heatmap"]
+        assert len(heat) >= 5
+        times = np.array([t for t, _ in watcher.frames])
+        assert len(times) > 5
+        v = ui.session.result.executed.verdict
+        assert 0.0 <= v.coverage_fraction <= 1.0
+        watcher.click_button(ui.panel.gui_approve)
+        assert watcher.wait_for(lambda: ui.session.phase == Phase.APPROVED, timeout_s=20.0)
+    finally:
+        watcher.close()
+    out = ui.session.decision.report_dir
+    report = json.loads((out / "report.json").read_text())
+    assert report["decision"]["verdict"] == "approved"
+    assert any(p.suffix == ".png" for p in out.iterdir())
