@@ -70,7 +70,11 @@ def time_waypoints(
         t = t_end + np.concatenate([[0.0], np.cumsum(dt)])
         t_samples = np.arange(t[0], t[-1], sample_dt_s)
         t_samples = np.append(t_samples, t[-1])
-        s_samples = np.interp(t_samples, t, s)
+        # Within each arc-length step the acceleration is constant: s = s_i + v_i·τ + a_i·τ²/2.
+        i = np.clip(np.searchsorted(t, t_samples, side="right") - 1, 0, n - 2)
+        a_i = (v[1:] ** 2 - v[:-1] ** 2) / (2.0 * step)
+        tau = t_samples - t[i]
+        s_samples = np.clip(s[i] + v[i] * tau + 0.5 * a_i[i] * tau * tau, s[i], s[i + 1])
         # Positions and axes along the stroke's polyline at those arc lengths.
         k = np.clip(np.searchsorted(s_nodes, s_samples, side="right") - 1, 0, len(lengths) - 1)
         f = (s_samples - s_nodes[k]) / np.maximum(lengths[k], 1e-12)
