@@ -128,8 +128,8 @@ def test_bad_files_are_clear(tmp_path: Path) -> None:
     (tmp_path / "junk.csv").write_bytes(b"hello\nworld\n")
     with pytest.raises(SensorStreamError, match=r"junk\.csv"):
         read_sensor_csv(tmp_path / "junk.csv")
-    (tmp_path / "hdr.csv").write_text("a,b\n1,2\n")
-    with pytest.raises(SensorStreamError, match=r"time_s"):
+    (tmp_path / "hdr.csv").write_text("a,b\nc,d\n")
+    with pytest.raises(SensorStreamError, match=r"hdr\.csv.*first line: 'a,b'"):
         read_sensor_csv(tmp_path / "hdr.csv")
     with pytest.raises(InputError, match=r"speed 0"):
         SensorReplay([(0.0, b"1\n")], speed=0)

@@ -186,6 +186,7 @@ class _TcpBoard:
         def run() -> None:
             self.server.settimeout(5.0)
             conn, _ = self.server.accept()
+            time.sleep(0.1)  # pyserial's open drains what arrives meanwhile, as a board's stream would be
             conn.sendall(data)
             self.sent.set()
             self.hang_up.wait(5.0)
@@ -205,7 +206,7 @@ def test_socket_disconnect_reconnect_keeps_totals() -> None:
     reader = SensorArrayReader(f"socket://127.0.0.1:{first.port}", backoff_initial_s=0.02, backoff_max_s=0.1)
     reader.start()
     try:
-        assert reader.wait_for_lines(80, 5.0)
+        assert reader.wait_for_lines(80, 5.0), reader.snapshot()
         first.hang_up.set()
         assert reader.wait_until(lambda s: s.disconnects >= 1 and not s.connected, 5.0)
         time.sleep(0.15)  # a few refused reconnects happen meanwhile
@@ -227,7 +228,7 @@ def test_reference_power_factor_follows_sensor() -> None:
     rows = np.zeros((40, 15))
     rows[:, 4] = 2.0
     chunks = [(k * 0.015, format_board_line(r)) for k, r in enumerate(rows)]
-    with SensorReplay(chunks, speed=1.0) as rep:
+    with SensorReplay(chunks, speed=5.0) as rep:
         reader = SensorArrayReader(rep.device_path, mode="irradiance").start()
         factor = reference_power_factor(reader, 4, 25.0)
         assert factor(0.0) == 1.0  # nothing read yet: the plan's own assumption

@@ -68,14 +68,6 @@ class SensorRecording:
         return np.arange(self.dose_j_per_m2.shape[0]) * period_s
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
 def read_sensor_csv(path: str | Path, *, count: int | None = None) -> SensorRecording:
     """Read a recording: the board's raw stream ("56.37, 46.34, ...") or our export (time_s column first).
 
@@ -95,19 +87,19 @@ def read_sensor_csv(path: str | Path, *, count: int | None = None) -> SensorReco
     except OSError as exc:
         raise SensorStreamError(f"cannot read sensor recording '{p}': {exc.strerror or exc}") from exc
     lines = [ln for ln in raw.splitlines() if ln.strip() and not ln.lstrip().startswith(b"#")]
-    timed = False
-    if lines and not _is_number(lines[0].split(b",")[0].decode("ascii", errors="replace")):
-        header = [h.strip() for h in lines[0].decode("ascii", errors="replace").split(",")]
-        if header[0] != "time_s":
-            raise SensorStreamError(f"'{p}': header {header[:3]}... is not ours (first column must be time_s)")
-        timed = True
+    timed = bool(lines) and lines[0].split(b",")[0].strip() == b"time_s"
+    if timed:
         lines = lines[1:]
     rows = [parse_numbers(ln) for ln in lines]
     width = None if count is None else count + timed
     if width is None:
         counts = collections.Counter(len(r) for r in rows if r is not None)
         if not counts:
-            raise SensorStreamError(f"'{p}' holds no line of comma-separated sensor values")
+            first = lines[0][:40].decode("ascii", errors="replace") if lines else ""
+            raise SensorStreamError(
+                f"'{p}' holds no line of comma-separated sensor values (first line: {first!r}); expected the board's"
+                " stream ('56.37, 46.34, ...') or a uvbot export (time_s, dose_01_j_per_m2, ...)"
+            )
         width = counts.most_common(1)[0][0]
     good = [r for r in rows if r is not None and len(r) == width]
     if not good:
@@ -151,7 +143,7 @@ def recording_from_reader(reader: SensorArrayReader) -> SensorRecording:
     if times.shape[0] == 0:
         reader.snapshot().raise_if_unusable()
     snap = reader.snapshot()
-    return SensorRecording(dose_j_per_m2=doses, times_s=times, source=reader.url, lines_bad=snap.lines_bad)
+    return SensorRecording(dose_j_per_m2=doses, times_s=times, source=reader.label, lines_bad=snap.lines_bad)
 
 
 def format_board_line(dose_j_per_m2: npt.ArrayLike, *, decimals: int = 2) -> bytes:

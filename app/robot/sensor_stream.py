@@ -170,7 +170,7 @@ class SensorStreamDecoder:
 
     def _bad(self, line: bytes, n_numbers: int | None) -> int:
         self.lines_bad += 1
-        self.last_bad_line = line[:60].decode("ascii", errors="replace")
+        self.last_bad_line = line.strip()[:60].decode("ascii", errors="replace")
         if n_numbers is not None:
             self.bad_field_counts[n_numbers] += 1
         return 0

@@ -26,7 +26,7 @@ class SensorSnapshot:
     """What the reader knows at one instant; arrays are copies, safe to keep."""
 
     url: str
-    """The port URL being read."""
+    """The port URL being read (or the reader's label, e.g. a replayed file)."""
     time_s: float
     """Host time of the latest good line, seconds since ``start()`` (nan before the first) [s]."""
     elapsed_s: float
@@ -110,6 +110,7 @@ class SensorArrayReader:
         backoff_max_s: float = 2.0,
         read_timeout_s: float = 0.05,
         settings: StreamSettings | None = None,
+        label: str | None = None,
     ) -> None:
         """Configure (nothing is opened until ``start``).
 
@@ -125,6 +126,7 @@ class SensorArrayReader:
             backoff_max_s: Longest wait between reopen attempts [s].
             read_timeout_s: Port read timeout [s]; bounds how fast ``stop`` returns.
             settings: Full decoder settings; when given, count/mode/unit/sample_period_s are ignored.
+            label: Name of the source in messages and exports (default: the URL), e.g. a replayed file.
 
         Raises:
             InputError: A value is out of range.
@@ -136,6 +138,7 @@ class SensorArrayReader:
         if not (0 < backoff_initial_s <= backoff_max_s) or not read_timeout_s > 0:
             raise InputError("backoff times and the read timeout must be > 0, initial ≤ max")
         self.url = url
+        self.label = label or url
         self.baud = baud
         self.settings = settings or StreamSettings(count=count, mode=mode, unit=unit, sample_period_s=sample_period_s)
         self._reconnect = reconnect
@@ -249,7 +252,7 @@ class SensorArrayReader:
         with self._cond:
             d = self._decoder
             return SensorSnapshot(
-                url=self.url,
+                url=self.label,
                 time_s=d.last_time_s,
                 elapsed_s=time.monotonic() - self._t0,
                 dose_j_per_m2=d.dose_j_per_m2.copy(),
