@@ -189,3 +189,30 @@ def test_real_time_pace_and_dark_room(shared_dir: Path) -> None:
     assert 0.28 <= time.monotonic() - t0 < 1.5
     assert sim.loops == 21
     np.testing.assert_array_equal(measured, 0.0)
+
+
+def test_irradiance_stream_integrated_by_host(shared_dir: Path) -> None:
+    """An array printing irradiance (mW/cm²), integrated by the reader at the 15 ms loop, gives the analytic pass dose.
+
+    Bound: the ideal-sensor bound plus the print rounding (±0.005 mW/cm² × 15 ms per line, ≤ 0.02 J/m² here).
+    """
+    path, bar, y = _diagonal_pass()
+    truth = _analytic_dose(shared_dir, y)
+    lamp = _seed_lamp(shared_dir)
+    sim = SimulatedSensorArray(
+        lamp,
+        bar,
+        path,
+        quirks=SensorQuirks.ideal(),
+        time_scale=math.inf,
+        duration_s=path.duration_s,
+        output="irradiance",
+    )
+    reader = SensorArrayReader(sim.device_path, mode="irradiance", sample_period_s=0.015).start()
+    sim.start()
+    assert sim.wait(30.0)
+    assert reader.wait_for_lines(sim.loops, 5.0)
+    reader.stop()
+    sim.stop()
+    measured = reader.snapshot().dose_j_per_m2
+    np.testing.assert_array_less(np.abs(measured - truth), 0.12 + 0.005 * truth)

@@ -18,6 +18,22 @@ from app.planning.path import LampPath
 FloatArray = npt.NDArray[np.float64]
 
 
+SENSOR_AREA_M2 = 1e-4
+"""Area a sensor stands for in SurfaceSamples (a 1 cm² window; it only matters for area-weighted sums)."""
+
+
+def sensor_surface(sensor_positions_m: npt.ArrayLike, normals: npt.ArrayLike | None = None) -> SurfaceSamples:
+    """The sensors as surface samples, so a :class:`DoseAccumulator` predicts their dose live.
+
+    Args:
+        sensor_positions_m: Shape (N, 3) [m], world frame.
+        normals: Sensor normals (N, 3); default +z (face up, towards a lamp above).
+    """
+    x = np.asarray(sensor_positions_m, dtype=np.float64).reshape(-1, 3)
+    n = np.tile([0.0, 0.0, 1.0], (x.shape[0], 1)) if normals is None else np.asarray(normals, dtype=np.float64)
+    return SurfaceSamples(points_m=x, normals=n, area_m2=np.full(x.shape[0], SENSOR_AREA_M2))
+
+
 def predicted_sensor_dose_j_per_m2(
     lamp: Lamp,
     path: LampPath,
@@ -40,10 +56,7 @@ def predicted_sensor_dose_j_per_m2(
     Returns:
         Predicted dose, shape (N,) [J/m²].
     """
-    x = np.asarray(sensor_positions_m, dtype=np.float64).reshape(-1, 3)
-    n = np.tile([0.0, 0.0, 1.0], (x.shape[0], 1)) if normals is None else np.asarray(normals, dtype=np.float64)
-    surface = SurfaceSamples(points_m=x, normals=n, area_m2=np.full(x.shape[0], 1e-4))  # 1 cm² sensor windows
-    acc = DoseAccumulator(lamp, surface, occluder=occluder, apply_decay=apply_decay)
+    acc = DoseAccumulator(lamp, sensor_surface(sensor_positions_m, normals), occluder=occluder, apply_decay=apply_decay)
     acc.add_path(path)
     return acc.dose_j_per_m2
 

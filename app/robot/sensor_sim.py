@@ -167,6 +167,7 @@ class SimulatedSensorArray:
         occluder: Occluder | None = None,
         apply_decay: bool = False,
         decimals: int = 2,
+        output: str = "dose",
     ) -> None:
         """Place the sensors (the pty exists from here on; ``device_path`` is what the reader opens).
 
@@ -184,6 +185,8 @@ class SimulatedSensorArray:
             occluder: World model: shadowed sensors get nothing.
             apply_decay: Scale the lamp by ``lamp.power_factor(t)``.
             decimals: Decimals printed (the firmware prints 2).
+            output: "dose" prints cumulative J/m² (the paper's firmware); "irradiance" prints each loop's
+                readings in mW/cm² (a firmware that leaves the integration to the host).
         """
         x = np.array(sensor_positions_m, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] < 1:
@@ -191,6 +194,8 @@ class SimulatedSensorArray:
         n = np.tile([0.0, 0.0, 1.0], (x.shape[0], 1)) if normals is None else np.array(normals, dtype=np.float64)
         if n.shape != x.shape:
             raise InputError(f"sensor normals must have shape {x.shape}; got {n.shape}")
+        if output not in ("dose", "irradiance"):
+            raise InputError(f"simulated sensor output '{output}' is not one of ['dose', 'irradiance']")
         if not (loop_period_s > 0 and time_scale > 0):
             raise InputError(f"loop period {loop_period_s} s and time scale {time_scale} must be > 0")
         self.lamp = lamp
@@ -206,6 +211,7 @@ class SimulatedSensorArray:
         self.occluder = occluder
         self.apply_decay = apply_decay
         self.decimals = decimals
+        self.output = output
         self.port = PtyPort()
         self.device_path = self.port.device_path
         self.done = threading.Event()
@@ -247,7 +253,8 @@ class SimulatedSensorArray:
                 self._t = time_s
             dose = self._dose.copy()
         self.loops += 1
-        return (", ".join(f"{v:.{self.decimals}f}" for v in dose) + "\r\n").encode()
+        values = dose if self.output == "dose" else reading / 10.0  # W/m² → mW/cm² at the edge
+        return (", ".join(f"{v:.{self.decimals}f}" for v in values) + "\r\n").encode()
 
     def start(self) -> SimulatedSensorArray:
         """Start the firmware loop in a background thread."""
