@@ -1,0 +1,97 @@
+"""Surface samples on the actual surface under a region: cloud points with normals and areas, for the 3D dose.
+
+Area per sample, from the local density: after a voxel filter (edge h) a sample with k samples
+within radius r (itself included) stands for πr²/k of surface — a sphere of radius r cuts a locally
+flat surface in a disk of area πr². Counting neighbours rather than assuming one sample per h²
+matters: sensor noise spreads a table over two or three voxel layers at h = 5 mm, which would double
+its area. Biases: at a true edge (a box's rim) the disk is cut, so rim samples weigh up to ~2×; where
+two faces meet (box on table) both weigh up to ~1/1.5. Unseen faces (an object's back) get no samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from app.dose.surface import SurfaceSamples
+from app.exceptions import CloudError, InputError
+from app.planning.region import Region
+from app.world.cloud import Cloud
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def surface_samples_on_cloud(
+    cloud: Cloud | npt.ArrayLike,
+    region: Region,
+    *,
+    voxel_m: float = 0.005,
+    max_below_m: float = 0.05,
+    max_above_m: float = 0.4,
+    normal_radius_m: float = 0.015,
+    viewpoint_m: npt.ArrayLike | None = None,
+) -> SurfaceSamples:
+    """The cloud's surface points over the region: the supporting surface and the objects on it.
+
+    A point is kept when its projection onto the region's plane falls inside the polygon and its
+    height above the plane is within [−``max_below_m``, ``max_above_m``]: a table a little below the
+    fitted plane, and the tops and sides of objects standing on it (they are dosed too).
+
+    Args:
+        cloud: World-frame cloud or points (N, 3) [m].
+        region: The region (plane + polygon).
+        voxel_m: Voxel filter edge h; sets the sample spacing and the area per sample [m].
+        max_below_m: Deepest point kept below the plane [m].
+        max_above_m: Highest point kept above the plane [m].
+        normal_radius_m: Neighbourhood radius of the normal estimate (Open3D, PCA) and of the density
+            that gives each sample's area [m].
+        viewpoint_m: The sensor's position, shape (3,): normals are turned towards it (a face the sensor
+            saw faces it). None turns them towards the plane's normal side, which leaves the sides of
+            objects ambiguous — pass the camera position when there is one.
+
+    Returns:
+        Samples with unit outward normals and the area each stands for [m²].
+
+    Raises:
+        CloudError: No cloud point lies over the region.
+        InputError: A non-positive size.
+    """
+    if not (voxel_m > 0 and normal_radius_m > 0 and max_below_m >= 0 and max_above_m >= 0):
+        raise InputError(
+            f"need voxel_m > 0, normal_radius_m > 0 and height limits ≥ 0; got {voxel_m}, {normal_radius_m},"
+            f" {max_below_m}, {max_above_m}"
+        )
+    p = cloud.points_m if isinstance(cloud, Cloud) else np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    uvw = region.plane.to_plane(p)
+    band = (uvw[:, 2] >= -max_below_m) & (uvw[:, 2] <= max_above_m)
+    u0, v0, u1, v1 = region.shape.bounds
+    pad = 2 * normal_radius_m  # neighbours just outside keep the border normals right
+    box = band & (uvw[:, 0] > u0 - pad) & (uvw[:, 0] < u1 + pad) & (uvw[:, 1] > v0 - pad) & (uvw[:, 1] < v1 + pad)
+    if not np.any(box):
+        raise CloudError(
+            f"no cloud point lies over the region ({region.area_m2:.3f} m², between {max_below_m} m below and"
+            f" {max_above_m} m above its plane): is the region on the scanned surface?"
+        )
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(p[box])))
+    pc = pc.voxel_down_sample(float(voxel_m))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(normal_radius_m), max_nn=30))
+    pts = np.asarray(pc.points)
+    nrm = np.asarray(pc.normals).copy()
+    inside = region.contains_uv(region.plane.to_plane(pts)[:, :2])
+    if not np.any(inside):
+        raise CloudError(f"no cloud point lies over the region ({region.area_m2:.3f} m²) after filtering")
+    r = float(normal_radius_m)
+    counts = cKDTree(pts).query_ball_point(pts[inside], r, return_length=True)
+    area = np.pi * r * r / np.maximum(np.asarray(counts, dtype=np.float64), 1.0)
+    pts, nrm = pts[inside], nrm[inside]
+    if viewpoint_m is None:
+        toward = np.broadcast_to(region.plane.normal, pts.shape)
+    else:
+        toward = np.asarray(viewpoint_m, dtype=np.float64).reshape(1, 3) - pts
+    flip = np.einsum("nk,nk->n", nrm, toward) < 0
+    nrm[flip] *= -1.0
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return SurfaceSamples(points_m=pts, normals=nrm, area_m2=area)
