@@ -126,10 +126,19 @@ class JobPlan:
         return self.planned_path.duration_s
 
 
-def _surface_samples_3d(scene: Scene, region: Region) -> SurfaceSamples | None:
-    from app.world.surface_samples_3d import region_surface_samples
+SUPPORT_BAND_M = 0.02
+"""Real-surface points within this of the fitted plane belong to the marked surface (the verdict's);
+points higher up are objects standing on it: dosed and shown, reported apart."""
 
-    return region_surface_samples(scene.cloud, region)  # type: ignore[arg-type]
+
+def _surface_samples_3d(scene: Scene, region: Region) -> SurfaceSamples | None:
+    """The cloud's points over the region; the verdict mask holds those of the marked surface itself."""
+    from app.world.surface_samples_3d import surface_samples_on_cloud
+
+    samples = surface_samples_on_cloud(scene.cloud, region, viewpoint_m=scene.viewpoint_m)  # type: ignore[arg-type]
+    height = region.plane.to_plane(samples.points_m)[:, 2]
+    facing = samples.normals @ region.plane.normal > np.cos(np.deg2rad(30.0))  # not the foot of an object's wall
+    return dataclasses.replace(samples, inside=(np.abs(height) <= SUPPORT_BAND_M) & facing)
 
 
 def _dose_maps(

@@ -31,6 +31,8 @@ class Scene:
     """The ``app.world.DemoScene`` ground truth when the scene is the demo."""
     Ts_world_camera: FloatArray | None = None
     """Camera poses of the scan (V, 4, 4), when known."""
+    viewpoint_m: FloatArray | None = None
+    """Where the sensor stood (normals of the real surface are turned towards it), shape (3,) [m]."""
 
     @cached_property
     def voxels(self):  # noqa: ANN201 - app.world.VoxelModel
@@ -71,8 +73,9 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
         kin = FetchKinematics()
         Ts = np.stack([kin.T_base_head_camera((pan, DEMO_HEAD_TILT_RAD)) for pan in DEMO_HEAD_PANS_RAD])
         cloud = voxel_downsample(scan_scene(demo, Ts, seed=seed), 0.005)
-        return Scene(name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts)
+        return Scene(name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts, viewpoint_m=Ts[:, :3, 3].mean(axis=0))
     path = Path(spec)
     T = parse_cloud_to_base(cloud_to_base) if cloud_to_base is not None else None
     cloud = load_cloud(path, T_world_cloud=T, voxel_m=0.005)
-    return Scene(name=path.name, cloud=cloud)
+    viewpoint = np.zeros(3) if T is None else T[:3, 3].copy()  # the sensor sits at its cloud frame's origin
+    return Scene(name=path.name, cloud=cloud, viewpoint_m=viewpoint)

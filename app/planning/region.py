@@ -132,11 +132,14 @@ def fit_plane(points_m: npt.ArrayLike, *, up: npt.ArrayLike = (0.0, 0.0, 1.0)) -
     return Plane(T_world_plane=T, rms_m=rms)
 
 
-def make_region(corners_m: npt.ArrayLike, *, up: npt.ArrayLike = (0.0, 0.0, 1.0)) -> Region:
+def make_region(
+    corners_m: npt.ArrayLike, *, up: npt.ArrayLike = (0.0, 0.0, 1.0), lane_direction: npt.ArrayLike | None = None
+) -> Region:
     """Corners (world frame, in order around the boundary) → fitted plane → validated polygon.
 
-    The plane frame's x axis is turned to the polygon's longest direction (its minimum-area bounding
-    rectangle's long side), so lanes along x are as long as possible.
+    The plane frame's x axis (the lane direction) is the polygon's longest direction (its minimum-area
+    bounding rectangle's long side), so lanes are as long as possible — or ``lane_direction`` projected
+    onto the plane when given (e.g. along the robot's reach).
 
     Raises:
         RegionError: too few, duplicate or collinear corners, or a self-intersecting outline.
@@ -152,9 +155,15 @@ def make_region(corners_m: npt.ArrayLike, *, up: npt.ArrayLike = (0.0, 0.0, 1.0)
         )
     if poly.area < MIN_REGION_WIDTH_M**2:
         raise RegionError(f"the region's area is {poly.area * 1e4:.2f} cm²: corners too close or collinear")
-    rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
-    edges = np.diff(np.vstack([rect, rect[:1]]), axis=0)
-    longest = edges[np.argmax(np.linalg.norm(edges, axis=1))]
+    if lane_direction is None:
+        rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
+        edges = np.diff(np.vstack([rect, rect[:1]]), axis=0)
+        longest = edges[np.argmax(np.linalg.norm(edges, axis=1))]
+    else:
+        d = np.asarray(lane_direction, dtype=np.float64).reshape(3) @ plane.T_world_plane[:3, :3]
+        if np.hypot(d[0], d[1]) < 1e-6:
+            raise RegionError(f"lane direction {np.asarray(lane_direction).tolist()} is perpendicular to the region's plane")
+        longest = d[:2]
     angle = float(np.arctan2(longest[1], longest[0]))
     c, s = np.cos(angle), np.sin(angle)
     T = plane.T_world_plane.copy()

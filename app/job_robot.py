@@ -1,0 +1,248 @@
+"""The robot side of a job: base poses and parts, per-part coverage, IK and timing, and execution on
+the simulated Fetch with the lamp poses of the actual joint states streamed to the dose accumulators."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import threading
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from app.dose.lamp import Lamp
+from app.dose.surface import SurfaceSamples
+from app.exceptions import InputError, UnreachableError
+from app.planning.coverage import CoverageParams, CoveragePlan, plan_coverage
+from app.planning.path import LampPath
+from app.planning.region import Region, make_region
+from app.planning.surface_grid import region_grid
+from app.scene import Scene
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RobotPart:
+    """One base pose, the part of the region it covers, and its timed arm motion."""
+
+    T_world_base: FloatArray
+    region: Region
+    coverage: CoveragePlan
+    timed: object
+    """``app.robot.timing.TimedPath``."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RobotPlan:
+    """The whole job's robot motion: parts in visiting order and one joint trajectory through them."""
+
+    parts: tuple[RobotPart, ...]
+    trajectory: object
+    """``app.robot.timing.JointTrajectory`` of the whole job (transfers, lanes, base drives)."""
+    reachable_fraction: float
+    notes: tuple[str, ...]
+
+    @property
+    def base_poses_xy_yaw(self) -> list[tuple[float, float, float]]:
+        """(x [m], y [m], yaw [rad]) of each part's base pose."""
+        return [(float(p.T_world_base[0, 3]), float(p.T_world_base[1, 3]),
+                 float(math.atan2(p.T_world_base[1, 0], p.T_world_base[0, 0]))) for p in self.parts]
+
+
+@functools.cache
+def kinematics():  # noqa: ANN201 - app.robot.kinematics.FetchKinematics
+    """The Fetch kinematics from our URDF (loaded once)."""
+    from app.robot.kinematics import FetchKinematics
+
+    return FetchKinematics()
+
+
+@functools.cache
+def lamp_ik():  # noqa: ANN201 - app.robot.ik.LampIk
+    """The lamp IK without collision checks (used for reach maps)."""
+    from app.robot.ik import LampIk
+
+    return LampIk(kinematics())
+
+
+def obstacle_boxes(scene: Scene | None, region: Region) -> list[object]:
+    """Boxes the arm and base must avoid, from the world model: the supporting table and the objects on it."""
+    from app.robot.base_placement import ObstacleBox
+
+    if scene is None:
+        return []
+    p = np.asarray(scene.cloud.points_m)  # type: ignore[attr-defined]
+    poly = region.polygon_world_m
+    lo, hi = poly.min(axis=0)[:2] - 0.6, poly.max(axis=0)[:2] + 0.6
+    near = p[(p[:, 0] > lo[0]) & (p[:, 0] < hi[0]) & (p[:, 1] > lo[1]) & (p[:, 1] < hi[1])]
+    top_z = float(np.median(poly[:, 2]))
+    surface = near[np.abs(near[:, 2] - top_z) < 0.03]
+    boxes = []
+    if len(surface):
+        smin, smax = np.percentile(surface[:, :2], 0.5, axis=0), np.percentile(surface[:, :2], 99.5, axis=0)
+        boxes.append(ObstacleBox(center_m=np.array([*(smin + smax) / 2, top_z / 2]),
+                                 size_m=np.array([*(smax - smin), top_z])))
+        above = near[(near[:, 2] > top_z + 0.02) & (near[:, 2] < top_z + 0.6)
+                     & np.all(near[:, :2] >= smin, axis=1) & np.all(near[:, :2] <= smax, axis=1)]
+        if len(above) > 20:
+            import open3d as o3d
+
+            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above))
+            labels = np.asarray(pc.cluster_dbscan(eps=0.03, min_points=10))
+            for lab in range(labels.max() + 1 if labels.size else 0):
+                c = above[labels == lab]
+                bmin, bmax = c.min(axis=0), c.max(axis=0)
+                bmin[2] = top_z
+                boxes.append(ObstacleBox(center_m=(bmin + bmax) / 2, size_m=np.maximum(bmax - bmin, 0.01)))
+    return boxes
+
+
+def _planar_T(x: float, y: float, yaw: float) -> FloatArray:
+    T = np.eye(4)
+    c, s = math.cos(yaw), math.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[0, 3], T[1, 3] = x, y
+    return T
+
+
+def lamp_path_from_trajectory(traj: object) -> LampPath:
+    """World-frame lamp poses through forward kinematics of a joint trajectory (base pose per sample)."""
+    kin = kinematics()
+    p_b, a_b = kin.lamp_poses(traj.q)  # type: ignore[attr-defined]
+    Ts = traj.Ts_world_base  # type: ignore[attr-defined]
+    p_w = np.einsum("tij,tj->ti", Ts[:, :3, :3], p_b) + Ts[:, :3, 3]
+    a_w = np.einsum("tij,tj->ti", Ts[:, :3, :3], a_b)
+    return LampPath(times_s=traj.times_s, positions_m=p_w, axes=a_w, lamp_on=traj.lamp_on)  # type: ignore[attr-defined]
+
+
+def plan_robot(
+    region: Region,
+    lamp: Lamp,
+    d_req: float,
+    params: CoverageParams,
+    *,
+    grid: SurfaceSamples,
+    scene: Scene | None,
+    use_robot: bool,
+    base_pose_xy_yaw: tuple[float, float, float] | None,
+    cell_m: float,
+) -> tuple[list[CoveragePlan], RobotPlan | None, list[LampPath], list[str]]:
+    """(coverage per part, robot plan, planned lamp paths for the predicted dose, warnings)."""
+    offset = scene.surface_offset if scene is not None else None
+    occluder = None  # the plane-grid check: occlusion is judged on the real-surface map
+    if not use_robot:
+        cov = plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset, occluder=occluder)
+        return [cov], None, [cov.path], []
+
+    from app.robot.base_placement import BasePart, make_box_collision_checker, plan_base_parts
+    from app.robot.ik import LampIk
+    from app.robot.kinematics import INITIAL_POSE
+    from app.robot.timing import JointTrajectory, base_drive, time_lamp_path, transfer
+
+    kin = kinematics()
+    boxes = obstacle_boxes(scene, region)
+    if base_pose_xy_yaw is not None:
+        T = _planar_T(*base_pose_xy_yaw)
+        parts = [BasePart(T_world_base=T, polygon_world_m=region.polygon_world_m, lane_direction_world=T[:3, 1].copy(),
+                          area_m2=region.area_m2)]
+    else:
+        parts = plan_base_parts(region.polygon_world_m, region.plane.normal, params.height_m,
+                                lamp.footprint_radius_m(params.height_m), ik=lamp_ik(), obstacles=boxes,
+                                run_up_m=params.run_up_m)
+    notes: list[str] = []
+    robot_parts: list[RobotPart] = []
+    trajs: list[object] = []
+    q_prev = np.asarray(INITIAL_POSE, dtype=np.float64)
+    T_prev = parts[0].T_world_base
+    for k, part in enumerate(parts):
+        sub = make_region(part.polygon_world_m, lane_direction=part.lane_direction_world)
+        sub_grid = region_grid(sub, cell_m=max(cell_m, 0.01), surface_offset=offset)
+        ik = LampIk(kin, collision=make_box_collision_checker(lamp_ik(), boxes, part.T_world_base)) if boxes else lamp_ik()
+        prm = params
+        for _attempt in range(3):
+            cov = plan_coverage(sub, lamp, d_req, prm, surface=sub_grid, surface_offset=offset)
+            try:
+                timed = time_lamp_path(ik, cov.waypoints, part.T_world_base, q_start=q_prev, part_index=k)
+            except UnreachableError as exc:
+                raise UnreachableError(f"part {k + 1} of {len(parts)} (base at x = {part.T_world_base[0, 3]:.2f},"
+                                       f" y = {part.T_world_base[1, 3]:.2f} m): {exc}") from None
+            if not timed.speed_changes:
+                break
+            slowest = min(c.achieved_m_per_s for c in timed.speed_changes)
+            notes.append(f"part {k + 1}: the arm cannot hold {cov.speed_m_per_s:.3f} m/s ({timed.summary()});"
+                         f" re-planned at ≤ {slowest:.3f} m/s")
+            prm = dataclasses.replace(prm, max_speed_m_per_s=max(slowest * 0.98, prm.min_speed_m_per_s))
+        tr = timed.trajectory
+        if k > 0 and not np.allclose(part.T_world_base, T_prev):
+            from app.robot.kinematics import TUCK_POSE
+
+            trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=kin.velocity_limit, part_index=-1))
+            trajs.append(base_drive(T_prev, part.T_world_base, np.asarray(TUCK_POSE, float)))
+            q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
+        trajs.append(transfer(q_prev, tr.q[0], part.T_world_base, velocity_limit=kin.velocity_limit, part_index=k))
+        trajs.append(tr)
+        q_prev, T_prev = tr.q[-1], part.T_world_base
+        robot_parts.append(RobotPart(T_world_base=part.T_world_base, region=sub, coverage=cov, timed=timed))
+    trajectory = JointTrajectory.concatenate(trajs)  # type: ignore[arg-type]
+    reach = float(np.mean([p.timed.ik.reachable_fraction for p in robot_parts]))  # type: ignore[attr-defined]
+    plan = RobotPlan(parts=tuple(robot_parts), trajectory=trajectory, reachable_fraction=reach, notes=tuple(notes))
+    return [p.coverage for p in robot_parts], plan, [lamp_path_from_trajectory(trajectory)], notes
+
+
+def execute_robot(
+    plan: object,
+    *,
+    time_scale: float,
+    stop_event: threading.Event,
+    on_samples: Callable[..., None],
+    batch: int = 10,
+) -> tuple[float, list[str]]:
+    """Run the job's trajectory on the simulated Fetch; stream lamp poses of the actual joint states.
+
+    Returns:
+        (executed duration [s], notes).
+    """
+    from app.job import ExecState
+    from app.robot.sim_backend import SimParams, SimulatedFetch
+
+    robot = plan.robot  # type: ignore[attr-defined]
+    if robot is None:
+        raise InputError("this plan has no robot motion (planned with use_robot=False): nothing to execute")
+    traj = robot.trajectory
+    req = plan.request  # type: ignore[attr-defined]
+    sim = SimulatedFetch(
+        kinematics(),
+        params=SimParams(realtime_factor=None if math.isinf(time_scale) else time_scale, adaptive_speed=req.adaptive_speed),
+        lamp=plan.lamp if (req.lamp_decay or req.adaptive_speed) else None,  # type: ignore[attr-defined]
+    )
+    duration_plan = float(traj.duration_s)
+    buf: list[tuple[float, FloatArray, FloatArray, bool, FloatArray, FloatArray]] = []
+
+    def flush() -> None:
+        if not buf:
+            return
+        t = np.array([b[0] for b in buf])
+        state = ExecState(progress_fraction=min(1.0, buf[-1][0] / max(duration_plan, 1e-9)), robot_time_s=buf[-1][0],
+                          q=buf[-1][4], T_world_base=buf[-1][5], lamp_position_m=buf[-1][1], finished=False)
+        on_samples(t, np.array([b[1] for b in buf]), np.array([b[2] for b in buf]), np.array([b[3] for b in buf]), state)
+        buf.clear()
+
+    def on_joint_state(t: float, q: FloatArray, T_wb: FloatArray, p: FloatArray, a: FloatArray, on: bool) -> None:
+        if stop_event.is_set():
+            sim.stop()
+        buf.append((t, p, a, on, q, T_wb))
+        if len(buf) >= batch + 1:
+            flush()
+
+    result = sim.execute(traj, on_joint_state=on_joint_state)
+    flush()
+    notes = []
+    if result.stopped:
+        notes.append(f"stopped after {result.completed_fraction * 100:.1f} % of the planned motion; the dose delivered"
+                     " so far is kept")
+    if req.adaptive_speed:
+        notes.append(f"adaptive speed: slowest progress rate {float(result.progress_rate.min()):.3f}")
+    return float(result.times_s[-1]), notes
