@@ -25,7 +25,7 @@ from app.robot.sensor_sim import (
     lamp_state_from_path,
     sensor_readings_w_per_m2,
 )
-from app.robot.uv_sensors import SensorArrayReader
+from app.robot.uv_sensors import SensorArrayReader, reference_power_factor
 
 HEIGHT_M = 0.30
 SPEED_M_PER_S = 0.4
@@ -216,3 +216,45 @@ def test_irradiance_stream_integrated_by_host(shared_dir: Path) -> None:
     sim.stop()
     measured = reader.snapshot().dose_j_per_m2
     np.testing.assert_array_less(np.abs(measured - truth), 0.12 + 0.005 * truth)
+
+
+def test_reference_sensor_tracks_lamp_decay(shared_dir: Path) -> None:
+    """A reference sensor under the fading seed lamp gives a power factor equal to the measured 30-minute decay.
+
+    Truth: the battery column of ../shared/data/seed_lamp_discharge.csv, read here (11.19 / 17.05 at 1800 s).
+    Tolerance 1 %: the sensor's fixed offset (≤ 3 W/m²) and ADC step barely move a ratio of ~270 W/m² readings.
+    """
+    rows = np.loadtxt(shared_dir / "data" / "seed_lamp_discharge.csv", delimiter=",", comments="#", skiprows=3)
+    t_s, battery = rows[:, 0], rows[:, 2]
+    lamp = Lamp(
+        name="seed-flashlight",
+        profiles=_seed_lamp(shared_dir).profiles,
+        wavelength_nm=365,
+        decay_time_s=t_s,
+        decay_factor=battery / battery[0],
+    )
+
+    def above(t: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        return np.array([0.0, 0.0, HEIGHT_M]), np.array([0.0, 0.0, -1.0]), True
+
+    # One loop per simulated second: 30 minutes in a fraction of a second of wall time.
+    sim = SimulatedSensorArray(
+        lamp,
+        np.zeros((1, 3)),
+        above,
+        apply_decay=True,
+        loop_period_s=1.0,
+        time_scale=math.inf,
+        duration_s=1800.0,
+        output="irradiance",
+    )
+    reader = SensorArrayReader(sim.device_path, count=1, mode="irradiance", sample_period_s=1.0).start()
+    nominal = float(sensor_readings_w_per_m2(sim.true_irradiance_w_per_m2(0.0), sim.calibration, sim.quirks)[0])
+    factor = reference_power_factor(reader, 0, nominal)
+    sim.start()
+    assert sim.wait(30.0)
+    assert reader.wait_for_lines(sim.loops, 5.0)
+    measured = factor(1800.0)
+    reader.stop()
+    sim.stop()
+    assert measured == pytest.approx(battery[-1] / battery[0], rel=0.01)
