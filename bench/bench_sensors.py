@@ -15,12 +15,12 @@ from scipy.interpolate import PchipInterpolator
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.dose.lamp import Lamp, RadialProfile  # noqa: E402
-from app.io.sensor_csv import SensorReplay, format_board_line, read_sensor_csv, replay_chunks  # noqa: E402
-from app.planning.path import LampPath  # noqa: E402
-from app.robot.pty_port import PtyPort  # noqa: E402
-from app.robot.sensor_sim import SensorQuirks, SimulatedSensorArray, default_sensor_bar  # noqa: E402
-from app.robot.uv_sensors import SensorArrayReader  # noqa: E402
+from app.dose.lamp import Lamp, RadialProfile
+from app.io.sensor_csv import SensorReplay, format_board_line, read_sensor_csv, replay_chunks
+from app.planning.path import LampPath
+from app.robot.pty_port import PtyPort
+from app.robot.sensor_sim import SensorQuirks, SimulatedSensorArray, default_sensor_bar
+from app.robot.uv_sensors import SensorArrayReader
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 BOARD_LINES_PER_S = 1 / 0.015
