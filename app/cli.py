@@ -70,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cell", type=float, default=0.005, help="dose grid cell size [m]")
     p.add_argument("--base", default=None, help="'x y yaw' base pose by hand [m, m, rad] (default: planned)")
     p.add_argument("--execute", action="store_true", help="run the plan on the simulated robot")
+    p.add_argument("--no-robot", action="store_true", help="plan the lamp path only (no base placement, IK, execution)")
     p.add_argument("--lamp-decay", action="store_true", help="apply the lamp's measured output decay")
     p.add_argument("--adaptive-speed", action="store_true", help="slow down as the lamp fades (with --lamp-decay)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors")
@@ -81,12 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="interface to bind (localhost unless asked)")
     s.add_argument("--port", type=int, default=8080)
 
-    try:  # TEMP until the sensor CLI lands
-        from app.cli_sensors import add_sensors_parser
+    from app.cli_sensors import add_sensors_parser
 
-        add_sensors_parser(sub)
-    except ModuleNotFoundError:
-        pass
+    add_sensors_parser(sub)
     return parser
 
 
@@ -149,11 +147,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         safety_margin=args.margin,
         cell_m=args.cell,
         base_pose_xy_yaw=_parse_base(args.base),
+        use_robot=not args.no_robot,
         lamp_decay=args.lamp_decay,
         adaptive_speed=args.adaptive_speed,
     )
     plan = plan_job(scene, request)
     result = None
+    if args.execute and args.no_robot:
+        raise InputError("--execute needs the robot: drop --no-robot")
     if args.execute:
         result = execute_job(plan, time_scale=math.inf, scene=scene).wait()
     report = write_report(args.out, plan, result, build_report(plan, result), images=True)

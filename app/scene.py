@@ -77,5 +77,7 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
     path = Path(spec)
     T = parse_cloud_to_base(cloud_to_base) if cloud_to_base is not None else None
     cloud = load_cloud(path, T_world_cloud=T, voxel_m=0.005)
-    viewpoint = np.zeros(3) if T is None else T[:3, 3].copy()  # the sensor sits at its cloud frame's origin
+    # With a transform the cloud is in the sensor's frame, so the sensor sits at its origin; without one
+    # the sensor's position is unknown (normals then face the marked plane's side).
+    viewpoint = None if T is None else T[:3, 3].copy()
     return Scene(name=path.name, cloud=cloud, viewpoint_m=viewpoint)
