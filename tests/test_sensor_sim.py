@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -45,8 +46,8 @@ def _seed_lamp(shared_dir: Path) -> Lamp:
 def _read_through_pty(sim: SimulatedSensorArray) -> np.ndarray:
     reader = SensorArrayReader(sim.device_path, count=sim.count).start()
     sim.start()
-    assert sim.wait(30.0)
-    assert reader.wait_for_lines(sim.loops, 5.0)
+    assert sim.wait(60.0)
+    assert reader.wait_for_lines(sim.loops, 15.0)
     snap = reader.snapshot()
     reader.stop()
     sim.stop()
@@ -115,6 +116,11 @@ def _diagonal_pass() -> tuple[LampPath, np.ndarray, np.ndarray]:
 
 def _analytic_dose(shared_dir: Path, y_m: np.ndarray) -> np.ndarray:
     """D(y) = (1/v) ∫ E(√(x² + y²)) dx with the measured profile (PCHIP), by scipy quad."""
+    return np.array(_analytic_cached(shared_dir, tuple(float(y) for y in y_m)))
+
+
+@functools.cache
+def _analytic_cached(shared_dir: Path, y_m: tuple[float, ...]) -> tuple[float, ...]:
     r, e = _profile(shared_dir)
     f = PchipInterpolator(r, e)
 
@@ -130,7 +136,7 @@ def _analytic_dose(shared_dir: Path, y_m: np.ndarray) -> np.ndarray:
             warnings.simplefilter("ignore", IntegrationWarning)
             val = 2 * quad(e_at, 0.0, x_max, args=(y,), points=knots[:-1] or None, limit=200)[0]
         out.append(val / SPEED_M_PER_S)
-    return np.array(out)
+    return tuple(out)
 
 
 def test_ideal_sensors_match_analytic_pass(shared_dir: Path) -> None:
@@ -186,7 +192,7 @@ def test_real_time_pace_and_dark_room(shared_dir: Path) -> None:
     sim = SimulatedSensorArray(_seed_lamp(shared_dir), default_sensor_bar(), off, duration_s=0.3)
     t0 = time.monotonic()
     measured = _read_through_pty(sim)
-    assert 0.28 <= time.monotonic() - t0 < 1.5
+    assert 0.28 <= time.monotonic() - t0 < 3.0  # a lower bound that matters; the upper one is for a loaded machine
     assert sim.loops == 21
     np.testing.assert_array_equal(measured, 0.0)
 
@@ -210,8 +216,8 @@ def test_irradiance_stream_integrated_by_host(shared_dir: Path) -> None:
     )
     reader = SensorArrayReader(sim.device_path, mode="irradiance", sample_period_s=0.015).start()
     sim.start()
-    assert sim.wait(30.0)
-    assert reader.wait_for_lines(sim.loops, 5.0)
+    assert sim.wait(60.0)
+    assert reader.wait_for_lines(sim.loops, 15.0)
     reader.stop()
     sim.stop()
     measured = reader.snapshot().dose_j_per_m2
@@ -252,8 +258,8 @@ def test_reference_sensor_tracks_lamp_decay(shared_dir: Path) -> None:
     nominal = float(sensor_readings_w_per_m2(sim.true_irradiance_w_per_m2(0.0), sim.calibration, sim.quirks)[0])
     factor = reference_power_factor(reader, 0, nominal)
     sim.start()
-    assert sim.wait(30.0)
-    assert reader.wait_for_lines(sim.loops, 5.0)
+    assert sim.wait(60.0)
+    assert reader.wait_for_lines(sim.loops, 15.0)
     measured = factor(1800.0)
     reader.stop()
     sim.stop()

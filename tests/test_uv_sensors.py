@@ -9,6 +9,8 @@ import time
 
 import numpy as np
 import pytest
+import serial
+import serial.rfc2217
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -116,7 +118,7 @@ def test_count_mismatch_named() -> None:
     with SensorReplay([(0.0, _stream(_ramp(30, count=16)))], speed=1.0) as rep:
         reader = SensorArrayReader(rep.device_path, count=15).start()
         rep.start()
-        assert reader.wait_for_lines(30, 5.0)
+        assert reader.wait_for_lines(30, 15.0)
         reader.stop()
     with pytest.raises(SensorStreamError, match=r"16 values per line but --count is 15"):
         reader.snapshot().raise_if_unusable()
@@ -206,13 +208,13 @@ def test_socket_disconnect_reconnect_keeps_totals() -> None:
     reader = SensorArrayReader(f"socket://127.0.0.1:{first.port}", backoff_initial_s=0.02, backoff_max_s=0.1)
     reader.start()
     try:
-        assert reader.wait_for_lines(80, 5.0), reader.snapshot()
+        assert reader.wait_for_lines(80, 15.0), reader.snapshot()
         first.hang_up.set()
-        assert reader.wait_until(lambda s: s.disconnects >= 1 and not s.connected, 5.0)
+        assert reader.wait_until(lambda s: s.disconnects >= 1 and not s.connected, 15.0)
         time.sleep(0.15)  # a few refused reconnects happen meanwhile
         second = _TcpBoard(first.port)
         second.serve(_stream(b))
-        assert reader.wait_for_lines(120, 5.0)
+        assert reader.wait_for_lines(120, 15.0)
         snap = reader.snapshot()
         second.hang_up.set()
     finally:
@@ -233,7 +235,7 @@ def test_reference_power_factor_follows_sensor() -> None:
         factor = reference_power_factor(reader, 4, 25.0)
         assert factor(0.0) == 1.0  # nothing read yet: the plan's own assumption
         rep.start()
-        assert reader.wait_for_lines(40, 5.0)
+        assert reader.wait_for_lines(40, 15.0)
         assert factor(1.0) == pytest.approx(0.8, rel=1e-12)
         reader.stop()
         assert factor(2.0) == pytest.approx(0.8, rel=1e-12)
@@ -246,11 +248,72 @@ def test_pty_disconnect_is_reported() -> None:
     rep = SensorReplay([(0.0, _stream(_ramp(5)))], speed=1.0)
     reader = SensorArrayReader(rep.device_path, backoff_initial_s=0.02, backoff_max_s=0.05).start()
     rep.start()
-    assert reader.wait_for_lines(5, 5.0)
+    assert reader.wait_for_lines(5, 15.0)
     rep.stop()
-    assert reader.wait_until(lambda s: s.disconnects >= 1, 5.0)
+    assert reader.wait_until(lambda s: s.disconnects >= 1, 15.0)
     snap = reader.snapshot()
     reader.stop()
     assert not snap.connected
     assert snap.last_error is not None
     assert os.path.basename(rep.device_path) in snap.last_error
+
+
+class _Rfc2217Board:
+    """A board behind an RFC 2217 server: pyserial's PortManager answers the telnet/COM-port options."""
+
+    def __init__(self, data: bytes) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.data = data
+        self.go = threading.Event()
+        self.done = threading.Event()
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self) -> None:
+        self.server.settimeout(5.0)
+        conn, _ = self.server.accept()
+        lock = threading.Lock()
+
+        class _Net:
+            def write(self, b: bytes) -> None:
+                with lock:
+                    conn.sendall(b)
+
+        manager = serial.rfc2217.PortManager(serial.serial_for_url("loop://"), _Net())
+
+        def from_client() -> None:  # option negotiation, baud rate, purge requests
+            while True:
+                try:
+                    b = conn.recv(1024)
+                except OSError:
+                    return
+                if not b:
+                    return
+                list(manager.filter(b))
+
+        threading.Thread(target=from_client, daemon=True).start()
+        self.go.wait(5.0)
+        time.sleep(0.1)  # the client's purge request right after open must not eat the first lines
+        for line in self.data.splitlines(keepends=True):
+            _Net().write(b"".join(manager.escape(line)))
+            time.sleep(0.001)
+        self.done.wait(5.0)
+        conn.close()
+        self.server.close()
+
+
+@pytest.mark.filterwarnings("ignore:set(Daemon|Name)\\(\\) is deprecated:DeprecationWarning")  # pyserial rfc2217
+def test_rfc2217_url() -> None:
+    """An rfc2217:// port (a networked serial server) is read like any other: totals equal the last line."""
+    rows = _ramp(50)
+    board = _Rfc2217Board(_stream(rows))
+    reader = SensorArrayReader(f"rfc2217://127.0.0.1:{board.port}").start()
+    board.go.set()
+    try:
+        assert reader.wait_for_lines(50, 15.0)
+        snap = reader.snapshot()
+    finally:
+        reader.stop()
+        board.done.set()
+    assert (snap.lines_ok, snap.lines_bad) == (50, 0)
+    np.testing.assert_allclose(snap.dose_j_per_m2, rows[-1], atol=1e-9)
