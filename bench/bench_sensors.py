@@ -94,7 +94,11 @@ def simulated_pass() -> dict[str, object]:
     theta = math.atan2(0.12, bar[-1, 0])
     u = np.array([math.cos(theta), math.sin(theta), 0.0])
     up = np.array([0, 0, 0.30])
-    path = LampPath(times_s=[0, 2 * half / v], positions_m=[up - half * u, up + half * u], axes=[[0, 0, -1]] * 2)
+    path = LampPath(
+        times_s=np.array([0.0, 2 * half / v]),
+        positions_m=np.array([up - half * u, up + half * u]),
+        axes=np.array([[0.0, 0, -1]] * 2),
+    )
     y = np.abs(bar[:, 0] * math.sin(theta))
     f = PchipInterpolator(r, e)
     truth = []

@@ -86,7 +86,7 @@ def test_export_round_trip(tmp_path: Path) -> None:
     """A recording written as CSV and read back has the same times and doses (to the 4 decimals written)."""
     rng = np.random.default_rng(0)
     doses = np.cumsum(rng.uniform(0, 0.1, size=(50, 15)), axis=0)
-    rec = SensorRecording(dose_j_per_m2=doses, times_s=np.arange(50) * 0.0151, source="test")
+    rec = SensorRecording(dose_j_per_m2=doses, times_s=np.arange(50, dtype=np.float64) * 0.0151, source="test")
     write_sensor_csv(tmp_path / "run.csv", rec, comment="required 26.5 J/m²")
     back = read_sensor_csv(tmp_path / "run.csv")
     assert back.times_s is not None

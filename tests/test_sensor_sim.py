@@ -89,7 +89,11 @@ def test_dark_gate_and_saturation() -> None:
 
 def test_lamp_state_from_path() -> None:
     """A two-sample path is interpolated linearly, lit inside it and dark after its end."""
-    path = LampPath(times_s=[0.0, 2.0], positions_m=[[0, 0, 1], [2, 0, 1]], axes=[[0, 0, -1], [0, 0, -1]])
+    path = LampPath(
+        times_s=np.array([0.0, 2.0]),
+        positions_m=np.array([[0.0, 0, 1], [2, 0, 1]]),
+        axes=np.array([[0.0, 0, -1], [0, 0, -1]]),
+    )
     state = lamp_state_from_path(path)
     p, a, on = state(0.5)
     np.testing.assert_allclose(p, [0.5, 0, 1])
@@ -106,9 +110,9 @@ def _diagonal_pass() -> tuple[LampPath, np.ndarray, np.ndarray]:
     half = 0.75  # the pass runs past the footprint (0.16 m) of the end sensors
     up = np.array([0.0, 0.0, HEIGHT_M])
     path = LampPath(
-        times_s=[0.0, 2 * half / SPEED_M_PER_S],
-        positions_m=[up - half * u, up + half * u],
-        axes=[[0, 0, -1], [0, 0, -1]],
+        times_s=np.array([0.0, 2 * half / SPEED_M_PER_S]),
+        positions_m=np.array([up - half * u, up + half * u]),
+        axes=np.array([[0.0, 0, -1], [0, 0, -1]]),
     )
     y = np.abs(bar[:, 0] * math.sin(theta))
     return path, bar, y

@@ -279,7 +279,7 @@ class _Rfc2217Board:
                 with lock:
                     conn.sendall(b)
 
-        manager = serial.rfc2217.PortManager(serial.serial_for_url("loop://"), _Net())
+        manager = serial.rfc2217.PortManager(serial.serial_for_url("loop://"), _Net())  # pyright: ignore[reportArgumentType]
 
         def from_client() -> None:  # option negotiation, baud rate, purge requests
             while True:

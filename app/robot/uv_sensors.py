@@ -8,6 +8,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -148,7 +149,7 @@ class SensorArrayReader:
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._port: serial.SerialBase | None = None
+        self._port: Any = None  # a pyserial port of any URL handler (their stubs lack a common in_waiting)
         self._t0 = time.monotonic()
         self._connected = False
         self._disconnects = 0
@@ -156,7 +157,7 @@ class SensorArrayReader:
         self._last_error: str | None = None
         self._lines_seen = 0
 
-    def _open(self) -> serial.SerialBase:
+    def _open(self) -> Any:
         try:
             return serial.serial_for_url(self.url, baudrate=self.baud, timeout=self._timeout_s)
         except (serial.SerialException, OSError, ValueError) as exc:
