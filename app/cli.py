@@ -18,7 +18,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def parse_corners(text: str) -> np.ndarray:
-    """ "x,y,z x,y,z ..." → (P, 3) corners [m]."""
+    """Parse "x,y,z x,y,z ..." into (P, 3) corners [m]."""
     corners = []
     for token in text.replace(";", " ").split():
         parts = token.split(",")
@@ -44,7 +44,9 @@ def _reduction(text: str) -> float:
 def _add_dose_args(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--k", type=str, help="custom UV rate constant k [m²/J]")
-    g.add_argument("--pathogen", help="a pathogen of the library (e.g. 'Ebola Sudan (seed paper)', 'Staphylococcus aureus')")
+    g.add_argument(
+        "--pathogen", help="a pathogen of the library (e.g. 'Ebola Sudan (seed paper)', 'Staphylococcus aureus')"
+    )
     p.add_argument("--reduction", required=True, type=str, help="disinfection rate in percent, in (0, 100), e.g. 99.9")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
 
@@ -60,7 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plan", help="plan (and with --execute, run) a disinfection job; writes a report")
     p.add_argument("--scene", default="demo", help="'demo' or a point cloud file (.pcd .ply .xyz .npz)")
-    p.add_argument("--cloud-to-base", default=None, help="'x y z roll pitch yaw' of the cloud frame in base_link [m, rad]")
+    p.add_argument(
+        "--cloud-to-base", default=None, help="'x y z roll pitch yaw' of the cloud frame in base_link [m, rad]"
+    )
     p.add_argument("--corners", required=True, help="'x,y,z x,y,z ...' in base_link [m], or 'auto'")
     _add_dose_args(p)
     p.add_argument("--lamp", default="seed-flashlight", help="'seed-flashlight' or a lamp file (.csv profile, .ies)")
@@ -102,8 +106,13 @@ def _cmd_dose(args: argparse.Namespace) -> int:
         k, name = check_k(args.k), "custom"
     reduction = _reduction(args.reduction)
     dose = required_dose_j_per_m2(k, reduction)
-    out = {"pathogen": name, "k_m2_per_j": k, "reduction_percent": reduction, "required_dose_j_per_m2": dose,
-           "warnings": warnings}
+    out = {
+        "pathogen": name,
+        "k_m2_per_j": k,
+        "reduction_percent": reduction,
+        "required_dose_j_per_m2": dose,
+        "warnings": warnings,
+    }
     if args.json:
         print(json.dumps(out))
     else:
@@ -173,19 +182,26 @@ def _k(text: str) -> float:
 
 def _summary(r: dict, out: Path) -> str:
     lines = [
-        f"required dose  {r['required_dose_j_per_m2']:.1f} J/m²  (k = {r['k_m2_per_j']:.4g} m²/J, {r['reduction_percent']:g} %)",
-        f"region         {r['region_area_m2']:.3f} m², plane RMS {r['plane_rms_m'] * 1000:.1f} mm, {r['parts']} part(s)",
-        f"plan           {r['speed_rule']}: {r['speed_m_per_s']:.3f} m/s, lanes {r['lane_spacing_m'] * 100:.1f} cm apart,"
-        f" {r['path_length_m']:.2f} m, {r['planned_duration_s']:.1f} s, reachable {r['reachable_fraction'] * 100:.1f} %",
+        f"required dose  {r['required_dose_j_per_m2']:.1f} J/m²"
+        f"  (k = {r['k_m2_per_j']:.4g} m²/J, {r['reduction_percent']:g} %)",
+        f"region         {r['region_area_m2']:.3f} m², plane RMS {r['plane_rms_m'] * 1000:.1f} mm,"
+        f" {r['parts']} part(s)",
+        f"plan           {r['speed_rule']}: {r['speed_m_per_s']:.3f} m/s,"
+        f" lanes {r['lane_spacing_m'] * 100:.1f} cm apart, {r['path_length_m']:.2f} m,"
+        f" {r['planned_duration_s']:.1f} s, reachable {r['reachable_fraction'] * 100:.1f} %",
     ]
     for key in ("predicted", "executed"):
         if key in r:
             b = r[key]
             lines.append(
-                f"{key:<14} min {b['min_dose_j_per_m2']:.1f}  mean {b['mean_dose_j_per_m2']:.1f}  max {b['max_dose_j_per_m2']:.1f}"
-                f" J/m², coverage {b['coverage_fraction'] * 100:.2f} % ({b['judged_on']})"
+                f"{key:<14} min {b['min_dose_j_per_m2']:.1f}  mean {b['mean_dose_j_per_m2']:.1f}"
+                f"  max {b['max_dose_j_per_m2']:.1f} J/m², coverage {b['coverage_fraction'] * 100:.2f} %"
+                f" ({b['judged_on']})"
             )
-    lines.append(f"verdict        {r['verdict'].upper()}" + (f", failing area {r['failing_area_m2'] * 1e4:.1f} cm²" if r["verdict"] != "pass" else ""))
+    lines.append(
+        f"verdict        {r['verdict'].upper()}"
+        + (f", failing area {r['failing_area_m2'] * 1e4:.1f} cm²" if r["verdict"] != "pass" else "")
+    )
     lines += [f"warning: {w}" for w in r["warnings"]]
     lines.append(f"report         {out / 'report.json'}")
     return "\n".join(lines)

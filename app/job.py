@@ -1,7 +1,8 @@
-"""A disinfection job end to end: request → plan (region, lanes, speed, robot motion, predicted dose)
-→ execution on a robot backend with the executed dose accumulated live → verdict → report.
+"""A disinfection job end to end: request → plan → execution → verdict → report.
 
-The CLI and the web app both drive jobs through this module and nothing else.
+The plan holds the region, lanes, speed, robot motion and predicted dose; the execution runs on a
+robot backend with the executed dose accumulated live. The CLI and the web app both drive jobs
+through this module and nothing else.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from app.dose.surface import SurfaceSamples
 from app.dose.verdict import Verdict, judge
 from app.exceptions import CloudError, InputError
 from app.io.lamp_files import load_lamp
-from app.planning.coverage import CoverageParams, CoveragePlan, SpeedRule, plan_coverage
+from app.planning.coverage import CoverageParams, CoveragePlan, SpeedRule
 from app.planning.path import LampPath
 from app.planning.region import Region, make_region
 from app.planning.surface_grid import region_grid
@@ -195,7 +196,9 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     lamp = load_lamp(request.lamp, with_decay=request.lamp_decay)
     pathogen, k, d_req, warnings = resolve_dose(request, lamp)
     region = make_region(request.corners_world_m)
-    params = CoverageParams(height_m=request.height_m, speed_rule=request.speed_rule, safety_margin=request.safety_margin)
+    params = CoverageParams(
+        height_m=request.height_m, speed_rule=request.speed_rule, safety_margin=request.safety_margin
+    )
     surface_offset = scene.surface_offset if scene is not None else None
     if scene is not None:
         probe = region.plane.to_world(region.polygon_uv_m)
@@ -212,8 +215,15 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     from app.job_robot import plan_robot  # the robot side: base poses, parts, IK, timing
 
     coverage, robot, paths, robot_warnings = plan_robot(
-        region, lamp, d_req, params, grid=grid, scene=scene, use_robot=request.use_robot,
-        base_pose_xy_yaw=request.base_pose_xy_yaw, cell_m=request.cell_m,
+        region,
+        lamp,
+        d_req,
+        params,
+        grid=grid,
+        scene=scene,
+        use_robot=request.use_robot,
+        base_pose_xy_yaw=request.base_pose_xy_yaw,
+        cell_m=request.cell_m,
     )
     warnings += robot_warnings
     for c in coverage:
@@ -264,8 +274,14 @@ class ExecState:
 class JobExecution:
     """A job running on a robot backend in its own thread; stop() at any time keeps the dose so far."""
 
-    def __init__(self, plan: JobPlan, *, time_scale: float = 1.0, on_state: Callable[[ExecState], None] | None = None,
-                 scene: Scene | None = None) -> None:
+    def __init__(
+        self,
+        plan: JobPlan,
+        *,
+        time_scale: float = 1.0,
+        on_state: Callable[[ExecState], None] | None = None,
+        scene: Scene | None = None,
+    ) -> None:
         """Prepare (not start) an execution of ``plan``; ``time_scale`` > 1 runs faster than real time."""
         if not time_scale > 0:
             raise InputError(f"time scale must be > 0; got {time_scale}")
@@ -316,8 +332,9 @@ class JobExecution:
         """Whether the worker is still running."""
         return self._thread is not None and self._thread.is_alive()
 
-    def _on_samples(self, times_s: FloatArray, positions_m: FloatArray, axes: FloatArray, lamp_on: FloatArray,
-                    state: ExecState) -> None:
+    def _on_samples(
+        self, times_s: FloatArray, positions_m: FloatArray, axes: FloatArray, lamp_on: FloatArray, state: ExecState
+    ) -> None:
         """Called by the robot side with the lamp poses from the actual joint states (world frame)."""
         self.acc_grid.add_samples(times_s, positions_m, axes, lamp_on)
         if self.acc_surface is not None:
@@ -349,15 +366,23 @@ class JobExecution:
                 notes=tuple(notes),
             )
             with self._lock:
-                self.state = dataclasses.replace(self.state, finished=True,
-                                                 progress_fraction=1.0 if not self._stop.is_set() else self.state.progress_fraction)
+                self.state = dataclasses.replace(
+                    self.state,
+                    finished=True,
+                    progress_fraction=1.0 if not self._stop.is_set() else self.state.progress_fraction,
+                )
             if self.on_state is not None:
                 self.on_state(self.state)
         except BaseException as exc:  # handed to whoever waits; the UI turns it into a notification
             self.error = exc
 
 
-def execute_job(plan: JobPlan, *, time_scale: float = 1.0, on_state: Callable[[ExecState], None] | None = None,
-                scene: Scene | None = None) -> JobExecution:
+def execute_job(
+    plan: JobPlan,
+    *,
+    time_scale: float = 1.0,
+    on_state: Callable[[ExecState], None] | None = None,
+    scene: Scene | None = None,
+) -> JobExecution:
     """Start executing a plan on the simulated robot; returns the running execution."""
     return JobExecution(plan, time_scale=time_scale, on_state=on_state, scene=scene).start()

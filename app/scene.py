@@ -35,14 +35,14 @@ class Scene:
     """Where the sensor stood (normals of the real surface are turned towards it), shape (3,) [m]."""
 
     @cached_property
-    def voxels(self):  # noqa: ANN201 - app.world.VoxelModel
+    def voxels(self):
         """The occupancy grid of the cloud."""
         from app.world.voxel_model import VoxelModel
 
         return VoxelModel.from_points(self.cloud.points_m, resolution_m=self.voxel_resolution_m)  # type: ignore[attr-defined]
 
     @cached_property
-    def occluder(self):  # noqa: ANN201 - app.world.VoxelOccluder
+    def occluder(self):
         """Shadow test against the voxels."""
         from app.world.occluder import VoxelOccluder
 

@@ -27,8 +27,11 @@ def _measured_e():
 def _straight_pass(v: float, x0: float, x1: float, y: float, z: float, dt: float = 0.01) -> LampPath:
     t = np.arange(0, (x1 - x0) / v + dt / 2, dt)
     x = x0 + v * t
-    return LampPath(times_s=t, positions_m=np.column_stack([x, np.full_like(x, y), np.full_like(x, z)]),
-                    axes=np.tile([0.0, 0.0, -1.0], (len(t), 1)))
+    return LampPath(
+        times_s=t,
+        positions_m=np.column_stack([x, np.full_like(x, y), np.full_like(x, z)]),
+        axes=np.tile([0.0, 0.0, -1.0], (len(t), 1)),
+    )
 
 
 def _table_grid(cell: float = 0.005):
@@ -130,8 +133,12 @@ def test_streaming_equals_batch() -> None:
 
 def test_verdict_statistics() -> None:
     """min/mean/max, coverage, failing area and uniformity follow from the numbers."""
-    surf = SurfaceSamples(points_m=np.zeros((4, 3)), normals=np.tile([0, 0, 1.0], (4, 1)), area_m2=np.full(4, 0.25),
-                          inside=np.array([True, True, True, False]))
+    surf = SurfaceSamples(
+        points_m=np.zeros((4, 3)),
+        normals=np.tile([0, 0, 1.0], (4, 1)),
+        area_m2=np.full(4, 0.25),
+        inside=np.array([True, True, True, False]),
+    )
     v = judge(surf, np.array([10.0, 20.0, 30.0, 0.0]), 15.0)
     assert (v.min_dose_j_per_m2, v.mean_dose_j_per_m2, v.max_dose_j_per_m2) == (10.0, 20.0, 30.0)
     assert v.coverage_fraction == pytest.approx(2 / 3)

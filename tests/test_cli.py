@@ -12,7 +12,9 @@ from app.cli import main
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=300, check=False
+    )
 
 
 def test_dose_json(capsys: pytest.CaptureFixture[str]) -> None:
@@ -55,12 +57,36 @@ def table_cloud(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_plan_writes_a_report(table_cloud: Path, tmp_path: Path) -> None:
     """`uvbot plan` on a cloud file writes report.json with the required fields and a passing predicted verdict."""
     out = tmp_path / "run"
-    r = _run("plan", "--scene", str(table_cloud), "--corners", "0.5,-0.2,0.72 0.8,-0.2,0.72 0.8,0.2,0.72 0.5,0.2,0.72",
-             "--k", "0.0867", "--reduction", "90", "--no-robot", "--out", str(out), "--json")
+    r = _run(
+        "plan",
+        "--scene",
+        str(table_cloud),
+        "--corners",
+        "0.5,-0.2,0.72 0.8,-0.2,0.72 0.8,0.2,0.72 0.5,0.2,0.72",
+        "--k",
+        "0.0867",
+        "--reduction",
+        "90",
+        "--no-robot",
+        "--out",
+        str(out),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     rep = json.loads((out / "report.json").read_text())
-    for key in ("required_dose_j_per_m2", "reduction_percent", "k_m2_per_j", "speed_m_per_s", "lane_spacing_m",
-                "path_length_m", "planned_duration_s", "plane_rms_m", "reachable_fraction", "predicted", "verdict"):
+    for key in (
+        "required_dose_j_per_m2",
+        "reduction_percent",
+        "k_m2_per_j",
+        "speed_m_per_s",
+        "lane_spacing_m",
+        "path_length_m",
+        "planned_duration_s",
+        "plane_rms_m",
+        "reachable_fraction",
+        "predicted",
+        "verdict",
+    ):
         assert key in rep
     assert rep["required_dose_j_per_m2"] == pytest.approx(26.56, abs=0.01)
     assert rep["predicted"]["min_dose_j_per_m2"] >= 26.56
@@ -81,8 +107,20 @@ def test_plan_writes_a_report(table_cloud: Path, tmp_path: Path) -> None:
 )
 def test_plan_bad_corners(table_cloud: Path, corners: str, match: str) -> None:
     """Too few, collinear, unparsable corners or corners over no surface: exit 2, one line."""
-    r = _run("plan", "--scene", str(table_cloud), "--corners", corners, "--k", "0.1", "--reduction", "90", "--no-robot",
-             "--out", "/tmp/uvbot-never")
+    r = _run(
+        "plan",
+        "--scene",
+        str(table_cloud),
+        "--corners",
+        corners,
+        "--k",
+        "0.1",
+        "--reduction",
+        "90",
+        "--no-robot",
+        "--out",
+        "/tmp/uvbot-never",
+    )
     assert r.returncode == 2
     assert match in r.stderr
     assert "Traceback" not in r.stderr
@@ -93,7 +131,21 @@ def test_plan_bad_scene_and_transform(tmp_path: Path, table_cloud: Path) -> None
     bad = tmp_path / "cloud.abc"
     bad.write_text("1 2 3\n")
     r = _run("plan", "--scene", str(bad), "--corners", "auto", "--k", "0.1", "--reduction", "90", "--no-robot")
-    assert r.returncode == 2 and "cloud.abc" in r.stderr
-    r = _run("plan", "--scene", str(table_cloud), "--cloud-to-base", "1 2 three", "--corners", "auto", "--k", "0.1",
-             "--reduction", "90", "--no-robot")
-    assert r.returncode == 2 and "1 2 three" in r.stderr
+    assert r.returncode == 2
+    assert "cloud.abc" in r.stderr
+    r = _run(
+        "plan",
+        "--scene",
+        str(table_cloud),
+        "--cloud-to-base",
+        "1 2 three",
+        "--corners",
+        "auto",
+        "--k",
+        "0.1",
+        "--reduction",
+        "90",
+        "--no-robot",
+    )
+    assert r.returncode == 2
+    assert "1 2 three" in r.stderr

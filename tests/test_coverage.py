@@ -58,7 +58,7 @@ def table_plans():
 def test_optimal_rule_doses_every_cell(table_plans) -> None:
     """The default rule's planned path gives ≥ D_req x margin everywhere: between lanes, at edges and ends."""
     _, d_req, plans = table_plans
-    plan, verdict = plans["optimal"]
+    _plan, verdict = plans["optimal"]
     assert verdict.passed
     assert verdict.min_dose_j_per_m2 >= d_req * 1.05 * 0.999
     assert verdict.min_dose_j_per_m2 <= d_req * 1.05 * 1.03  # not wastefully slow either
@@ -66,7 +66,7 @@ def test_optimal_rule_doses_every_cell(table_plans) -> None:
 
 def test_paper_rule_misses_between_lanes(table_plans) -> None:
     """The paper's rule guarantees only the pass's centre line: much of the table stays below D_req."""
-    _, d_req, plans = table_plans
+    _, _d_req, plans = table_plans
     plan, verdict = plans["paper"]
     assert plan.speed_m_per_s == pytest.approx(0.190, abs=0.0015)
     assert verdict.coverage_fraction < 0.7
@@ -93,7 +93,9 @@ def test_lanes_on_a_concave_region() -> None:
     assert judge(grid, acc.dose_j_per_m2, d_req).passed
     # Lanes that run through the notch's rows stop before the notch.
     total_lane_length = sum(lane.u_end_m - lane.u_start_m for lane in plan.lanes)
-    bbox_lanes = len({lane.v_m for lane in plan.lanes}) * (region.shape.bounds[2] - region.shape.bounds[0] + 2 * plan.overshoot_m)
+    bbox_lanes = len({lane.v_m for lane in plan.lanes}) * (
+        region.shape.bounds[2] - region.shape.bounds[0] + 2 * plan.overshoot_m
+    )
     assert total_lane_length < 0.95 * bbox_lanes
 
 

@@ -61,7 +61,9 @@ def test_two_profiles_blend_linearly_in_height() -> None:
     only_b = Lamp(name="b", profiles=(b,), wavelength_nm=254)
     q = np.array([0.0, 0.02])
     h = np.full(2, 0.3)
-    expected = 0.5 * only_a.perpendicular_irradiance_w_per_m2(q, h) + 0.5 * only_b.perpendicular_irradiance_w_per_m2(q, h)
+    expected = 0.5 * only_a.perpendicular_irradiance_w_per_m2(q, h) + 0.5 * only_b.perpendicular_irradiance_w_per_m2(
+        q, h
+    )
     np.testing.assert_allclose(two.perpendicular_irradiance_w_per_m2(q, h), expected, rtol=1e-3)
 
 

@@ -26,7 +26,9 @@ def test_pure_core_imports(path: Path) -> None:
         elif isinstance(node, ast.ImportFrom) and node.module:
             names = [node.module]
         for name in names:
-            assert not any(name == m or name.startswith(m + ".") for m in FORBIDDEN_MODULES), f"{path.name} imports {name}"
+            assert not any(name == m or name.startswith(m + ".") for m in FORBIDDEN_MODULES), (
+                f"{path.name} imports {name}"
+            )
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
             assert node.func.id not in FORBIDDEN_CALLS, f"{path.name} calls {node.func.id}()"
 

@@ -29,7 +29,7 @@ def test_first_order_decay_inverts() -> None:
 
 @pytest.mark.parametrize("bad", [0, -0.1, "abc", float("nan"), float("inf")])
 def test_bad_k_names_the_value(bad: object) -> None:
-    """k ≤ 0 or not a number is refused with a message naming it and the allowed range."""
+    """K ≤ 0 or not a number is refused with a message naming it and the allowed range."""
     with pytest.raises(InputError, match=r"k = .*> 0"):
         required_dose_j_per_m2(bad, 90)
 

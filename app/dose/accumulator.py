@@ -108,7 +108,9 @@ class DoseAccumulator:
         a = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
         on = np.ones(t.shape, bool) if lamp_on is None else np.asarray(lamp_on, dtype=bool).reshape(-1)
         if not (t.shape[0] == p.shape[0] == a.shape[0] == on.shape[0]):
-            raise InputError(f"times, positions, axes, lamp_on differ in length: {t.size}, {len(p)}, {len(a)}, {on.size}")
+            raise InputError(
+                f"times, positions, axes, lamp_on differ in length: {t.size}, {len(p)}, {len(a)}, {on.size}"
+            )
         if t.size == 0:
             return
         if self._last is not None:

@@ -67,7 +67,9 @@ def irradiance_at(
     E = E⊥(r, h) · (−d·n)/(d·a): the measured perpendicular irradiance times the ratio of the cosines
     of incidence on the surface and on the perpendicular meter plane, both along the ray d = x − p.
     """
-    return irradiance_xyz(luts, inv_dr, h0, p[0], p[1], p[2], a[0], a[1], a[2], x[0], x[1], x[2], n[0], n[1], n[2], use_normal)
+    return irradiance_xyz(
+        luts, inv_dr, h0, p[0], p[1], p[2], a[0], a[1], a[2], x[0], x[1], x[2], n[0], n[1], n[2], use_normal
+    )
 
 
 @numba.njit(cache=True, inline="always")
@@ -107,7 +109,9 @@ def irradiance_xyz(
 
 
 @numba.njit(cache=True)
-def perpendicular_grid(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, r: FloatArray, h: FloatArray) -> FloatArray:
+def perpendicular_grid(
+    luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, r: FloatArray, h: FloatArray
+) -> FloatArray:
     """:func:`perpendicular_at` over flat arrays r, h (same length)."""
     out = np.empty(r.shape[0])
     for i in range(r.shape[0]):
@@ -163,8 +167,22 @@ def accumulate(
             if use_vis and not visible[m, kk]:
                 continue
             e = irradiance_xyz(
-                luts, inv_dr, h0, positions[m, 0], positions[m, 1], positions[m, 2],
-                axes[m, 0], axes[m, 1], axes[m, 2], x, y, z, nx, ny, nz, True,
+                luts,
+                inv_dr,
+                h0,
+                positions[m, 0],
+                positions[m, 1],
+                positions[m, 2],
+                axes[m, 0],
+                axes[m, 1],
+                axes[m, 2],
+                x,
+                y,
+                z,
+                nx,
+                ny,
+                nz,
+                True,
             )
             s += weights_s[m] * e
         dose[k] += s

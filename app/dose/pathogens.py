@@ -50,8 +50,9 @@ class Pathogen:
         gap = abs(lamp_wavelength_nm - self.wavelength_nm)
         if gap > WAVELENGTH_MISMATCH_NM:
             out.append(
-                f"{self.name}: its k = {self.k_m2_per_j:.4g} m²/J was measured at {self.wavelength_nm:.0f} nm but the lamp"
-                f" emits at {lamp_wavelength_nm:.0f} nm ({gap:.0f} nm apart, more than {WAVELENGTH_MISMATCH_NM:.0f} nm):"
+                f"{self.name}: its k = {self.k_m2_per_j:.4g} m²/J was measured at {self.wavelength_nm:.0f} nm"
+                f" but the lamp emits at {lamp_wavelength_nm:.0f} nm ({gap:.0f} nm apart, more than"
+                f" {WAVELENGTH_MISMATCH_NM:.0f} nm):"
                 " the required dose does not describe this lamp's germicidal effect"
             )
         if self.resistant_percent:

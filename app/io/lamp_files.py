@@ -76,9 +76,7 @@ def lamp_from_profile_csv(text: str, *, name: str, wavelength_nm: float | None =
         ir = header.index("radius_m")
         ie = header.index("irradiance_mw_per_cm2")
     except ValueError:
-        raise LampFileError(
-            f"{name}: columns {header} do not include 'radius_m' and 'irradiance_mw_per_cm2'"
-        ) from None
+        raise LampFileError(f"{name}: columns {header} do not include 'radius_m' and 'irradiance_mw_per_cm2'") from None
     if "height_m" in header:
         heights = rows[:, header.index("height_m")]
     else:
@@ -104,7 +102,9 @@ def lamp_from_profile_csv(text: str, *, name: str, wavelength_nm: float | None =
     return Lamp(name=name, profiles=tuple(profiles), wavelength_nm=wavelength_nm)
 
 
-def decay_from_csv(text: str, *, source: str, column: str = "irradiance_battery_mw_per_cm2") -> tuple[np.ndarray, np.ndarray]:
+def decay_from_csv(
+    text: str, *, source: str, column: str = "irradiance_battery_mw_per_cm2"
+) -> tuple[np.ndarray, np.ndarray]:
     """(times [s], relative output) from a discharge CSV, normalised to its first reading."""
     header, rows, _ = _read_csv_rows(text, source)
     if "time_s" not in header or column not in header:
@@ -171,7 +171,9 @@ def load_lamp(spec: str, *, with_decay: bool = False) -> Lamp:
         )
         if with_decay:
             t, f = decay_from_csv((data / "seed_lamp_discharge.csv").read_text(), source="seed_lamp_discharge.csv")
-            lamp = Lamp(name=lamp.name, profiles=lamp.profiles, wavelength_nm=lamp.wavelength_nm, decay_time_s=t, decay_factor=f)
+            lamp = Lamp(
+                name=lamp.name, profiles=lamp.profiles, wavelength_nm=lamp.wavelength_nm, decay_time_s=t, decay_factor=f
+            )
         return lamp
     path = Path(spec)
     if not path.is_file():
@@ -198,5 +200,3 @@ def lamp_to_dict(lamp: Lamp) -> dict[str, object]:
         "flux_on_plane_w": lamp.flux_on_plane_w(),
         "decay_curve": lamp.decay_time_s is not None,
     }
-
-

@@ -26,8 +26,14 @@ def _verdict_block(maps: Any) -> dict[str, Any]:
     return out
 
 
-def build_report(plan: Any, result: Any = None, *, supervisor: str | None = None, note: str = "",
-                 sensors: dict[str, Any] | None = None) -> dict[str, Any]:
+def build_report(
+    plan: Any,
+    result: Any = None,
+    *,
+    supervisor: str | None = None,
+    note: str = "",
+    sensors: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The JSON-ready report of a job (``plan``: JobPlan, ``result``: ExecutionResult or None).
 
     ``verdict`` is "pass" only if every cell of the region reached D_req in the executed map (the
@@ -39,9 +45,13 @@ def build_report(plan: Any, result: Any = None, *, supervisor: str | None = None
     v = judged.verdict
     report: dict[str, Any] = {
         "created_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "pathogen": None if plan.pathogen is None else {
-            "name": plan.pathogen.name, "medium": plan.pathogen.medium,
-            "wavelength_nm": plan.pathogen.wavelength_nm, "reference": plan.pathogen.reference,
+        "pathogen": None
+        if plan.pathogen is None
+        else {
+            "name": plan.pathogen.name,
+            "medium": plan.pathogen.medium,
+            "wavelength_nm": plan.pathogen.wavelength_nm,
+            "reference": plan.pathogen.reference,
         },
         "k_m2_per_j": plan.k_m2_per_j,
         "reduction_percent": req.reduction_percent,
@@ -65,8 +75,12 @@ def build_report(plan: Any, result: Any = None, *, supervisor: str | None = None
         "planning_time_s": plan.planning_time_s,
     }
     if result is not None:
-        report["executed"] = {**_verdict_block(result.executed), "duration_s": result.duration_s,
-                              "stopped_early": result.stopped_early, "notes": list(result.notes)}
+        report["executed"] = {
+            **_verdict_block(result.executed),
+            "duration_s": result.duration_s,
+            "stopped_early": result.stopped_early,
+            "notes": list(result.notes),
+        }
     if sensors is not None:
         report["sensors"] = sensors
     report["verdict"] = "pass" if v.passed and not (result is not None and result.stopped_early) else "fail"
@@ -76,8 +90,11 @@ def build_report(plan: Any, result: Any = None, *, supervisor: str | None = None
     if sensors is not None and sensors.get("below_required"):
         report["sensor_note"] = f"sensors below D_req: {sensors['below_required']}"
     if supervisor is not None:
-        report["supervisor"] = {"decision": supervisor, "note": note,
-                                "at_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
+        report["supervisor"] = {
+            "decision": supervisor,
+            "note": note,
+            "at_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        }
     return report
 
 
@@ -104,9 +121,13 @@ def _npz_bytes(maps: Any) -> bytes:
         "T_world_grid": maps.grid.T_world_grid if maps.grid.T_world_grid is not None else np.eye(4),
     }
     if maps.surface is not None:
-        arrays.update(surface_points_m=maps.surface.points_m, surface_normals=maps.surface.normals,
-                      surface_area_m2=maps.surface.area_m2, surface_dose_j_per_m2=maps.surface_dose_j_per_m2,
-                      surface_inside=maps.surface.region_mask)
+        arrays.update(
+            surface_points_m=maps.surface.points_m,
+            surface_normals=maps.surface.normals,
+            surface_area_m2=maps.surface.area_m2,
+            surface_dose_j_per_m2=maps.surface_dose_j_per_m2,
+            surface_inside=maps.surface.region_mask,
+        )
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     return buf.getvalue()
@@ -127,10 +148,14 @@ def _heatmap_png(maps: Any, d_req: float) -> bytes:
     return png_bytes(grid_image(maps.grid, maps.grid_dose_j_per_m2, HeatmapStyle(required_dose_j_per_m2=d_req)))
 
 
-def write_report(out_dir: Path, plan: Any, result: Any = None, report: dict[str, Any] | None = None,
-                 *, images: bool = True) -> dict[str, Any]:
-    """Write report.json, dose_predicted.npz (+ dose_executed.npz), and with ``images`` a heat-map PNG and
-    a CSV of cells into ``out_dir``; each file is replaced atomically, report.json last."""
+def write_report(
+    out_dir: Path, plan: Any, result: Any = None, report: dict[str, Any] | None = None, *, images: bool = True
+) -> dict[str, Any]:
+    """Write a job's report files into ``out_dir``, each replaced atomically, report.json last.
+
+    The files: report.json, dose_predicted.npz (+ dose_executed.npz), and with ``images`` a heat-map
+    PNG and a CSV of cells.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     report = build_report(plan, result) if report is None else report

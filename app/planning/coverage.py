@@ -127,8 +127,13 @@ def _perpendicular_map(lamp: Lamp, height_m: float, step_m: float) -> tuple[Floa
     c = np.arange(-radius - step_m, radius + 2 * step_m, step_m)
     xx, yy = np.meshgrid(c, c, indexing="ij")
     pts = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)])
-    e = irradiance_w_per_m2(lamp, np.array([[0.0, 0.0, height_m]]), np.array([[0.0, 0.0, -1.0]]), pts,
-                            np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1)))
+    e = irradiance_w_per_m2(
+        lamp,
+        np.array([[0.0, 0.0, height_m]]),
+        np.array([[0.0, 0.0, -1.0]]),
+        pts,
+        np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1)),
+    )
     return c, e.reshape(xx.shape)
 
 
@@ -150,8 +155,13 @@ def paper_speed(lamp: Lamp, height_m: float, required_dose_j_per_m2: float, para
     ii, jj = np.meshgrid(idx, idx, indexing="ij")
     radius_cells = np.hypot(ii, jj)
     pts = np.column_stack([ii.ravel() * cell, jj.ravel() * cell, np.zeros(ii.size)])
-    e = irradiance_w_per_m2(lamp, np.array([[0.0, 0.0, height_m]]), np.array([[0.0, 0.0, -1.0]]), pts,
-                            np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1))).reshape(n, n)
+    e = irradiance_w_per_m2(
+        lamp,
+        np.array([[0.0, 0.0, height_m]]),
+        np.array([[0.0, 0.0, -1.0]]),
+        pts,
+        np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1)),
+    ).reshape(n, n)
     kernel = np.where(radius_cells <= params.paper_radius_cells, e, 0.0)
     half = params.paper_row_cells // 2
     v_max = params.paper_max_speed_m_per_s
@@ -243,8 +253,15 @@ def _merge(intervals: list[tuple[float, float]], gap_m: float) -> list[tuple[flo
     return [(a, b) for a, b in out]
 
 
-def _lane_height(region: Region, v_m: float, u_a: float, u_b: float, params: CoverageParams,
-                 surface_offset: SurfaceOffset | None, half_band_m: float) -> float:
+def _lane_height(
+    region: Region,
+    v_m: float,
+    u_a: float,
+    u_b: float,
+    params: CoverageParams,
+    surface_offset: SurfaceOffset | None,
+    half_band_m: float,
+) -> float:
     """Lamp height above the plane for a lane: working height above the real surface, raised over objects."""
     if surface_offset is None:
         return params.height_m
@@ -259,8 +276,9 @@ def _lane_height(region: Region, v_m: float, u_a: float, u_b: float, params: Cov
     return float(max(np.median(rise) + params.height_m, rise.max() + params.min_clearance_m))
 
 
-def build_waypoints(region: Region, lanes: list[Lane], speed_m_per_s: float, run_up_m: float,
-                    turn_speed_m_per_s: float) -> LampWaypoints:
+def build_waypoints(
+    region: Region, lanes: list[Lane], speed_m_per_s: float, run_up_m: float, turn_speed_m_per_s: float
+) -> LampWaypoints:
     """Boustrophedon waypoints: each lane with run-up before and after, sidesteps between lanes."""
     pts: list[FloatArray] = []
     speeds: list[float] = []
@@ -270,7 +288,9 @@ def build_waypoints(region: Region, lanes: list[Lane], speed_m_per_s: float, run
         a, b = (lane.u_start_m, lane.u_end_m) if forward else (lane.u_end_m, lane.u_start_m)
         sgn = 1.0 if forward else -1.0
         us = [a - sgn * run_up_m, a, b, b + sgn * run_up_m] if run_up_m > 0 else [a, b]
-        lane_pts = region.plane.to_world(np.column_stack([us, np.full(len(us), lane.v_m), np.full(len(us), lane.lamp_height_m)]))
+        lane_pts = region.plane.to_world(
+            np.column_stack([us, np.full(len(us), lane.v_m), np.full(len(us), lane.lamp_height_m)])
+        )
         if pts:
             speeds.append(turn_speed_m_per_s)
             surf.append(False)
@@ -284,8 +304,12 @@ def build_waypoints(region: Region, lanes: list[Lane], speed_m_per_s: float, run
     keep = np.concatenate([[True], np.linalg.norm(np.diff(positions, axis=0), axis=1) > 1e-9])
     positions, axes = positions[keep], axes[keep]
     seg_keep = keep[1:]
-    return LampWaypoints(positions_m=positions, axes=axes, speed_m_per_s=np.asarray(speeds)[seg_keep],
-                         on_surface=np.asarray(surf)[seg_keep])
+    return LampWaypoints(
+        positions_m=positions,
+        axes=axes,
+        speed_m_per_s=np.asarray(speeds)[seg_keep],
+        on_surface=np.asarray(surf)[seg_keep],
+    )
 
 
 def plan_coverage(
@@ -358,11 +382,14 @@ def plan_coverage(
             # Dose scales as 1/speed: aim 0.5 % above the target.
             new_speed = min(params.max_speed_m_per_s, speed * dmin / (target * 1.005))
             if dmin < target:
-                notes.append(f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: speed {speed:.3f} → {new_speed:.3f} m/s")
+                notes.append(
+                    f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: speed {speed:.3f} → {new_speed:.3f} m/s"
+                )
             speed = new_speed
             if speed < params.min_speed_m_per_s:
                 raise InputError(
-                    f"the region needs a lamp speed of {speed:.4f} m/s, below the minimum {params.min_speed_m_per_s} m/s"
+                    f"the region needs a lamp speed of {speed:.4f} m/s, below the minimum"
+                    f" {params.min_speed_m_per_s} m/s"
                 )
             waypoints, path = build(speed)
     return CoveragePlan(
@@ -376,5 +403,3 @@ def plan_coverage(
         path=path,
         speed_notes=tuple(notes),
     )
-
-

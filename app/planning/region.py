@@ -162,7 +162,9 @@ def make_region(
     else:
         d = np.asarray(lane_direction, dtype=np.float64).reshape(3) @ plane.T_world_plane[:3, :3]
         if np.hypot(d[0], d[1]) < 1e-6:
-            raise RegionError(f"lane direction {np.asarray(lane_direction).tolist()} is perpendicular to the region's plane")
+            raise RegionError(
+                f"lane direction {np.asarray(lane_direction).tolist()} is perpendicular to the region's plane"
+            )
         longest = d[:2]
     angle = float(np.arctan2(longest[1], longest[0]))
     c, s = np.cos(angle), np.sin(angle)

@@ -34,8 +34,9 @@ def time_waypoints(
     ds_m: float = 0.002,
     start_time_s: float = 0.0,
 ) -> LampPath:
-    """Time a waypoint path: each segment at most its commanded speed, |acceleration| ≤ the limit,
-    at rest at every corner; sampled every ``sample_dt_s``.
+    """Time a waypoint path: per-segment speed limits, bounded acceleration, at rest at every corner.
+
+    Samples are ``sample_dt_s`` apart.
 
     The speed profile along arc length is the usual forward/backward pass (v² changes by at most
     2·a·ds per step), so on a straight run the lamp accelerates as late and brakes as late as allowed.
