@@ -46,8 +46,9 @@ class CoverageParams:
     """Fastest lamp speed the arm may be asked for over the surface (also the paper's V_max) [m/s]."""
     min_speed_m_per_s: float = 0.01
     """Slowest lamp speed (the paper's v_min) [m/s]."""
-    accel_m_per_s2: float = 0.5
-    """Lamp acceleration used for run-up, braking and turn-arounds [m/s²]."""
+    accel_m_per_s2: float = 1.0
+    """Lamp acceleration used for run-up, braking and turn-arounds [m/s²] (the arm's joint limits allow
+    ~1 m/s² at the lamp; the robot's own timing enforces the joint limits on top)."""
     run_up_m: float = 0.05
     """Straight run before and after each lane's dosing stretch, to be at speed on the surface [m]; at
     least the braking distance v²/(2a). The lamp is slower there, so the run-up only adds dose."""
