@@ -18,12 +18,12 @@ from scipy.interpolate import PchipInterpolator
 from app.dose.lamp import Lamp, RadialProfile
 from app.exceptions import InputError
 from app.planning.path import LampPath
+from app.robot.lamp_state import LampPoseFeed
 from app.robot.sensor_sim import (
     SensorCalibration,
     SensorQuirks,
     SimulatedSensorArray,
     default_sensor_bar,
-    lamp_state_from_path,
     sensor_readings_w_per_m2,
 )
 from app.robot.uv_sensors import SensorArrayReader, reference_power_factor
@@ -85,21 +85,6 @@ def test_dark_gate_and_saturation() -> None:
     np.testing.assert_allclose(r, [0.0, 0.0, 400.0], atol=1e-9)
     with pytest.raises(InputError, match="exceeds the tolerance"):
         SensorQuirks(gain_error_max=0.05)
-
-
-def test_lamp_state_from_path() -> None:
-    """A two-sample path is interpolated linearly, lit inside it and dark after its end."""
-    path = LampPath(
-        times_s=np.array([0.0, 2.0]),
-        positions_m=np.array([[0.0, 0, 1], [2, 0, 1]]),
-        axes=np.array([[0.0, 0, -1], [0, 0, -1]]),
-    )
-    state = lamp_state_from_path(path)
-    p, a, on = state(0.5)
-    np.testing.assert_allclose(p, [0.5, 0, 1])
-    np.testing.assert_allclose(a, [0, 0, -1])
-    assert on
-    assert not state(2.5)[2]
 
 
 def _diagonal_pass() -> tuple[LampPath, np.ndarray, np.ndarray]:
@@ -268,3 +253,31 @@ def test_reference_sensor_tracks_lamp_decay(shared_dir: Path) -> None:
     reader.stop()
     sim.stop()
     assert measured == pytest.approx(battery[-1] / battery[0], rel=0.01)
+
+
+def test_pushed_poses_with_external_clock(shared_dir: Path) -> None:
+    """Poses pushed at 100 Hz (as from the robot simulator's callback), feed as clock: the analytic dose."""
+    path, bar, y = _diagonal_pass()
+    truth = _analytic_dose(shared_dir, y)
+    feed = LampPoseFeed()
+    sim = SimulatedSensorArray(
+        _seed_lamp(shared_dir),
+        bar,
+        feed,
+        quirks=SensorQuirks.ideal(),
+        clock=feed.latest_time_s,
+        time_scale=math.inf,
+        duration_s=path.duration_s,
+    )
+    reader = SensorArrayReader(sim.device_path).start()
+    sim.start()
+    for t in np.arange(0.0, path.duration_s + 0.05, 0.01):
+        s = min(t / path.duration_s, 1.0)
+        feed.push(t, (1 - s) * path.positions_m[0] + s * path.positions_m[1], path.axes[0], t < path.duration_s)
+        time.sleep(0.0005)
+    assert sim.wait(60.0)
+    assert reader.wait_for_lines(sim.loops, 15.0)
+    reader.stop()
+    sim.stop()
+    measured = reader.snapshot().dose_j_per_m2
+    np.testing.assert_array_less(np.abs(measured - truth), 0.1 + 0.005 * truth)

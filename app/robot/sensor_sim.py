@@ -21,11 +21,10 @@ from app.dose.irradiance import Occluder, irradiance_w_per_m2
 from app.dose.lamp import Lamp
 from app.exceptions import InputError
 from app.planning.path import LampPath
+from app.robot.lamp_state import LampState, lamp_state_from_path
 from app.robot.pty_port import PtyPort
 
 FloatArray = npt.NDArray[np.float64]
-LampState = Callable[[float], tuple[FloatArray, FloatArray, bool]]
-"""lamp_state(t [s]) -> (position of the emitting face (3,) [m], optical axis (3,), lamp on)."""
 
 
 def default_sensor_bar(
@@ -133,21 +132,6 @@ def sensor_readings_w_per_m2(
     return np.where(r < quirks.noise_gate_w_per_m2, 0.0, r)
 
 
-def lamp_state_from_path(path: LampPath) -> LampState:
-    """Lamp poses along a timed path: positions and axes interpolated linearly, off outside it."""
-    t = path.times_s
-    on = path.lamp_on if path.lamp_on is not None else np.ones(t.shape, dtype=bool)
-
-    def state(time_s: float) -> tuple[FloatArray, FloatArray, bool]:
-        p = np.array([np.interp(time_s, t, path.positions_m[:, j]) for j in range(3)])
-        a = np.array([np.interp(time_s, t, path.axes[:, j]) for j in range(3)])
-        k = int(np.searchsorted(t, time_s, side="right")) - 1
-        lit = 0 <= k < t.size - 1 and bool(on[k])
-        return p, a / max(float(np.linalg.norm(a)), 1e-12), lit
-
-    return state
-
-
 class SimulatedSensorArray:
     """Virtual sensors that print cumulative doses on a pseudo-terminal, one line per firmware loop."""
 
@@ -180,7 +164,9 @@ class SimulatedSensorArray:
             seed: Seed of the calibration draw.
             loop_period_s: Firmware loop time [s].
             time_scale: Simulated seconds per wall second (1 real time, 20 faster, inf as fast as read).
-            clock: External simulated time [s] (e.g. the robot simulator's); None advances one loop per line.
+            clock: External simulated time [s] (e.g. ``LampPoseFeed.latest_time_s`` or the robot simulator's):
+                the loop then runs every ``loop_period_s`` of that time up to its current value, so
+                ``lamp_state`` must answer any time up to it. None: one loop per line from t = 0.
             duration_s: Stop after this much simulated time [s] (``done`` is set); None runs until ``stop``.
             occluder: World model: shadowed sensors get nothing.
             apply_decay: Scale the lamp by ``lamp.power_factor(t)``.
@@ -263,20 +249,42 @@ class SimulatedSensorArray:
         return self
 
     def _run(self) -> None:
+        if self.clock is not None:
+            self._follow_clock(self.clock)
+        else:
+            self._paced()
+        self.done.set()
+
+    def _paced(self) -> None:
         wall0 = time.monotonic()
         fast = math.isinf(self.time_scale)
         k = 0
         while not self._stop.is_set():
-            t = self.clock() if self.clock is not None else k * self.loop_period_s
+            t = k * self.loop_period_s
             self.port.write_line(self.step(t), wait_s=1.0 if fast else 0.0)
             k += 1
             if self.duration_s is not None and t >= self.duration_s:
-                break
+                return
             if not fast:
                 delay = wall0 + k * self.loop_period_s / self.time_scale - time.monotonic()
                 if delay > 0 and self._stop.wait(delay):
-                    break
-        self.done.set()
+                    return
+
+    def _follow_clock(self, clock: Callable[[], float]) -> None:
+        """Loop every ``loop_period_s`` of the external clock's time, catching up when it runs ahead."""
+        fast = math.isinf(self.time_scale)
+        poll_s = 0.001 if fast else self.loop_period_s / self.time_scale
+        t_next: float | None = None
+        while not self._stop.is_set():
+            now = clock()
+            if t_next is None and math.isfinite(now):
+                t_next = now
+            while t_next is not None and t_next <= now and not self._stop.is_set():
+                self.port.write_line(self.step(t_next), wait_s=1.0 if fast else 0.0)
+                if self.duration_s is not None and t_next >= self.duration_s:
+                    return
+                t_next += self.loop_period_s
+            self._stop.wait(poll_s)
 
     def wait(self, timeout_s: float) -> bool:
         """Block until ``duration_s`` of simulated time was printed; False on timeout."""
