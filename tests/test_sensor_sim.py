@@ -273,7 +273,7 @@ def test_pushed_poses_with_external_clock(shared_dir: Path) -> None:
     sim.start()
     for t in np.arange(0.0, path.duration_s + 0.05, 0.01):
         s = min(t / path.duration_s, 1.0)
-        feed.push(t, (1 - s) * path.positions_m[0] + s * path.positions_m[1], path.axes[0], t < path.duration_s)
+        feed.push(t, (1 - s) * path.positions_m[0] + s * path.positions_m[1], path.axes[0], bool(t < path.duration_s))
         time.sleep(0.0005)
     assert sim.wait(60.0)
     assert reader.wait_for_lines(sim.loops, 15.0)
