@@ -118,6 +118,107 @@ def lamp_path_from_trajectory(traj: object) -> LampPath:
     return LampPath(times_s=traj.times_s, positions_m=p_w, axes=a_w, lamp_on=traj.lamp_on)  # type: ignore[attr-defined]
 
 
+def _plan_part(
+    part: object, lamp: Lamp, d_req: float, params: CoverageParams, *, boxes: list[object],
+    offset: object, cell_m: float,
+) -> tuple[Region, CoveragePlan, object, list[str]]:
+    """One part's coverage plan and timed arm motion from its base pose (IK with box collision).
+
+    Where the arm cannot hold the planned speed, the part is re-planned at the speed it can hold.
+
+    Raises:
+        UnreachableError: The part's lamp path cannot be followed from this base pose (why, where).
+    """
+    from app.robot.base_placement import make_box_collision_checker
+    from app.robot.ik import LampIk
+    from app.robot.timing import time_lamp_path
+
+    T = part.T_world_base  # type: ignore[attr-defined]
+    sub = make_region(part.polygon_world_m, lane_direction=part.lane_direction_world)  # type: ignore[attr-defined]
+    sub_grid = region_grid(sub, cell_m=max(cell_m, 0.01), surface_offset=offset)  # type: ignore[arg-type]
+    ik = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
+    notes: list[str] = []
+    prm = params
+    for attempt in range(2):
+        cov = plan_coverage(sub, lamp, d_req, prm, surface=sub_grid, surface_offset=offset)  # type: ignore[arg-type]
+        timed = time_lamp_path(ik, cov.waypoints, T)
+        if not timed.speed_changes:
+            break
+        worst = min(c.achieved_m_per_s / c.commanded_m_per_s for c in timed.speed_changes)
+        slowest = min(c.achieved_m_per_s for c in timed.speed_changes)
+        if worst >= 0.9 or attempt == 1:
+            # Slower only adds dose, and the predicted dose comes from the timed motion itself: keep it.
+            notes.append(f"{timed.summary()}")
+            break
+        notes.append(f"the arm cannot hold {cov.speed_m_per_s:.3f} m/s ({timed.summary()}); re-planned at"
+                     f" ≤ {slowest:.3f} m/s")
+        prm = dataclasses.replace(prm, max_speed_m_per_s=max(slowest * 0.98, prm.min_speed_m_per_s))
+    return sub, cov, timed, notes
+
+
+def floor_free_from(scene: Scene | None, *, z_from_m: float = 0.03, z_to_m: float = 1.9) -> Callable[[float, float], bool] | None:
+    """floor_free(x, y) for base placement: no world-model point between z_from and z_to within 5 cm of (x, y)."""
+    if scene is None:
+        return None
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(scene.cloud.points_m)  # type: ignore[attr-defined]
+    p = p[(p[:, 2] > z_from_m) & (p[:, 2] < z_to_m)]
+    if not len(p):
+        return lambda x, y: True
+    tree = cKDTree(p[:, :2])
+    return lambda x, y: not tree.query_ball_point([x, y], 0.05)
+
+
+def _base_route(T_from: FloatArray, T_to: FloatArray, boxes: list[object], *, radius_m: float = 0.33) -> list[tuple[FloatArray, FloatArray]]:
+    """Legs of the base drive between two poses: the shortest way around the boxes (grown by the base radius)."""
+    import heapq
+
+    from shapely.geometry import LineString, box
+
+    a, b = T_from[:2, 3], T_to[:2, 3]
+    grown = [box(*(o.center_m[:2] - o.size_m[:2] / 2 - radius_m), *(o.center_m[:2] + o.size_m[:2] / 2 + radius_m))
+             for o in boxes]  # type: ignore[attr-defined]
+    inner = [g.buffer(-1e-6) for g in grown]
+    nodes = [a, b] + [np.asarray(c) for g in grown for c in np.asarray(g.exterior.coords)[:4]]
+    nodes = [p for i, p in enumerate(nodes) if i < 2 or not any(g.contains(shapely_point(p)) for g in inner)]
+
+    def clear(p: FloatArray, q: FloatArray) -> bool:
+        seg = LineString([p, q])
+        return not any(seg.intersects(g) for g in inner)
+
+    dist = {0: 0.0}
+    prev: dict[int, int] = {}
+    heap = [(0.0, 0)]
+    while heap:
+        d, i = heapq.heappop(heap)
+        if i == 1:
+            break
+        if d > dist.get(i, np.inf):
+            continue
+        for j in range(len(nodes)):
+            if j != i and clear(nodes[i], nodes[j]):
+                nd = d + float(np.linalg.norm(nodes[j] - nodes[i]))
+                if nd < dist.get(j, np.inf):
+                    dist[j], prev[j] = nd, i
+                    heapq.heappush(heap, (nd, j))
+    if 1 not in dist:
+        raise UnreachableError("the base cannot drive between two parts: no route around the table")
+    route = [1]
+    while route[-1] != 0:
+        route.append(prev[route[-1]])
+    yaw_to = math.atan2(T_to[1, 0], T_to[0, 0])
+    poses = [T_from] + [_planar_T(float(nodes[i][0]), float(nodes[i][1]), yaw_to) for i in route[::-1][1:-1]] + [T_to]
+    return [(poses[i], poses[i + 1]) for i in range(len(poses) - 1)]
+
+
+def shapely_point(p: FloatArray) -> object:
+    """A shapely point (x, y)."""
+    from shapely.geometry import Point
+
+    return Point(float(p[0]), float(p[1]))
+
+
 def plan_robot(
     region: Region,
     lamp: Lamp,
@@ -137,50 +238,45 @@ def plan_robot(
         cov = plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset, occluder=occluder)
         return [cov], None, [cov.path], []
 
-    from app.robot.base_placement import BasePart, make_box_collision_checker, plan_base_parts
-    from app.robot.ik import LampIk
-    from app.robot.kinematics import INITIAL_POSE
-    from app.robot.timing import JointTrajectory, base_drive, time_lamp_path, transfer
+    from app.robot.base_placement import BasePart, plan_base_parts
+    from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+    from app.robot.timing import JointTrajectory, base_drive, transfer
 
     kin = kinematics()
     boxes = obstacle_boxes(scene, region)
+    notes: list[str] = []
+
+    def check_part(part: BasePart) -> tuple[Region, CoveragePlan, object, list[str]]:
+        return _plan_part(part, lamp, d_req, params, boxes=boxes, offset=offset, cell_m=cell_m)
+
     if base_pose_xy_yaw is not None:
         T = _planar_T(*base_pose_xy_yaw)
-        parts = [BasePart(T_world_base=T, polygon_world_m=region.polygon_world_m, lane_direction_world=T[:3, 1].copy(),
-                          area_m2=region.area_m2)]
+        part = BasePart(T_world_base=T, polygon_world_m=region.polygon_world_m, lane_direction_world=T[:3, 1].copy(),
+                        area_m2=region.area_m2)
+        try:
+            parts = [dataclasses.replace(part, verified=check_part(part))]
+        except UnreachableError as exc:
+            raise UnreachableError(f"from the base pose given by hand (x = {T[0, 3]:.2f}, y = {T[1, 3]:.2f} m, yaw ="
+                                   f" {math.degrees(base_pose_xy_yaw[2]):.0f}°): {exc}; move the base or let the"
+                                   " planner place it") from None
     else:
+        probe = plan_coverage(region, lamp, d_req, params)  # lanes run past each part by overshoot + run-up
         parts = plan_base_parts(region.polygon_world_m, region.plane.normal, params.height_m,
                                 lamp.footprint_radius_m(params.height_m), ik=lamp_ik(), obstacles=boxes,
-                                run_up_m=params.run_up_m)
-    notes: list[str] = []
+                                floor_free=floor_free_from(scene), run_up_m=params.run_up_m,
+                                lane_extension_m=probe.overshoot_m + probe.run_up_m, check_part=check_part)
     robot_parts: list[RobotPart] = []
     trajs: list[object] = []
     q_prev = np.asarray(INITIAL_POSE, dtype=np.float64)
     T_prev = parts[0].T_world_base
     for k, part in enumerate(parts):
-        sub = make_region(part.polygon_world_m, lane_direction=part.lane_direction_world)
-        sub_grid = region_grid(sub, cell_m=max(cell_m, 0.01), surface_offset=offset)
-        ik = LampIk(kin, collision=make_box_collision_checker(lamp_ik(), boxes, part.T_world_base)) if boxes else lamp_ik()
-        prm = params
-        for _attempt in range(3):
-            cov = plan_coverage(sub, lamp, d_req, prm, surface=sub_grid, surface_offset=offset)
-            try:
-                timed = time_lamp_path(ik, cov.waypoints, part.T_world_base, q_start=q_prev, part_index=k)
-            except UnreachableError as exc:
-                raise UnreachableError(f"part {k + 1} of {len(parts)} (base at x = {part.T_world_base[0, 3]:.2f},"
-                                       f" y = {part.T_world_base[1, 3]:.2f} m): {exc}") from None
-            if not timed.speed_changes:
-                break
-            slowest = min(c.achieved_m_per_s for c in timed.speed_changes)
-            notes.append(f"part {k + 1}: the arm cannot hold {cov.speed_m_per_s:.3f} m/s ({timed.summary()});"
-                         f" re-planned at ≤ {slowest:.3f} m/s")
-            prm = dataclasses.replace(prm, max_speed_m_per_s=max(slowest * 0.98, prm.min_speed_m_per_s))
-        tr = timed.trajectory
+        sub, cov, timed, part_notes = part.verified  # type: ignore[misc]
+        notes += [f"part {k + 1}: {n}" for n in part_notes]
+        tr = dataclasses.replace(timed.trajectory, part_index=np.full(timed.trajectory.times_s.size, k))
         if k > 0 and not np.allclose(part.T_world_base, T_prev):
-            from app.robot.kinematics import TUCK_POSE
-
             trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=kin.velocity_limit, part_index=-1))
-            trajs.append(base_drive(T_prev, part.T_world_base, np.asarray(TUCK_POSE, float)))
+            for a, b in _base_route(T_prev, part.T_world_base, boxes):
+                trajs.append(base_drive(np.asarray(TUCK_POSE, float), a, b))
             q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
         trajs.append(transfer(q_prev, tr.q[0], part.T_world_base, velocity_limit=kin.velocity_limit, part_index=k))
         trajs.append(tr)

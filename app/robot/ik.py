@@ -299,11 +299,44 @@ class LampIk:
                 best = (q, ep, ea, blocked)
         if len(seeds) == 1:  # a warm start failed: try cold before giving up
             return self.solve_one(p_t, a_t, q_warm, cold=True)
+        hom = self._homotopy(p_t, a_t)
+        if hom is not None:
+            return hom
         assert best is not None
         q, ep, ea, blocked = best
         if ep < prm.position_tol_m and ea < prm.axis_tol_rad:
             return q, "collision", ep, ea
         return q, ("joint_limit" if blocked else "reach"), ep, ea
+
+    def _homotopy(self, p_t: FloatArray, a_t: FloatArray) -> tuple[FloatArray, Reason, float, float] | None:
+        """Cold start by continuation: solve an easy target straight ahead of the shoulder, then walk to p_t.
+
+        Random seeds often stall against the wrist-flex limit at the edge of the workspace, where the
+        continuous solution coming from the middle exists (the reach map finds it that way).
+        """
+        prm = self.params
+        start = np.array([np.clip(p_t[0], 0.45, 0.6), 0.0, p_t[2]])
+        if np.linalg.norm(start - p_t) < 0.03:
+            return None
+        q = None
+        for seed in self._seeds(None):
+            q, ep, ea, _ = self._iterate(np.asarray(seed, dtype=np.float64), start, a_t, prm.cold_iterations)
+            if ep < prm.position_tol_m and ea < prm.axis_tol_rad:
+                q, _, _, _ = self._iterate(q, start, a_t, prm.settle_iterations, settle=True)
+                break
+        else:
+            return None
+        n = int(np.ceil(np.linalg.norm(p_t - start) / 0.02))
+        for u in np.linspace(0.0, 1.0, n + 1)[1:]:
+            q, ep, ea, blocked = self._iterate(q, start + u * (p_t - start), a_t, prm.max_iterations, warm=True)
+            if not (ep < 10 * prm.position_tol_m and ea < 10 * prm.axis_tol_rad):
+                return None
+        q, ep, ea, _ = self._iterate(q, p_t, a_t, prm.max_iterations, warm=True)
+        if not (ep < prm.position_tol_m and ea < prm.axis_tol_rad):
+            return None
+        if self.collision is not None and self.collision(q):
+            return q, "collision", ep, ea
+        return q, "ok", ep, ea
 
     def solve_path(
         self, positions_m: npt.ArrayLike, axes: npt.ArrayLike, *, q_start: npt.ArrayLike | None = None
