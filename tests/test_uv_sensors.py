@@ -298,6 +298,7 @@ class _Rfc2217Board:
             _Net().write(b"".join(manager.escape(line)))
             time.sleep(0.001)
         self.done.wait(5.0)
+        conn.shutdown(socket.SHUT_RDWR)  # wakes the thread blocked in recv, so the client sees the hang-up
         conn.close()
         self.server.close()
 

@@ -228,9 +228,7 @@ class SensorArrayReader:
             try:
                 waiting = self._port.in_waiting
                 data = self._port.read(waiting if waiting else 1)
-            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-                # TypeError/AttributeError: pyserial's socket and rfc2217 ports raise these when the
-                # link drops during a read, before their own SerialException.
+            except (serial.SerialException, OSError) as exc:  # unplugged, hung up, link lost
                 with self._cond:
                     self._last_error = f"'{self.url}' disconnected: {exc}"
                     self._disconnects += 1
