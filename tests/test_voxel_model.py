@@ -96,8 +96,8 @@ def test_nothing_reaches_under_an_overhang() -> None:
     assert not occ.visible(lamps, pts).any()
 
 
-def test_cone_shortcut_matches_the_full_walk() -> None:
-    """In a cluttered scene the cone shortcut gives exactly the answers of walking every segment."""
+def test_horizon_shortcut_matches_the_full_walk() -> None:
+    """In a cluttered scene the horizon shortcut gives exactly the answers of walking every segment."""
     rng = np.random.default_rng(4)
     things = [_plane(0.72)] + [
         _surface(_box((*rng.uniform(-0.3, 0.3, 2), 0.72 + h / 2), (*rng.uniform(0.03, 0.15, 2), h)), 8000)
@@ -111,6 +111,9 @@ def test_cone_shortcut_matches_the_full_walk() -> None:
     fast, exact = occ.visible(lamps, pts), occ.visible_exact(lamps, pts)
     assert 0.02 < 1 - exact.mean() < 0.5  # the scene does shadow
     np.testing.assert_array_equal(fast, exact)
+    for centre in lamps[:10]:  # the accumulator's calls: 24 sub-steps 2 mm apart
+        chunk = centre + np.outer(np.arange(24) * 0.002, rng.normal(size=3) / np.sqrt(3))
+        np.testing.assert_array_equal(occ.visible(chunk, pts), occ.visible_exact(chunk, pts))
 
 
 def test_bad_inputs() -> None:

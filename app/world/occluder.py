@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import numpy.typing as npt
 
 from app.exceptions import InputError
 from app.world.voxel_model import VoxelModel
-from app.world.voxel_raycast import clear_cone_heights, visible_pairs
+from app.world.voxel_raycast import point_horizons, visible_pairs
 
 FloatArray = npt.NDArray[np.float64]
 
-CONE_TAN_LEVELS = np.array([0.1, 0.2, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8])
-"""tan of the half-angles (5.7° … 70.3°) of the empty upward cones precomputed per grid column."""
+_KEY_STEP_M = 1e-5
+"""Points are recognised again by their coordinates rounded to this step [m]; the horizons are made to
+hold for any point within it, so two points that share a key may share a horizon."""
+
+
+def _point_keys(points_m: FloatArray) -> npt.NDArray[np.int64]:
+    """One int64 per point: its coordinates in 10 µm steps, 21 bits each (they wrap every 21 m)."""
+    q = np.round(points_m / _KEY_STEP_M).astype(np.int64) & 0x1FFFFF
+    return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
 
 
 class VoxelOccluder:
@@ -20,51 +29,76 @@ class VoxelOccluder:
 
     A segment from a surface point to a lamp is blocked when it passes through an occupied voxel after
     it has risen ``self_clearance_m`` above the point along +z: the voxels a point itself lies in or
-    next to (its own surface, with sensor noise) never shadow it. For speed most pairs are accepted
-    without a walk: each grid column keeps, per cone level, how high the occupied voxels within
-    ``reach_m`` reach relative to the cone; a point whose upward cone is empty accepts any lamp inside
-    it. Only the remaining pairs (near objects, under overhangs, far lamps) walk the voxels.
+    next to (its own surface, with sensor noise) never shadow it. Exact per voxel; for speed, most pairs
+    are accepted without walking the grid: each point gets a horizon (the steepest obstacle rise over
+    distance in each of ``n_sectors`` azimuth sectors within ``reach_m``), computed on first sight and
+    kept, and a lamp above the horizon in its sector sees the point. Only the remaining pairs (in or
+    near a shadow, under overhangs, far lamps) walk the grid column by column.
     """
 
-    def __init__(self, model: VoxelModel, *, self_clearance_m: float | None = None, reach_m: float = 0.3) -> None:
+    def __init__(
+        self,
+        model: VoxelModel,
+        *,
+        self_clearance_m: float | None = None,
+        reach_m: float = 0.25,
+        n_sectors: int = 64,
+    ) -> None:
         """Create the occluder.
 
         Args:
             model: The occupancy grid (world frame, +z up).
             self_clearance_m: Rise above a point below which occupancy is ignored [m]; 2.5 voxels by default.
-            reach_m: Horizontal reach of the precomputed cones [m]; lamps farther away always walk.
+            reach_m: Horizontal reach of the horizons [m]; lamps farther away always walk.
+            n_sectors: Azimuth sectors of the horizons.
         """
-        res = model.resolution_m
-        c = 2.5 * res if self_clearance_m is None else float(self_clearance_m)
-        if not (c >= 0 and reach_m > 0):
-            raise InputError(f"need self_clearance_m ≥ 0 and reach_m > 0; got {c}, {reach_m}")
+        c = 2.5 * model.resolution_m if self_clearance_m is None else float(self_clearance_m)
+        if not (c >= 0 and reach_m > 0 and n_sectors >= 4):
+            raise InputError(f"need self_clearance_m ≥ 0, reach_m > 0, n_sectors ≥ 4; got {c}, {reach_m}, {n_sectors}")
         self.model = model
         self.self_clearance_m = c
         self.reach_m = float(reach_m)
+        self.n_sectors = int(n_sectors)
         self._top_z = model.top_z_m()
-        nx, ny = self._top_z.shape
-        self._cone = np.full((nx, ny, CONE_TAN_LEVELS.size), np.nan)
-        self._up = np.array([0.0, 0.0, 1.0])
+        self._keys = np.empty(0, dtype=np.int64)
+        self._horizons = np.empty((0, self.n_sectors), dtype=np.float32)
+        self._lock = threading.Lock()
 
-    def _clear_tan(self, points_m: FloatArray) -> FloatArray:
-        """The tangent of the widest precomputed empty cone above each point; −1 where none is empty."""
+    def _compute(self, points_m: FloatArray) -> npt.NDArray[np.float32]:
         m = self.model
-        ij = np.floor((points_m[:, :2] - m.origin_m[:2]) / m.resolution_m).astype(np.int64)
-        nx, ny = self._top_z.shape
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-        ijc = np.clip(ij, 0, [nx - 1, ny - 1])
-        need = np.isnan(self._cone[ijc[:, 0], ijc[:, 1], 0]) & inside
-        if np.any(need):
-            cols = np.unique(ijc[need], axis=0)
-            reach_cells = int(np.ceil(self.reach_m / m.resolution_m)) + 2
-            self._cone[cols[:, 0], cols[:, 1]] = clear_cone_heights(
-                self._top_z, m.resolution_m, cols, 1.0 / CONE_TAN_LEVELS, reach_cells, self.self_clearance_m
-            )
-        heights = self._cone[ijc[:, 0], ijc[:, 1]]  # (K, L), increasing with the level
-        clear = heights <= points_m[:, 2:3]
-        level = clear.sum(axis=1) - 1  # the clear levels form a prefix
-        tan = np.where(level >= 0, CONE_TAN_LEVELS[np.maximum(level, 0)], -1.0)
-        return np.where(inside, tan, -1.0)  # outside the grid's columns: always walk
+        return point_horizons(
+            self._top_z,
+            m.origin_m,
+            m.resolution_m,
+            np.ascontiguousarray(points_m),
+            self.n_sectors,
+            self.reach_m,
+            self.self_clearance_m,
+            # Two points sharing a key lie within half a step per axis of each other.
+            float(np.sqrt(3.0) * _KEY_STEP_M),
+        )
+
+    def horizon_rows(self, points_m: FloatArray) -> npt.NDArray[np.int64]:
+        """Rows of the horizon table (see :meth:`horizons`) for each point, computing unseen points' rows."""
+        keys = _point_keys(points_m)
+        with self._lock:
+            idx = np.searchsorted(self._keys, keys)
+            known = idx < self._keys.size
+            known[known] = self._keys[idx[known]] == keys[known]
+            if not np.all(known):
+                new_keys, first = np.unique(keys[~known], return_index=True)
+                keys_all = np.concatenate([self._keys, new_keys])
+                order = np.argsort(keys_all, kind="stable")
+                fresh = self._compute(points_m[~known][first])
+                self._keys = keys_all[order]
+                self._horizons = np.concatenate([self._horizons, fresh])[order]
+                idx = np.searchsorted(self._keys, keys)
+            return idx
+
+    def horizons(self, points_m: FloatArray) -> npt.NDArray[np.float32]:
+        """Each point's horizon (tan of the obstacle elevation) per azimuth sector, shape (K, n_sectors)."""
+        rows = self.horizon_rows(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
+        return self._horizons[rows]
 
     def visible(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Whether the straight segment from each lamp position to each point is free.
@@ -80,26 +114,19 @@ class VoxelOccluder:
         pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
         if pts.shape[0] == 0 or lamps.shape[0] == 0:
             return np.ones((lamps.shape[0], pts.shape[0]), dtype=bool)
-        m = self.model
-        return visible_pairs(
-            m.occupancy,
-            self._top_z,
-            m.origin_m,
-            m.resolution_m,
-            lamps,
-            pts,
-            self._clear_tan(pts),
-            self.reach_m,
-            self._up,
-            self.self_clearance_m,
-        )
+        rows = self.horizon_rows(pts)
+        return self._pairs(lamps, pts, self._horizons, rows)
 
     def visible_exact(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
-        """:meth:`visible` with every pair walked (no cone shortcut): the reference the shortcut must match."""
+        """:meth:`visible` with every pair walked (no horizon shortcut): the reference the shortcut must match."""
         lamps = np.ascontiguousarray(np.asarray(lamp_positions_m, dtype=np.float64).reshape(-1, 3))
         pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
+        return self._pairs(lamps, pts, np.zeros((1, 0), dtype=np.float32), np.zeros(pts.shape[0], dtype=np.int64))
+
+    def _pairs(
+        self, lamps: FloatArray, pts: FloatArray, horizons: npt.NDArray[np.float32], rows: npt.NDArray[np.int64]
+    ) -> npt.NDArray[np.bool_]:
         m = self.model
-        no_cone = np.full(pts.shape[0], -1.0)
         return visible_pairs(
             m.occupancy,
             self._top_z,
@@ -107,8 +134,8 @@ class VoxelOccluder:
             m.resolution_m,
             lamps,
             pts,
-            no_cone,
-            0.0,
-            self._up,
+            horizons,
+            rows,
+            self.reach_m,
             self.self_clearance_m,
         )

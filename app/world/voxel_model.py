@@ -22,7 +22,7 @@ class VoxelModel:
     their points, which makes surface queries finer than the voxel size.
     """
 
-    def __init__(  # noqa: PLR0917 - the built arrays, in the order from_points makes them
+    def __init__(
         self,
         occupancy: npt.NDArray[np.bool_],
         origin_m: FloatArray,

@@ -1,7 +1,7 @@
 """Compiled ray kernels over a dense occupancy grid: voxel traversal (Amanatides & Woo 1987) and shadow tests."""
 
 # Compiled kernels take scalars positionally and branch per axis; numba needs int(math.floor(...)).
-# ruff: noqa: PLR0912, PLR0915, PLR0917, RUF046, PLR1730
+# ruff: noqa: PLR0912, PLR0915, RUF046, PLR1730
 
 from __future__ import annotations
 
@@ -190,42 +190,74 @@ def first_occupied_batch(
 
 
 @numba.njit(cache=True, parallel=True)
-def clear_cone_heights(
+def point_horizons(
     top_z: FloatArray,
+    origin: FloatArray,
     res: float,
-    cols: npt.NDArray[np.int64],
-    inv_tan: FloatArray,
-    reach_cells: int,
+    points: FloatArray,
+    n_sectors: int,
+    reach_m: float,
     clearance_m: float,
-) -> FloatArray:
-    """For each listed column and cone level l: max over columns c' in reach of top(c') − max(c, d'·cot θ_l).
+    position_tolerance_m: float,
+) -> npt.NDArray[np.float32]:
+    """Horizon of each point in ``n_sectors`` azimuth sectors: max over obstacle columns of rise / distance.
 
-    d' = max(0, distance between column centres − √2·res) is the least horizontal distance between any
-    points of the two columns, and c the self-clearance. A point at height z in the column is clear at
-    level l when the value is ≤ z: every segment from it that leaves within θ_l of up (and stays within
-    the reach horizontally) passes above every occupied voxel once it has risen c. Shape (len(cols), L).
+    For point p and every grid column c within ``reach_m`` whose highest occupied voxel top T(c) is more
+    than ``clearance_m`` above p: val = (T − z_p) / d, d the least horizontal distance from p to the
+    column's square (less ``position_tolerance_m``, so the horizon also holds for any point that close),
+    entered into every sector the square spans as seen from p. A lamp in sector s at elevation tan
+    t > horizon[s] (and within the reach) sees p: every part of the segment that has risen the
+    clearance passes above every column it crosses. inf in all sectors where a column is over p.
     """
     nx, ny = top_z.shape
-    out = np.empty((cols.shape[0], inv_tan.shape[0]))
-    r2 = reach_cells * reach_cells
-    for q in numba.prange(cols.shape[0]):
-        cx, cy = cols[q, 0], cols[q, 1]
-        best = np.full(inv_tan.shape[0], -np.inf)
-        for i in range(max(cx - reach_cells, 0), min(cx + reach_cells + 1, nx)):
-            for j in range(max(cy - reach_cells, 0), min(cy + reach_cells + 1, ny)):
-                h = top_z[i, j]
-                if h == -np.inf:
+    width = 2.0 * math.pi / n_sectors
+    reach_cells = int(math.ceil(reach_m / res)) + 1
+    out = np.zeros((points.shape[0], n_sectors), dtype=np.float32)
+    for k in numba.prange(points.shape[0]):
+        px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+        ci = int(math.floor((px - origin[0]) / res))
+        cj = int(math.floor((py - origin[1]) / res))
+        covered = False
+        for i in range(max(ci - reach_cells, 0), min(ci + reach_cells + 1, nx)):
+            if covered:
+                break
+            x0 = origin[0] + i * res - px
+            x1 = x0 + res
+            gx = max(x0, -x1, 0.0)
+            for j in range(max(cj - reach_cells, 0), min(cj + reach_cells + 1, ny)):
+                rise = top_z[i, j] - pz
+                if rise <= clearance_m:
                     continue
-                di, dj = i - cx, j - cy
-                if di * di + dj * dj > r2:
+                y0 = origin[1] + j * res - py
+                y1 = y0 + res
+                gy = max(y0, -y1, 0.0)
+                d_min = math.sqrt(gx * gx + gy * gy) - position_tolerance_m
+                if d_min > reach_m:
                     continue
-                dist = max(math.sqrt(di * di + dj * dj) * res - math.sqrt(2.0) * res, 0.0)
-                for lv in range(inv_tan.shape[0]):
-                    v = h - max(clearance_m, dist * inv_tan[lv])
-                    if v > best[lv]:
-                        best[lv] = v
-        for lv in range(inv_tan.shape[0]):
-            out[q, lv] = best[lv]
+                if d_min <= 1e-9:
+                    covered = True
+                    break
+                val = rise / d_min * (1.0 + 1e-6)  # float32 storage must not round it down
+                a_c = math.atan2(y0 + 0.5 * res, x0 + 0.5 * res)
+                lo = 0.0
+                hi = 0.0
+                for cx, cy in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)):
+                    diff = math.atan2(cy, cx) - a_c
+                    if diff > math.pi:
+                        diff -= 2.0 * math.pi
+                    elif diff < -math.pi:
+                        diff += 2.0 * math.pi
+                    lo = min(lo, diff)
+                    hi = max(hi, diff)
+                s0 = int(math.floor((a_c + lo + math.pi) / width))
+                s1 = int(math.floor((a_c + hi + math.pi) / width))
+                for s in range(s0, s1 + 1):
+                    q = s % n_sectors
+                    if val > out[k, q]:
+                        out[k, q] = val
+        if covered:
+            for q in range(n_sectors):
+                out[k, q] = np.inf
     return out
 
 
@@ -237,30 +269,66 @@ def visible_pairs(
     res: float,
     lamps: FloatArray,
     points: FloatArray,
-    clear_tan: FloatArray,
+    horizons: npt.NDArray[np.float32],
+    rows: npt.NDArray[np.int64],
     reach_m: float,
-    up: FloatArray,
     clearance_m: float,
 ) -> npt.NDArray[np.bool_]:
-    """Shadow test of every (lamp m, point k): True where the segment is free of occupied voxels.
+    """Shadow test of every (lamp m, point k): True where the segment is free of occupied voxels (+z up).
 
-    Fast accept: the lamp lies inside point k's empty upward cone (tan of half-angle ``clear_tan[k]``,
-    −1 when there is none, horizontal reach ``reach_m``). Otherwise the segment is traversed voxel by
-    voxel, starting where it has risen ``clearance_m`` above the point (so a surface does not shadow
-    itself), at most 3·clearance_m along the ray.
+    Fast accept: the lamp is within ``reach_m`` horizontally, more than 19.5° up (cos > 1/3 from +z)
+    and above point k's horizon in its azimuth sector (row ``rows[k]`` of the :func:`point_horizons`
+    table; pass zero sectors to walk every pair). It is tested first for the ball around all lamp poses
+    of the call (its lowest, farthest point against the worst sector it spans), then pose by pose.
+    Otherwise the segment is walked, starting where it has risen ``clearance_m`` above the point (so a
+    surface does not shadow itself), at most 3·clearance_m along the ray.
     """
     m_count, k_count = lamps.shape[0], points.shape[0]
+    n_sectors = horizons.shape[1]
+    width = 2.0 * math.pi / max(n_sectors, 1)
+    # The lamp poses of one call are usually a few sub-steps a few mm apart: one test for all of them
+    # (against the ball around their centre) settles most points at once.
+    cx, cy, cz = 0.0, 0.0, 0.0
+    for m in range(m_count):
+        cx += lamps[m, 0] / m_count
+        cy += lamps[m, 1] / m_count
+        cz += lamps[m, 2] / m_count
+    ball = 0.0
+    for m in range(m_count):
+        ball = max(ball, math.sqrt((lamps[m, 0] - cx) ** 2 + (lamps[m, 1] - cy) ** 2 + (lamps[m, 2] - cz) ** 2))
     out = np.empty((m_count, k_count), dtype=np.bool_)
     for k in numba.prange(k_count):
         px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+        row = rows[k] if n_sectors > 0 else 0
+        if n_sectors > 0:
+            hd_c = math.sqrt((cx - px) ** 2 + (cy - py) ** 2)
+            e_lo = cz - pz - ball
+            hd_hi = hd_c + ball
+            if e_lo * 2.8284271247461903 > hd_hi and hd_hi <= reach_m:
+                if hd_c > ball:
+                    phi = math.atan2(cy - py, cx - px) + math.pi
+                    delta = math.asin(ball / hd_c)
+                    s0 = int(math.floor((phi - delta) / width))
+                    s1 = int(math.floor((phi + delta) / width))
+                else:
+                    s0, s1 = 0, n_sectors - 1
+                worst = 0.0
+                for s in range(s0, s1 + 1):
+                    worst = max(worst, horizons[row, s % n_sectors])
+                if e_lo > hd_hi * worst:
+                    for m in range(m_count):
+                        out[m, k] = True
+                    continue
         for m in range(m_count):
-            dx, dy, dz = lamps[m, 0] - px, lamps[m, 1] - py, lamps[m, 2] - pz
-            e = dx * up[0] + dy * up[1] + dz * up[2]
-            length = math.sqrt(dx * dx + dy * dy + dz * dz)
-            hd = math.sqrt(max(length * length - e * e, 0.0))
-            if e > 0.0 and hd <= reach_m and hd <= e * clear_tan[k]:
-                out[m, k] = True
-                continue
+            dx, dy, e = lamps[m, 0] - px, lamps[m, 1] - py, lamps[m, 2] - pz
+            hd = math.sqrt(dx * dx + dy * dy)
+            length = math.sqrt(hd * hd + e * e)
+            # Only above 19.5° elevation, where the walk also skips exactly the clearance rise.
+            if n_sectors > 0 and e * 2.8284271247461903 > hd and 1e-9 < hd <= reach_m:
+                s = int((math.atan2(dy, dx) + math.pi) / width) % n_sectors
+                if e > hd * horizons[row, s]:
+                    out[m, k] = True
+                    continue
             if length < 1e-12:
                 out[m, k] = True
                 continue
@@ -271,6 +339,6 @@ def visible_pairs(
             if t0 >= length:
                 out[m, k] = True
                 continue
-            ux, uy, uz = dx / length, dy / length, dz / length
+            ux, uy, uz = dx / length, dy / length, e / length
             out[m, k] = not segment_blocked(occ, top_z, origin, res, px, py, pz, ux, uy, uz, t0, length)
     return out

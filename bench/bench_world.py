@@ -1,0 +1,113 @@
+"""Benchmark of the world model: voxel model from a 640×480 cloud, and 3D dose accumulation with occlusion.
+
+Prints one JSON object. Targets (issue 4): world model from a 640×480 cloud < 1 s; 3D accumulation for
+50 000 surface points ≥ 2 000 lamp samples/s. Lamp samples are 2 mm apart along lanes 0.30 m above the
+demo table (one integration sub-step each), over the mug and the box, so the occluder has work to do.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+
+from app.dose.accumulator import DoseAccumulator
+from app.dose.surface import SurfaceSamples
+from app.io.lamp_files import load_lamp
+from app.planning.region import make_region
+from app.world.demo_scene import build_demo_scene
+from app.world.depth_camera import T_world_camera_from_pan_tilt, render_depth, scan_scene
+from app.world.occluder import VoxelOccluder
+from app.world.surface_samples_3d import surface_samples_on_cloud
+from app.world.voxel_model import VoxelModel
+
+N_POINTS = 50_000
+
+
+def _best_of(fn, repeats: int = 3) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def _lanes() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ys = np.arange(-0.55, 0.55, 0.002)
+    pos = np.vstack(
+        [
+            np.c_[np.full_like(ys, x), ys if i % 2 == 0 else ys[::-1], np.full_like(ys, 1.02)]
+            for i, x in enumerate((0.62, 0.70, 0.78))
+        ]
+    )
+    times = np.arange(pos.shape[0]) * 0.02  # 0.1 m/s
+    axes = np.tile([0.0, 0.0, -1.0], (pos.shape[0], 1))
+    return times, pos, axes
+
+
+def main() -> None:
+    scene = build_demo_scene()
+    frame = render_depth(scene, T_world_camera_from_pan_tilt(), seed=0)
+    points = frame.cloud_world().points_m
+    VoxelModel.from_points(points[:1000])  # warm up numba and numpy
+    build_s = _best_of(lambda: VoxelModel.from_points(points))
+    model = VoxelModel.from_points(points)
+    occluder_s = _best_of(lambda: VoxelOccluder(model))
+
+    Ts = [T_world_camera_from_pan_tilt(pan_rad=a) for a in (-0.5, 0.0, 0.5)]
+    cloud = scan_scene(scene, Ts, seed=0)
+    corners = scene.table_top_corners_m + np.array([[1, 1, 0], [-1, 1, 0], [-1, -1, 0], [1, -1, 0]]) * 0.02
+    t0 = time.perf_counter()
+    surf = surface_samples_on_cloud(cloud, make_region(corners), voxel_m=0.0045, viewpoint_m=Ts[1][:3, 3])
+    samples_s = time.perf_counter() - t0
+    keep = np.random.default_rng(0).choice(surf.count, min(N_POINTS, surf.count), replace=False)
+    surf = SurfaceSamples(points_m=surf.points_m[keep], normals=surf.normals[keep], area_m2=surf.area_m2[keep])
+    world = VoxelModel.from_points(cloud.points_m)
+    occ = VoxelOccluder(world)
+    lamp = load_lamp("seed-flashlight")
+    times, pos, axes = _lanes()
+
+    def run(occluder: VoxelOccluder | None) -> float:
+        acc = DoseAccumulator(lamp, surf, occluder=occluder)
+        t0 = time.perf_counter()
+        acc.add_samples(times, pos, axes)
+        return pos.shape[0] / (time.perf_counter() - t0)
+
+    run(occ)  # compile, and fill the occluder's column cache
+    rate_open = max(run(None) for _ in range(2))
+    rate_occ = max(run(occ) for _ in range(2))
+
+    # The occluder alone: pairs per second over the candidates of one chunk of 24 sub-steps.
+    lamps = pos[400:424]
+    near = surf.points_m[np.linalg.norm(surf.points_m[:, :2] - lamps[12, :2], axis=1) < 0.2]
+    pair_s = _best_of(lambda: occ.visible(lamps, near))
+    exact_s = _best_of(lambda: occ.visible_exact(lamps, near))
+
+    out = {
+        "name": "bench_world",
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min": os.getloadavg()[0],
+        "cloud_points_640x480": int(points.shape[0]),
+        "voxel_model_build_s": round(build_s, 4),
+        "occluder_build_s": round(occluder_s, 4),
+        "world_model_total_s": round(build_s + occluder_s, 4),
+        "world_model_target_s": 1.0,
+        "world_model_pass": build_s + occluder_s < 1.0,
+        "surface_points": int(surf.count),
+        "surface_samples_build_s": round(samples_s, 3),
+        "lamp_samples": int(pos.shape[0]),
+        "samples_per_s_no_occluder": round(rate_open, 1),
+        "samples_per_s_with_occluder": round(rate_occ, 1),
+        "samples_per_s_target": 2000,
+        "accumulation_pass": rate_occ >= 2000,
+        "occluder_pairs_per_s": round(lamps.shape[0] * near.shape[0] / pair_s),
+        "occluder_pairs_per_s_walk_all": round(lamps.shape[0] * near.shape[0] / exact_s),
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
