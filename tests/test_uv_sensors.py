@@ -72,6 +72,17 @@ def test_garbage_is_counted_never_fatal(junk: bytes) -> None:
     np.testing.assert_allclose(d.dose_j_per_m2, rows[-1], atol=1e-9)
 
 
+def test_line_endings() -> None:
+    """LF-only, CR-only and CR LF streams all give the same lines and totals."""
+    rows = _ramp(20)
+    crlf = _stream(rows)
+    for data in (crlf, crlf.replace(b"\r\n", b"\n"), crlf.replace(b"\r\n", b"\r")):
+        d = _decoder()
+        d.feed(data + b"\n", 0.0)
+        assert (d.lines_ok, d.lines_bad) == (20, 0)
+        np.testing.assert_allclose(d.dose_j_per_m2, rows[-1], atol=1e-9)
+
+
 def test_garbage_lines_counted() -> None:
     """Three garbage lines (text, binary, too few values) are three bad lines; the good ones all count."""
     rows = _ramp(10)

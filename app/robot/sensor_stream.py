@@ -137,8 +137,11 @@ class SensorStreamDecoder:
         self._skip = 0
 
     def feed(self, data: bytes, time_s: float) -> int:
-        """Process received bytes (any split, partial lines kept for the next call); returns new good lines."""
-        self._buf.extend(data)
+        """Process received bytes (any split, partial lines kept for the next call); returns new good lines.
+
+        A line ends at LF, CR or CR LF (a CR LF gives a blank line, which is ignored).
+        """
+        self._buf.extend(data.replace(b"\r", b"\n"))
         good = 0
         while True:
             i = self._buf.find(b"\n")
@@ -177,7 +180,7 @@ class SensorStreamDecoder:
 
     def _line(self, line: bytes, time_s: float) -> int:
         if not line.strip():
-            return 0  # blank lines (e.g. the CR of a CR CR LF) carry nothing
+            return 0  # blank lines (the CR of a CR LF) carry nothing
         numbers = parse_numbers(line)
         if numbers is None:
             return self._bad(line, None)
