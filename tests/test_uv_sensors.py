@@ -101,6 +101,28 @@ def test_board_reset_keeps_totals() -> None:
     np.testing.assert_allclose(d.dose_j_per_m2, a[-1] + b[-1], atol=1e-9)
 
 
+@settings(max_examples=30, deadline=None)
+@given(
+    lengths=st.lists(st.integers(3, 60), min_size=1, max_size=4),
+    seed=st.integers(0, 2**31 - 1),
+    chunk=st.integers(1, 300),
+)
+def test_resets_any_split_keep_totals(lengths: list[int], seed: int, chunk: int) -> None:
+    """Runs separated by board resets, split anyhow: the total is the sum of each run's last line."""
+    rng = np.random.default_rng(seed)
+    runs = [np.round(np.cumsum(rng.uniform(0.05, 4.0, (n, 15)), axis=0), 2) for n in lengths]
+    for r in runs:
+        r[0] = 0.0  # a board prints zeros on its first loop after a reset
+    data = b"".join(_stream(r) for r in runs)
+    d = _decoder()
+    for i in range(0, len(data), chunk):
+        d.feed(data[i : i + chunk], 0.0)
+    d.settle()
+    assert d.resets == len(runs) - 1
+    assert d.lines_bad == 0
+    np.testing.assert_allclose(d.dose_j_per_m2, sum(r[-1] for r in runs), atol=1e-9)
+
+
 def test_corrupt_line_ignored() -> None:
     """A line with a dropped digit (one sensor decreases) is bad and does not disturb the totals."""
     rows = _ramp(30)
