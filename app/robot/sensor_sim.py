@@ -219,28 +219,53 @@ class SimulatedSensorArray:
         with self._lock:
             return self._dose.copy()
 
-    def true_irradiance_w_per_m2(self, time_s: float) -> FloatArray:
-        """What the lamp puts on each sensor at a time, before the sensors' quirks, shape (N,) [W/m²]."""
-        p, a, on = self.lamp_state(time_s)
-        if not on:
-            return np.zeros(self.count)
-        e = irradiance_w_per_m2(
-            self.lamp, p[None, :], a[None, :], self.positions_m, self.normals, occluder=self.occluder
-        )[0]
-        return e * float(self.lamp.power_factor(time_s)) if self.apply_decay else e
+    def true_irradiance_w_per_m2(self, time_s: float | npt.ArrayLike) -> FloatArray:
+        """What the lamp puts on each sensor, before the sensors' quirks [W/m²].
+
+        Args:
+            time_s: One time, or times shape (M,) [s] (evaluated in one call of the irradiance function).
+
+        Returns:
+            Shape (N,) for one time, (M, N) for several.
+        """
+        times = np.atleast_1d(np.asarray(time_s, dtype=np.float64))
+        states = [self.lamp_state(float(t)) for t in times]
+        on = np.array([st[2] for st in states], dtype=bool)
+        e = np.zeros((times.size, self.count))
+        if np.any(on):
+            p = np.array([st[0] for st, lit in zip(states, on, strict=True) if lit])
+            a = np.array([st[1] for st, lit in zip(states, on, strict=True) if lit])
+            e[on] = irradiance_w_per_m2(self.lamp, p, a, self.positions_m, self.normals, occluder=self.occluder)
+        if self.apply_decay:
+            e *= self.lamp.power_factor(times)[:, None]
+        return e[0] if np.ndim(time_s) == 0 else e
 
     def step(self, time_s: float) -> bytes:
         """One firmware loop at simulated time ``time_s``: read, integrate since the last loop, format the line."""
-        reading = sensor_readings_w_per_m2(self.true_irradiance_w_per_m2(time_s), self.calibration, self.quirks)
-        with self._lock:
-            if self._t is not None and time_s > self._t:
-                self._dose += reading * (time_s - self._t)
-            if self._t is None or time_s > self._t:
-                self._t = time_s
-            dose = self._dose.copy()
-        self.loops += 1
-        values = dose if self.output == "dose" else reading / 10.0  # W/m² → mW/cm² at the edge
-        return (", ".join(f"{v:.{self.decimals}f}" for v in values) + "\r\n").encode()
+        return self.step_many([time_s])[0]
+
+    def step_many(self, times_s: npt.ArrayLike) -> list[bytes]:
+        """Consecutive firmware loops at increasing times, with one irradiance evaluation for all of them.
+
+        Batching matters: the irradiance kernel is compiled and parallel, so a call costs about the same
+        for 1 or 100 lamp poses (and much more than a loop's 15 ms on a busy machine).
+        """
+        times = np.asarray(times_s, dtype=np.float64).reshape(-1)
+        if times.size == 0:
+            return []
+        readings = sensor_readings_w_per_m2(self.true_irradiance_w_per_m2(times), self.calibration, self.quirks)
+        lines = []
+        for t, reading in zip(times, readings, strict=True):
+            with self._lock:
+                if self._t is not None and t > self._t:
+                    self._dose += reading * (t - self._t)
+                if self._t is None or t > self._t:
+                    self._t = float(t)
+                dose = self._dose.copy()
+            self.loops += 1
+            values = dose if self.output == "dose" else reading / 10.0  # W/m² → mW/cm² at the edge
+            lines.append((", ".join(f"{v:.{self.decimals}f}" for v in values) + "\r\n").encode())
+        return lines
 
     def start(self) -> SimulatedSensorArray:
         """Start the firmware loop in a background thread."""
@@ -256,22 +281,29 @@ class SimulatedSensorArray:
         self.done.set()
 
     def _paced(self) -> None:
+        """Internal clock: batches of loops (64 when unpaced, ~0.1 s of simulated time when paced)."""
         wall0 = time.monotonic()
         fast = math.isinf(self.time_scale)
+        batch = 64 if fast else max(1, round(0.1 * self.time_scale / self.loop_period_s))
         k = 0
         while not self._stop.is_set():
-            t = k * self.loop_period_s
-            self.port.write_line(self.step(t), wait_s=1.0 if fast else 0.0)
-            k += 1
-            if self.duration_s is not None and t >= self.duration_s:
-                return
-            if not fast:
-                delay = wall0 + k * self.loop_period_s / self.time_scale - time.monotonic()
-                if delay > 0 and self._stop.wait(delay):
+            ks = np.arange(k, k + batch)
+            if self.duration_s is not None:
+                ks = ks[: max(1, int(np.searchsorted(ks * self.loop_period_s, self.duration_s, side="left")) + 1)]
+            for kk, line in zip(ks, self.step_many(ks * self.loop_period_s), strict=True):
+                if not fast:
+                    delay = wall0 + kk * self.loop_period_s / self.time_scale - time.monotonic()
+                    if delay > 0 and self._stop.wait(delay):
+                        return
+                self.port.write_line(line, wait_s=1.0 if fast else 0.0)
+                if self._stop.is_set():
                     return
+            k = int(ks[-1]) + 1
+            if self.duration_s is not None and ks[-1] * self.loop_period_s >= self.duration_s:
+                return
 
     def _follow_clock(self, clock: Callable[[], float]) -> None:
-        """Loop every ``loop_period_s`` of the external clock's time, catching up when it runs ahead."""
+        """Loop every ``loop_period_s`` of the external clock's time, catching up (in batches) when it runs ahead."""
         fast = math.isinf(self.time_scale)
         poll_s = 0.001 if fast else self.loop_period_s / self.time_scale
         t_next: float | None = None
@@ -279,11 +311,17 @@ class SimulatedSensorArray:
             now = clock()
             if t_next is None and math.isfinite(now):
                 t_next = now
-            while t_next is not None and t_next <= now and not self._stop.is_set():
-                self.port.write_line(self.step(t_next), wait_s=1.0 if fast else 0.0)
-                if self.duration_s is not None and t_next >= self.duration_s:
+            if t_next is not None and t_next <= now:
+                n = min(int((now - t_next) / self.loop_period_s) + 1, 256)
+                ts = t_next + self.loop_period_s * np.arange(n)
+                if self.duration_s is not None:
+                    ts = ts[: int(np.searchsorted(ts, self.duration_s, side="left")) + 1]
+                for line in self.step_many(ts):
+                    self.port.write_line(line, wait_s=1.0 if fast else 0.0)
+                t_next = float(ts[-1]) + self.loop_period_s
+                if self.duration_s is not None and ts[-1] >= self.duration_s:
                     return
-                t_next += self.loop_period_s
+                continue
             self._stop.wait(poll_s)
 
     def wait(self, timeout_s: float) -> bool:
