@@ -104,6 +104,8 @@ class JobPlan:
     predicted: DoseMaps
     warnings: tuple[str, ...]
     planning_time_s: float
+    prior: DoseMaps | None = None
+    """For a touch-up: the dose the earlier run delivered, which this plan adds to."""
 
     @property
     def speed_m_per_s(self) -> float:
@@ -151,14 +153,39 @@ def _dose_maps(
     occluder: object | None,
     apply_decay: bool,
     paths: list[LampPath],
+    prior: DoseMaps | None = None,
 ) -> tuple[DoseMaps, DoseAccumulator, DoseAccumulator | None]:
-    acc_grid = DoseAccumulator(lamp, grid, apply_decay=apply_decay)
-    acc_surf = DoseAccumulator(lamp, surface, occluder=occluder, apply_decay=apply_decay) if surface else None  # type: ignore[arg-type]
+    acc_grid, acc_surf = _accumulators(lamp, grid, surface, occluder=occluder, apply_decay=apply_decay, prior=prior)
     for p in paths:
         acc_grid.add_path(p)
         if acc_surf is not None:
             acc_surf.add_path(p)
     return maps_from(acc_grid, acc_surf, d_req), acc_grid, acc_surf
+
+
+def _accumulators(
+    lamp: Lamp,
+    grid: SurfaceSamples,
+    surface: SurfaceSamples | None,
+    *,
+    occluder: object | None,
+    apply_decay: bool,
+    prior: DoseMaps | None,
+) -> tuple[DoseAccumulator, DoseAccumulator | None]:
+    """Fresh accumulators for the region grid and the real surface, starting from a prior run's dose."""
+    acc_grid = DoseAccumulator(
+        lamp, grid, apply_decay=apply_decay, initial_dose_j_per_m2=None if prior is None else prior.grid_dose_j_per_m2
+    )
+    acc_surf = None
+    if surface is not None:
+        acc_surf = DoseAccumulator(
+            lamp,
+            surface,
+            occluder=occluder,  # type: ignore[arg-type]
+            apply_decay=apply_decay,
+            initial_dose_j_per_m2=None if prior is None else prior.surface_dose_j_per_m2,
+        )
+    return acc_grid, acc_surf
 
 
 def maps_from(acc_grid: DoseAccumulator, acc_surf: DoseAccumulator | None, d_req: float) -> DoseMaps:
@@ -290,11 +317,8 @@ class JobExecution:
         self.on_state = on_state
         occluder = scene.occluder if scene is not None else None
         pred = plan.predicted
-        self.acc_grid = DoseAccumulator(plan.lamp, pred.grid, apply_decay=plan.request.lamp_decay)
-        self.acc_surface = (
-            DoseAccumulator(plan.lamp, pred.surface, occluder=occluder, apply_decay=plan.request.lamp_decay)  # type: ignore[arg-type]
-            if pred.surface is not None
-            else None
+        self.acc_grid, self.acc_surface = _accumulators(
+            plan.lamp, pred.grid, pred.surface, occluder=occluder, apply_decay=plan.request.lamp_decay, prior=plan.prior
         )
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -386,3 +410,74 @@ def execute_job(
 ) -> JobExecution:
     """Start executing a plan on the simulated robot; returns the running execution."""
     return JobExecution(plan, time_scale=time_scale, on_state=on_state, scene=scene).start()
+
+
+TOUCH_UP_PAD_M = 0.01
+"""A touch-up pass covers the under-dosed cells grown by this much (within the region) [m]."""
+
+
+def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -> JobPlan:
+    """Plan a pass over the cells an executed run left below D_req only; its dose adds to that run's.
+
+    The under-dosed cells (region grid and real surface) are covered by one region, their convex hull
+    grown by 1 cm and clipped to the marked region, planned for the largest remaining deficit D_req − min(delivered) (cells already at
+    D_req inside the hull get more, which is safe). The predicted map is the earlier run's dose plus
+    this pass's, on the original region.
+
+    Raises:
+        InputError: nothing is under-dosed.
+        UvAppError: a patch cannot be planned or reached (as for any job).
+    """
+    from shapely.geometry import MultiPoint
+
+    t0 = time.perf_counter()
+    prior = result.executed
+    d_req = plan.required_dose_j_per_m2
+    pts, doses = [], []
+    for samples, dose, verdict in (
+        (prior.grid, prior.grid_dose_j_per_m2, prior.grid_verdict),
+        (prior.surface, prior.surface_dose_j_per_m2, prior.surface_verdict),
+    ):
+        if samples is not None and dose is not None and verdict is not None and np.any(verdict.under_dosed):
+            pts.append(samples.points_m[verdict.under_dosed])
+            doses.append(dose[verdict.under_dosed])
+    if not pts:
+        raise InputError("nothing to touch up: every cell of the region reached the required dose")
+    under = np.concatenate(pts)
+    deficit = float(d_req - np.concatenate(doses).min())
+    uv = plan.region.plane.to_plane(under)[:, :2]
+    cell = plan.request.cell_m
+    hull = MultiPoint(uv).convex_hull.buffer(TOUCH_UP_PAD_M, join_style="mitre").intersection(plan.region.shape)
+    if hull.geom_type != "Polygon":  # a sliver of the region: cover its whole hull
+        hull = hull.convex_hull
+    corners = plan.region.plane.to_world(np.asarray(hull.simplify(cell / 2).exterior.coords)[:-1])
+    sub = make_region(corners)
+    params = CoverageParams(
+        height_m=plan.request.height_m, speed_rule=plan.request.speed_rule, safety_margin=plan.request.safety_margin
+    )
+    surface_offset = scene.surface_offset if scene is not None else None
+    grid = region_grid(sub, cell_m=max(cell, 0.01), surface_offset=surface_offset)
+    from app.job_robot import plan_robot
+
+    coverage, robot, paths, notes = plan_robot(
+        sub, plan.lamp, max(deficit, 1e-3), params, grid=grid, scene=scene, use_robot=plan.request.use_robot,
+        base_pose_xy_yaw=plan.request.base_pose_xy_yaw, cell_m=cell,
+    )  # fmt: skip
+    warnings = [*plan.warnings, *notes]
+    occluder = scene.occluder if scene is not None else None
+    predicted, _, _ = _dose_maps(
+        plan.lamp, prior.grid, prior.surface, d_req, occluder=occluder, apply_decay=plan.request.lamp_decay,
+        paths=paths, prior=prior,
+    )  # fmt: skip
+    warnings.append(f"touch-up: {sub.area_m2 * 1e4:.0f} cm² around {len(under)} under-dosed cells,"
+                    f" {deficit:.1f} J/m² more at the worst cell")  # fmt: skip
+    return dataclasses.replace(
+        plan,
+        coverage=tuple(coverage),
+        robot=robot,
+        planned_path=LampPath.concatenate(paths),
+        predicted=predicted,
+        warnings=tuple(dict.fromkeys(warnings)),
+        planning_time_s=time.perf_counter() - t0,
+        prior=prior,
+    )

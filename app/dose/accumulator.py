@@ -41,6 +41,7 @@ class DoseAccumulator:
         occluder: Occluder | None = None,
         apply_decay: bool = False,
         max_step_m: float = 0.002,
+        initial_dose_j_per_m2: FloatArray | None = None,
     ) -> None:
         """Create an empty accumulator.
 
@@ -51,6 +52,7 @@ class DoseAccumulator:
             apply_decay: Scale the output by the lamp's measured decay, ``lamp.power_factor(t)``, with
                 t the sample time [s] since switch-on.
             max_step_m: Largest footprint displacement per integration sub-step [m].
+            initial_dose_j_per_m2: Dose already delivered (e.g. by an earlier run), shape (N,); zero by default.
         """
         if not max_step_m > 0:
             raise InputError(f"max_step_m must be > 0 m; got {max_step_m}")
@@ -60,6 +62,11 @@ class DoseAccumulator:
         self.apply_decay = apply_decay
         self.max_step_m = float(max_step_m)
         self._dose = np.zeros(surface.count)
+        if initial_dose_j_per_m2 is not None:
+            start = np.asarray(initial_dose_j_per_m2, dtype=np.float64).reshape(-1)
+            if start.shape != self._dose.shape or np.any(~np.isfinite(start)) or np.any(start < 0):
+                raise InputError(f"initial dose must be {surface.count} finite values ≥ 0 J/m²")
+            self._dose[:] = start
         self._last: tuple[float, FloatArray, FloatArray, bool] | None = None
         self._lock = threading.Lock()
         self._tan_cone = float(np.tan(min(lamp.cone_half_angle_rad, np.deg2rad(89.0))))

@@ -7,6 +7,7 @@ import datetime as dt
 import io
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -178,7 +179,11 @@ def write_report_folder(parent: Path, plan: Any, result: Any, report: dict[str, 
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%S_%fZ")
     decision = report.get("supervisor", {}).get("decision", "report")
     tmp = Path(tempfile.mkdtemp(dir=parent, prefix=".incomplete-"))
-    write_report(tmp, plan, result, report)
-    final = parent / f"{stamp}_{decision}"
-    os.rename(tmp, final)
+    try:
+        write_report(tmp, plan, result, report)
+        final = parent / f"{stamp}_{decision}"
+        os.rename(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return final

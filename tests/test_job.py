@@ -1,0 +1,80 @@
+"""Jobs without the arm: touch-up adds to an earlier run, reports are written atomically."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.dose.accumulator import DoseAccumulator
+from app.exceptions import InputError
+from app.io import report as report_io
+from app.job import ExecutionResult, JobRequest, maps_from, plan_job, plan_touch_up
+from app.planning.path import LampPath
+
+CORNERS = np.array([[0.50, -0.2, 0.72], [0.70, -0.2, 0.72], [0.70, 0.2, 0.72], [0.50, 0.2, 0.72]])
+
+
+@pytest.fixture(scope="module")
+def plan_and_half_run():
+    plan = plan_job(
+        None, JobRequest(corners_world_m=CORNERS, reduction_percent=99.9, pathogen="ebola", use_robot=False)
+    )
+    p = plan.planned_path
+    n = len(p.times_s) // 2
+    half = LampPath(times_s=p.times_s[:n], positions_m=p.positions_m[:n], axes=p.axes[:n])
+    acc = DoseAccumulator(plan.lamp, plan.predicted.grid)
+    acc.add_path(half)
+    run = ExecutionResult(
+        executed=maps_from(acc, None, plan.required_dose_j_per_m2), duration_s=half.duration_s, stopped_early=True,
+        executed_path=half,
+    )  # fmt: skip
+    return plan, run
+
+
+def test_half_run_fails_and_touch_up_completes_it(plan_and_half_run) -> None:
+    """A run stopped halfway leaves cells below D_req; the touch-up pass over them brings every cell to D_req."""
+    plan, run = plan_and_half_run
+    assert plan.predicted.verdict.passed
+    assert not run.executed.verdict.passed
+    touch = plan_touch_up(None, plan, run)
+    assert touch.prior is run.executed
+    assert touch.predicted.verdict.passed
+    assert touch.predicted.verdict.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
+    # The prior dose is carried: no cell has less than it had.
+    assert np.all(touch.predicted.grid_dose_j_per_m2 >= run.executed.grid_dose_j_per_m2 - 1e-9)
+    # Only the under-dosed part is flown again: the touch-up is shorter than the whole plan.
+    assert touch.planned_duration_s < plan.planned_duration_s
+
+
+def test_touch_up_with_nothing_to_do(plan_and_half_run) -> None:
+    """When every cell reached D_req there is nothing to touch up, and the user is told so."""
+    plan, _ = plan_and_half_run
+    full = ExecutionResult(
+        executed=plan.predicted, duration_s=1.0, stopped_early=False, executed_path=plan.planned_path
+    )
+    with pytest.raises(InputError, match="nothing to touch up"):
+        plan_touch_up(None, plan, full)
+
+
+def test_report_folder_is_atomic(plan_and_half_run, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A report folder appears whole or not at all; a failure mid-write leaves earlier reports untouched."""
+    plan, run = plan_and_half_run
+    rep = report_io.build_report(plan, run, supervisor="rejected")
+    first = report_io.write_report_folder(tmp_path, plan, run, rep)
+    assert {p.name for p in first.iterdir()} == {
+        "report.json", "dose_predicted.npz", "dose_executed.npz", "heatmap.png", "cells.csv"
+    }  # fmt: skip
+    saved = json.loads((first / "report.json").read_text())
+    assert saved["verdict"] == "fail"
+    assert saved["supervisor"]["decision"] == "rejected"
+    assert saved["executed"]["stopped_early"] is True
+
+    def broken(*_a, **_k) -> bytes:
+        raise OSError("disk full")
+
+    monkeypatch.setattr(report_io, "_heatmap_png", broken)
+    with pytest.raises(OSError, match="disk full"):
+        report_io.write_report_folder(tmp_path, plan, run, rep)
+    assert [p.name for p in tmp_path.iterdir()] == [first.name]
+    assert json.loads((first / "report.json").read_text()) == saved
