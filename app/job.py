@@ -420,9 +420,9 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
     """Plan a pass over the cells an executed run left below D_req only; its dose adds to that run's.
 
     The under-dosed cells (region grid and real surface) are covered by one region, their convex hull
-    grown by 1 cm and clipped to the marked region, planned for the largest remaining deficit D_req − min(delivered) (cells already at
-    D_req inside the hull get more, which is safe). The predicted map is the earlier run's dose plus
-    this pass's, on the original region.
+    grown by 1 cm and clipped to the marked region, planned for the largest remaining deficit
+    D_req − min(delivered) (cells already at D_req inside the hull get more, which is safe). The
+    predicted map is the earlier run's dose plus this pass's, on the original region.
 
     Raises:
         InputError: nothing is under-dosed.
