@@ -146,14 +146,31 @@ def _plan_part(
             break
         worst = min(c.achieved_m_per_s / c.commanded_m_per_s for c in timed.speed_changes)
         slowest = min(c.achieved_m_per_s for c in timed.speed_changes)
-        if worst >= 0.9 or attempt == 1:
-            # Slower only adds dose, and the predicted dose comes from the timed motion itself: keep it.
+        if worst >= 0.9 or attempt == 1 or 2 * len(timed.speed_changes) < len(cov.lanes):
+            # Slower only adds dose, and the predicted dose comes from the timed motion itself: keep it (a few
+            # slow lanes near an awkward posture are not worth slowing the whole part down).
             notes.append(f"{timed.summary()}")
             break
         notes.append(f"the arm cannot hold {cov.speed_m_per_s:.3f} m/s ({timed.summary()}); re-planned at"
                      f" ≤ {slowest:.3f} m/s")
         prm = dataclasses.replace(prm, max_speed_m_per_s=max(slowest * 0.98, prm.min_speed_m_per_s))
     return sub, cov, timed, notes
+
+
+SETTLE_S = 1.0
+"""The arm holds still this long at the start of each lamp path before the lamp goes on (≈ 3 controller time
+constants), so the lamp starts the path from rest at its first waypoint instead of still catching up."""
+
+
+def _hold(q: FloatArray, T_world_base: FloatArray, duration_s: float, *, part_index: int, dt_s: float = 0.01) -> object:
+    """A joint trajectory that stands still at q for duration_s, lamp off."""
+    from app.robot.timing import JointTrajectory
+
+    n = int(round(duration_s / dt_s)) + 1
+    return JointTrajectory(times_s=np.linspace(0.0, duration_s, n), q=np.tile(np.asarray(q, float), (n, 1)),
+                           qd=np.zeros((n, 8)), Ts_world_base=np.broadcast_to(T_world_base, (n, 4, 4)).copy(),
+                           lamp_on=np.zeros(n, dtype=bool), lamp_speed_m_per_s=np.zeros(n),
+                           part_index=np.full(n, part_index, dtype=np.int64))
 
 
 def floor_free_from(scene: Scene | None, *, z_from_m: float = 0.03, z_to_m: float = 1.9) -> Callable[[float, float], bool] | None:
@@ -279,6 +296,7 @@ def plan_robot(
                 trajs.append(base_drive(np.asarray(TUCK_POSE, float), a, b))
             q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
         trajs.append(transfer(q_prev, tr.q[0], part.T_world_base, velocity_limit=kin.velocity_limit, part_index=k))
+        trajs.append(_hold(tr.q[0], part.T_world_base, SETTLE_S, part_index=k))  # arrive before the lamp goes on
         trajs.append(tr)
         q_prev, T_prev = tr.q[-1], part.T_world_base
         robot_parts.append(RobotPart(T_world_base=part.T_world_base, region=sub, coverage=cov, timed=timed))

@@ -282,6 +282,8 @@ def time_lamp_path(
             f"part {part_index}: {res.summary()}; segments {bad[:10]}{' …' if len(bad) > 10 else ''} of the lamp path"
             " cannot be reached from this base pose"
         )
+    P_w, A_w, seg_r, res = _refine_fast_stretches(ik, T_world_base, P_w, A_w, seg_r, res, prm.max_joint_jump_rad)
+    seg = seg_orig[seg_r]
     jumps = np.flatnonzero(np.abs(np.diff(res.q, axis=0)).max(axis=1) > prm.max_joint_jump_rad)
     if jumps.size:
         raise UnreachableError(
@@ -363,6 +365,70 @@ def time_lamp_path(
     )
     return TimedPath(trajectory=traj, ik=res, sample_segment=seg, speed_changes=tuple(changes),
                      max_path_deviation_m=dev)
+
+
+def _refine_fast_stretches(
+    ik: LampIk, T_world_base: FloatArray, P_w: FloatArray, A_w: FloatArray, seg: npt.NDArray[np.int64],
+    res: IkResult, max_jump: float, *, n_sub: int = 16,
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64], IkResult]:
+    """Where a joint changes by more than max_jump between dense samples, re-solve n_sub sub-steps from the left.
+
+    Near a singular posture the continuous solution turns fast (e.g. 0.5 rad of upper-arm roll over 1 cm): the
+    sub-steps follow it and go into the path, so the spline sees the real joint path and TOPP-RA slows the lamp
+    there. If a sub-step still jumps, the stretch is left as it was (the caller reports a reconfiguration).
+    """
+    jumps = np.flatnonzero(np.abs(np.diff(res.q, axis=0)).max(axis=1) > max_jump)
+    if not jumps.size or not np.all(res.success):
+        return P_w, A_w, seg, res
+    P_b, A_b = to_base(T_world_base, P_w, A_w)
+    inserts: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]] = {}
+    for i in jumps:
+        q = res.q[i]
+        u = np.linspace(0.0, 1.0, n_sub + 1)[1:-1, None]
+        pw, aw = P_w[i] + u * (P_w[i + 1] - P_w[i]), A_w[i] + u * (A_w[i + 1] - A_w[i])
+        aw /= np.linalg.norm(aw, axis=1, keepdims=True)
+        pb, ab = to_base(T_world_base, pw, aw)
+        qs, ep, ea = [], [], []
+        ok = True
+        for k in range(pb.shape[0]):
+            q2, r, e1, e2 = ik.solve_one(pb[k], ab[k], q)
+            if r != "ok" or np.abs(q2 - q).max() > max_jump / 4:
+                ok = False
+                break
+            qs.append(q2)
+            ep.append(e1)
+            ea.append(e2)
+            q = q2
+        q_end, r, e1, e2 = ik.solve_one(P_b[i + 1], A_b[i + 1], q)
+        if not ok or r != "ok" or np.abs(q_end - q).max() > max_jump / 4:
+            continue
+        inserts[int(i)] = (pw, aw, np.array(qs), np.array(ep), np.array(ea))
+        res.q[i + 1], res.position_error_m[i + 1], res.axis_error_rad[i + 1] = q_end, e1, e2
+    if not inserts:
+        return P_w, A_w, seg, res
+    Ps, As, ss, qs, eps, eas, oks, rs = [], [], [], [], [], [], [], []
+    for i in range(P_w.shape[0]):
+        Ps.append(P_w[i : i + 1])
+        As.append(A_w[i : i + 1])
+        ss.append(seg[i : i + 1])
+        qs.append(res.q[i : i + 1])
+        eps.append(res.position_error_m[i : i + 1])
+        eas.append(res.axis_error_rad[i : i + 1])
+        oks.append(res.success[i : i + 1])
+        rs.append(res.reason[i])
+        if i in inserts:
+            pw, aw, qq, ep, ea = inserts[i]
+            Ps.append(pw)
+            As.append(aw)
+            ss.append(np.full(pw.shape[0], seg[i]))
+            qs.append(qq)
+            eps.append(ep)
+            eas.append(ea)
+            oks.append(np.ones(pw.shape[0], dtype=bool))
+            rs += ["ok"] * pw.shape[0]
+    merged = IkResult(q=np.vstack(qs), success=np.concatenate(oks), reason=tuple(rs),
+                      position_error_m=np.concatenate(eps), axis_error_rad=np.concatenate(eas))
+    return np.vstack(Ps), np.vstack(As), np.concatenate(ss), merged
 
 
 def _run_toppra(

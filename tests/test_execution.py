@@ -1,0 +1,89 @@
+"""End to end through app.job: plan → simulated Fetch (lag, limits) → executed dose on the real accumulator."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from app.job import JobExecution, JobRequest, execute_job, plan_job
+from app.job_robot import lamp_path_from_trajectory
+
+STRIP = np.array([[0.5, -0.3, 0.72], [0.7, -0.3, 0.72], [0.7, 0.3, 0.72], [0.5, 0.3, 0.72]])
+"""A 0.2 × 0.6 m strip of the demo table, reachable from one base pose."""
+BASE = (0.05, 0.0, 0.0)
+EBOLA_K_M2_PER_J = 0.0867
+"""The seed paper's Ebola Sudan rate constant (254 nm)."""
+
+
+@pytest.fixture(scope="module")
+def strip_plan():
+    return plan_job(None, JobRequest(corners_world_m=STRIP, reduction_percent=99.9, pathogen="ebola",
+                                     base_pose_xy_yaw=BASE, cell_m=0.01))
+
+
+def test_default_planner_executed_dose_meets_dreq(strip_plan):
+    """With run-up, the dose the lagging simulated arm actually delivers is ≥ ln(1000)/k everywhere on the strip."""
+    d_req = math.log(1000.0) / EBOLA_K_M2_PER_J  # 79.7 J/m², first-order kinetics
+    assert strip_plan.required_dose_j_per_m2 == pytest.approx(d_req, rel=1e-3)
+    res = execute_job(strip_plan, time_scale=math.inf).wait()
+    assert res is not None and not res.stopped_early
+    v = res.executed.grid_verdict
+    assert v.coverage_fraction == 1.0
+    assert v.min_dose_j_per_m2 >= d_req
+    assert v.passed
+    # The executed path is the FK of the actual joints: it lags, but stays within 1 cm of the working height.
+    on = res.executed_path.lamp_on.astype(bool)
+    assert np.abs(res.executed_path.positions_m[on, 2] - (0.72 + 0.30)).max() < 0.01
+
+
+def test_estop_mid_lane_keeps_partial_dose(strip_plan):
+    """E-stop halfway along the first lane: dose where the lamp passed, none beyond its footprint, verdict fails."""
+    traj = strip_plan.robot.trajectory
+    planned = lamp_path_from_trajectory(traj)
+    on = np.flatnonzero(traj.lamp_on)
+    y0 = planned.positions_m[on[0], 1]
+    direction = -np.sign(y0)  # the first lane starts at one end of the strip and runs to the other
+    k_mid = on[0] + int(np.argmax(direction * planned.positions_m[on, 1] >= 0.0))
+    t_stop = float(traj.times_s[k_mid])
+    ex: JobExecution
+
+    def on_state(state):
+        if state.robot_time_s >= t_stop:
+            ex.stop()
+
+    ex = JobExecution(strip_plan, time_scale=math.inf, on_state=on_state)
+    res = ex.start().wait()
+    assert res is not None and res.stopped_early
+    assert res.duration_s == pytest.approx(t_stop, abs=0.3)  # stopped within the 10-sample batch
+    g = res.executed.grid.points_m
+    d = res.executed.grid_dose_j_per_m2
+    lamp_y = res.executed_path.positions_m[-1, 1]
+    passed = direction * (g[:, 1] - lamp_y) < -0.05  # behind the lamp, on the side it came from
+    ahead = direction * (g[:, 1] - lamp_y) > 0.16 + 0.02  # beyond the 0.16 m footprint radius ahead
+    near_lane = np.abs(g[:, 0] - planned.positions_m[on[0], 0]) < 0.05
+    assert np.all(d[passed & near_lane] > 0)
+    assert np.all(d[ahead] == 0.0)
+    assert not res.executed.grid_verdict.passed
+    assert 0 < res.executed.grid_verdict.coverage_fraction < 0.6
+
+
+def test_adaptive_speed_compensates_measured_decay():
+    """A 2.5 min job with the measured lamp decay (−9 % by its end): without compensation it under-doses, with adaptive speed it passes."""
+    k = math.log(1000.0) / 800.0  # D_req = 800 J/m²: slow lanes, minutes of robot time
+    req = JobRequest(corners_world_m=STRIP, reduction_percent=99.9, k_m2_per_j=k, base_pose_xy_yaw=BASE, cell_m=0.02,
+                     lamp_decay=True)
+    plan = plan_job(None, req)
+    assert plan.robot.trajectory.duration_s > 120.0
+    plain = execute_job(plan, time_scale=math.inf).wait()
+    adaptive_plan = dataclasses.replace(plan, request=dataclasses.replace(req, adaptive_speed=True))
+    adaptive = execute_job(adaptive_plan, time_scale=math.inf).wait()
+    # The measured curve: 87 % of the initial output after 5 min (seed_lamp_discharge.csv, charger).
+    assert plan.lamp.power_factor(300.0) == pytest.approx(0.87, abs=0.02)
+    assert plain.executed.grid_verdict.min_dose_j_per_m2 < 800.0
+    assert not plain.executed.grid_verdict.passed
+    assert adaptive.executed.grid_verdict.min_dose_j_per_m2 >= 800.0
+    assert adaptive.executed.grid_verdict.passed
+    assert adaptive.duration_s > plain.duration_s * 1.05  # it slowed down to keep the dose
