@@ -9,8 +9,13 @@ what lets the accumulator integrate tens of thousands of lamp samples per second
 from __future__ import annotations
 
 import math
+import os
 
-import numba
+# Idle OpenMP threads sleep instead of spinning: on a busy machine (a web server, a browser, other jobs)
+# spinning threads cost more than they win. Must be set before numba starts its thread pool.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402
 import numpy as np
 import numpy.typing as npt
 
@@ -119,7 +124,38 @@ def perpendicular_grid(
     return out
 
 
-@numba.njit(cache=True, parallel=True, fastmath=True)
+SERIAL_BELOW = 20_000
+"""Problems with fewer (pose x point) pairs run on one thread: waking the thread pool costs more."""
+
+
+@numba.njit(cache=True, fastmath=True)
+def _matrix_columns(
+    luts: FloatArray,
+    inv_dr: FloatArray,
+    h0: FloatArray,
+    positions: FloatArray,
+    axes: FloatArray,
+    points: FloatArray,
+    normals: FloatArray,
+    use_normal: bool,
+    k_lo: int,
+    k_hi: int,
+    out: FloatArray,
+) -> None:
+    for k in range(k_lo, k_hi):
+        for m in range(positions.shape[0]):
+            out[m, k] = irradiance_at(luts, inv_dr, h0, positions[m], axes[m], points[k], normals[k], use_normal)
+
+
+@numba.njit(cache=True, parallel=True)
+def _matrix_parallel(luts, inv_dr, h0, positions, axes, points, normals, use_normal, out):
+    k_count = points.shape[0]
+    n_chunks = 64
+    for c in numba.prange(n_chunks):
+        lo, hi = c * k_count // n_chunks, (c + 1) * k_count // n_chunks
+        _matrix_columns(luts, inv_dr, h0, positions, axes, points, normals, use_normal, lo, hi, out)
+
+
 def irradiance_matrix(
     luts: FloatArray,
     inv_dr: FloatArray,
@@ -131,15 +167,56 @@ def irradiance_matrix(
     use_normal: bool,
 ) -> FloatArray:
     """:func:`irradiance_at` for every (lamp pose m, point k): shape (M, K)."""
-    m_count, k_count = positions.shape[0], points.shape[0]
-    out = np.empty((m_count, k_count))
-    for k in numba.prange(k_count):
-        for m in range(m_count):
-            out[m, k] = irradiance_at(luts, inv_dr, h0, positions[m], axes[m], points[k], normals[k], use_normal)
+    out = np.empty((positions.shape[0], points.shape[0]))
+    if out.size < SERIAL_BELOW:
+        _matrix_columns(luts, inv_dr, h0, positions, axes, points, normals, use_normal, 0, points.shape[0], out)
+    else:
+        _matrix_parallel(luts, inv_dr, h0, positions, axes, points, normals, use_normal, out)
     return out
 
 
-@numba.njit(cache=True, parallel=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True)
+def _accumulate_range(
+    luts: FloatArray,
+    inv_dr: FloatArray,
+    h0: FloatArray,
+    positions: FloatArray,
+    axes: FloatArray,
+    weights_s: FloatArray,
+    points: FloatArray,
+    normals: FloatArray,
+    candidates: npt.NDArray[np.intp],
+    visible: npt.NDArray[np.bool_],
+    dose: FloatArray,
+    lo: int,
+    hi: int,
+) -> None:
+    use_vis = visible.shape[0] > 0
+    for kk in range(lo, hi):
+        k = candidates[kk]
+        x, y, z = points[k, 0], points[k, 1], points[k, 2]
+        nx, ny, nz = normals[k, 0], normals[k, 1], normals[k, 2]
+        s = 0.0
+        for m in range(positions.shape[0]):
+            if use_vis and not visible[m, kk]:
+                continue
+            p, a = positions[m], axes[m]
+            e = irradiance_xyz(luts, inv_dr, h0, p[0], p[1], p[2], a[0], a[1], a[2], x, y, z, nx, ny, nz, True)
+            s += weights_s[m] * e
+        dose[k] += s
+
+
+@numba.njit(cache=True, parallel=True)
+def _accumulate_parallel(luts, inv_dr, h0, positions, axes, weights_s, points, normals, candidates, visible, dose):
+    n = candidates.shape[0]
+    n_chunks = 64
+    for c in numba.prange(n_chunks):
+        lo, hi = c * n // n_chunks, (c + 1) * n // n_chunks
+        _accumulate_range(
+            luts, inv_dr, h0, positions, axes, weights_s, points, normals, candidates, visible, dose, lo, hi
+        )
+
+
 def accumulate(
     luts: FloatArray,
     inv_dr: FloatArray,
@@ -155,37 +232,14 @@ def accumulate(
 ) -> None:
     """dose[c] += Σ_m w_m·E_m(points[c]) for each candidate c; ``visible`` (M, K) masks shadowed pairs.
 
-    ``visible`` with zero rows means everything is visible.
+    ``visible`` with zero rows means everything is visible. Candidates are distinct, so the threads
+    never write the same cell.
     """
-    use_vis = visible.shape[0] > 0
-    for kk in numba.prange(candidates.shape[0]):
-        k = candidates[kk]
-        x, y, z = points[k, 0], points[k, 1], points[k, 2]
-        nx, ny, nz = normals[k, 0], normals[k, 1], normals[k, 2]
-        s = 0.0
-        for m in range(positions.shape[0]):
-            if use_vis and not visible[m, kk]:
-                continue
-            e = irradiance_xyz(
-                luts,
-                inv_dr,
-                h0,
-                positions[m, 0],
-                positions[m, 1],
-                positions[m, 2],
-                axes[m, 0],
-                axes[m, 1],
-                axes[m, 2],
-                x,
-                y,
-                z,
-                nx,
-                ny,
-                nz,
-                True,
-            )
-            s += weights_s[m] * e
-        dose[k] += s
+    args = (luts, inv_dr, h0, positions, axes, weights_s, points, normals, candidates, visible, dose)
+    if positions.shape[0] * candidates.shape[0] < SERIAL_BELOW:
+        _accumulate_range(*args, 0, candidates.shape[0])
+    else:
+        _accumulate_parallel(*args)
 
 
 @numba.njit(cache=True)
