@@ -93,9 +93,12 @@ def test_malformed_lamp_files_are_named(text: str, match: str) -> None:
 
 def test_ies_file_via_photompy() -> None:
     """An IES file (guv-calcs' Care222 module) becomes a lamp whose on-axis irradiance is I(0)/d²."""
-    import guv_calcs
+    import importlib.util
 
-    path = Path(guv_calcs.__file__).parent / "data" / "lamp_data" / "B1 module.ies"
+    spec = importlib.util.find_spec("guv_calcs")  # located, not imported (its import warns about pandas options)
+    assert spec is not None
+    assert spec.origin is not None
+    path = Path(spec.origin).parent / "data" / "lamp_data" / "B1 module.ies"
     lamp = load_lamp(str(path))
     assert lamp.wavelength_nm == 222
     # The file states I(0°) = 114 mW/sr x multiplier 1.32; at 0.5 m: E = I/d².

@@ -15,7 +15,7 @@ import os
 # spinning threads cost more than they win. Must be set before numba starts its thread pool.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import numba  # noqa: E402
+import numba
 import numpy as np
 import numpy.typing as npt
 
