@@ -87,3 +87,42 @@ def test_adaptive_speed_compensates_measured_decay():
     assert adaptive.executed.grid_verdict.min_dose_j_per_m2 >= 800.0
     assert adaptive.executed.grid_verdict.passed
     assert adaptive.duration_s > plain.duration_s * 1.05  # it slowed down to keep the dose
+
+
+PAPER_LANE = np.array([[0.445, -0.4, 0.72], [0.555, -0.4, 0.72], [0.555, 0.4, 0.72], [0.445, 0.4, 0.72]])
+"""One paper-rule lane (0.11 m wide, 0.8 m long) straight ahead of the base."""
+
+
+def _end_to_middle(points_m: np.ndarray, dose: np.ndarray, half_m: float) -> tuple[float, float]:
+    line = np.abs(points_m[:, 0] - 0.5) < 0.006
+    y, d = points_m[line, 1], dose[line]
+    mid = d[np.abs(y) < 0.1].mean()
+    return float(d[y < -half_m + 0.01].mean() / mid), float(d[y > half_m - 0.01].mean() / mid)
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    plan = plan_job(None, JobRequest(corners_world_m=PAPER_LANE, reduction_percent=99.9, pathogen="ebola",
+                                     speed_rule="paper", base_pose_xy_yaw=(0.0, 0.0, 0.0), cell_m=0.005))
+    res = execute_job(plan, time_scale=math.inf).wait()
+    return plan, res
+
+
+def test_paper_rule_overdoses_lane_ends(paper_run):
+    """Paper's rule, no run-up or overshoot: both lane ends get ≥ 1.2× the lane middle's executed dose."""
+    plan, res = paper_run
+    assert plan.coverage[0].run_up_m == 0.0 and plan.coverage[0].overshoot_m == 0.0
+    start, end = _end_to_middle(res.executed.grid.points_m, res.executed.grid_dose_j_per_m2, 0.4)
+    assert start > 1.2 and end > 1.2
+
+
+def test_paper_lane_end_overdose_like_the_measured_run(paper_run, shared_dir):
+    """The paper's D90 array saw ends/middle = 1.59; our executed ends exceed the middle the same way (within 2.5×)."""
+    rows = [r for r in (shared_dir / "data" / "seed_sensor_runs" / "D90.csv").read_text().splitlines() if r.strip()]
+    final = np.array([float(v) for v in rows[-1].split(",")])
+    measured = 0.5 * (final[0] + final[-1]) / final[5:10].mean()
+    assert measured == pytest.approx(1.6, abs=0.1)
+    _plan, res = paper_run
+    start, end = _end_to_middle(res.executed.grid.points_m, res.executed.grid_dose_j_per_m2, 0.4)
+    ours = 0.5 * (start + end)
+    assert 1.2 < ours < 2.5 * measured
