@@ -97,7 +97,7 @@ def test_nothing_reaches_under_an_overhang() -> None:
 
 
 def test_horizon_shortcut_matches_the_full_walk() -> None:
-    """In a cluttered scene the horizon shortcut gives exactly the answers of walking every segment."""
+    """In a cluttered scene the horizon shortcut + Embree agree with walking every segment (≤ 1e-4 of pairs)."""
     rng = np.random.default_rng(4)
     things = [_plane(0.72)] + [
         _surface(_box((*rng.uniform(-0.3, 0.3, 2), 0.72 + h / 2), (*rng.uniform(0.03, 0.15, 2), h)), 8000)
@@ -110,10 +110,12 @@ def test_horizon_shortcut_matches_the_full_walk() -> None:
     lamps = np.c_[rng.uniform(-0.4, 0.4, (30, 2)), rng.uniform(0.8, 1.2, 30)]
     fast, exact = occ.visible(lamps, pts), occ.visible_exact(lamps, pts)
     assert 0.02 < 1 - exact.mean() < 0.5  # the scene does shadow
-    np.testing.assert_array_equal(fast, exact)
+    # Embree on the voxel faces and the grid walk may disagree only on rays grazing a voxel edge.
+    assert np.count_nonzero(fast != exact) <= 1e-4 * fast.size
     for centre in lamps[:10]:  # the accumulator's calls: 24 sub-steps 2 mm apart
         chunk = centre + np.outer(np.arange(24) * 0.002, rng.normal(size=3) / np.sqrt(3))
-        np.testing.assert_array_equal(occ.visible(chunk, pts), occ.visible_exact(chunk, pts))
+        fast, exact = occ.visible(chunk, pts), occ.visible_exact(chunk, pts)
+        assert np.count_nonzero(fast != exact) <= 1e-4 * fast.size
 
 
 def test_bad_inputs() -> None:

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import threading
+from typing import Literal
 
+import numba
 import numpy as np
 import numpy.typing as npt
+import open3d as o3d
 
 from app.exceptions import InputError
 from app.world.voxel_model import VoxelModel
-from app.world.voxel_raycast import point_horizons, visible_pairs
+from app.world.voxel_raycast import point_horizons, visible_pairs, walk_rays
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -33,7 +36,8 @@ class VoxelOccluder:
     are accepted without walking the grid: each point gets a horizon (the steepest obstacle rise over
     distance in each of ``n_sectors`` azimuth sectors within ``reach_m``), computed on first sight and
     kept, and a lamp above the horizon in its sector sees the point. Only the remaining pairs (in or
-    near a shadow, under overhangs, far lamps) walk the grid column by column.
+    near a shadow, under overhangs, far lamps) are ray cast, in one batch, by Open3D's RaycastingScene
+    (Embree) against the voxels' boundary faces.
     """
 
     def __init__(
@@ -43,6 +47,7 @@ class VoxelOccluder:
         self_clearance_m: float | None = None,
         reach_m: float = 0.25,
         n_sectors: int = 64,
+        ray_caster: Literal["embree", "grid"] = "embree",
     ) -> None:
         """Create the occluder.
 
@@ -51,6 +56,9 @@ class VoxelOccluder:
             self_clearance_m: Rise above a point below which occupancy is ignored [m]; 2.5 voxels by default.
             reach_m: Horizontal reach of the horizons [m]; lamps farther away always walk.
             n_sectors: Azimuth sectors of the horizons.
+            ray_caster: "embree": the pairs the horizons leave open are ray cast in one batch against the
+                voxels' faces (Open3D RaycastingScene, built on first use); "grid": they are walked column
+                by column in the compiled kernel (no build cost, slower per ray).
         """
         c = 2.5 * model.resolution_m if self_clearance_m is None else float(self_clearance_m)
         if not (c >= 0 and reach_m > 0 and n_sectors >= 4):
@@ -59,10 +67,24 @@ class VoxelOccluder:
         self.self_clearance_m = c
         self.reach_m = float(reach_m)
         self.n_sectors = int(n_sectors)
+        if ray_caster not in ("embree", "grid"):
+            raise InputError(f"ray_caster must be 'embree' or 'grid'; got {ray_caster!r}")
+        self.ray_caster = ray_caster
         self._top_z = model.top_z_m()
         self._keys = np.empty(0, dtype=np.int64)
         self._horizons = np.empty((0, self.n_sectors), dtype=np.float32)
         self._lock = threading.Lock()
+        self._rays: o3d.t.geometry.RaycastingScene | None = None
+
+    def _ray_scene(self) -> o3d.t.geometry.RaycastingScene:
+        """Open3D's (Embree) scene of the voxels' boundary faces, built on the first walk."""
+        with self._lock:
+            if self._rays is None:
+                vertices, faces = self.model.boundary_mesh()
+                scene = o3d.t.geometry.RaycastingScene()
+                scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(faces))
+                self._rays = scene
+            return self._rays
 
     def _compute(self, points_m: FloatArray) -> npt.NDArray[np.float32]:
         m = self.model
@@ -115,27 +137,49 @@ class VoxelOccluder:
         if pts.shape[0] == 0 or lamps.shape[0] == 0:
             return np.ones((lamps.shape[0], pts.shape[0]), dtype=bool)
         rows = self.horizon_rows(pts)
-        return self._pairs(lamps, pts, self._horizons, rows)
-
-    def visible_exact(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
-        """:meth:`visible` with every pair walked (no horizon shortcut): the reference the shortcut must match."""
-        lamps = np.ascontiguousarray(np.asarray(lamp_positions_m, dtype=np.float64).reshape(-1, 3))
-        pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
-        return self._pairs(lamps, pts, np.zeros((1, 0), dtype=np.float32), np.zeros(pts.shape[0], dtype=np.int64))
-
-    def _pairs(
-        self, lamps: FloatArray, pts: FloatArray, horizons: npt.NDArray[np.float32], rows: npt.NDArray[np.int64]
-    ) -> npt.NDArray[np.bool_]:
         m = self.model
-        return visible_pairs(
+        out, walk = visible_pairs(
             m.occupancy,
             self._top_z,
             m.origin_m,
             m.resolution_m,
             lamps,
             pts,
-            horizons,
+            self._horizons,
             rows,
             self.reach_m,
             self.self_clearance_m,
+            self.ray_caster == "embree",
         )
+        pair_m, pair_k = np.nonzero(walk)
+        if pair_m.size:
+            rays = walk_rays(lamps, pts, pair_m, pair_k, self.self_clearance_m)
+            scene = self._ray_scene()
+            hits = scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0, nthreads=numba.get_num_threads())
+            blocked = hits.numpy()
+            out[pair_m, pair_k] = ~blocked
+        return out
+
+    def visible_exact(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """Reference for :meth:`visible`: no horizon shortcut, every pair walked voxel column by column.
+
+        An independent implementation of the same rule (a compiled grid walk instead of Embree on the
+        voxels' faces); the two can differ only for rays grazing a voxel's edge or corner.
+        """
+        lamps = np.ascontiguousarray(np.asarray(lamp_positions_m, dtype=np.float64).reshape(-1, 3))
+        pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
+        m = self.model
+        out, _ = visible_pairs(
+            m.occupancy,
+            self._top_z,
+            m.origin_m,
+            m.resolution_m,
+            lamps,
+            pts,
+            np.zeros((1, 0), dtype=np.float32),
+            np.zeros(pts.shape[0], dtype=np.int64),
+            self.reach_m,
+            self.self_clearance_m,
+            False,
+        )
+        return out

@@ -273,7 +273,8 @@ def visible_pairs(
     rows: npt.NDArray[np.int64],
     reach_m: float,
     clearance_m: float,
-) -> npt.NDArray[np.bool_]:
+    defer_walks: bool,
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Shadow test of every (lamp m, point k): True where the segment is free of occupied voxels (+z up).
 
     Fast accept: the lamp is within ``reach_m`` horizontally, more than 19.5° up (cos > 1/3 from +z)
@@ -281,7 +282,11 @@ def visible_pairs(
     table; pass zero sectors to walk every pair). It is tested first for the ball around all lamp poses
     of the call (its lowest, farthest point against the worst sector it spans), then pose by pose.
     Otherwise the segment is walked, starting where it has risen ``clearance_m`` above the point (so a
-    surface does not shadow itself), at most 3·clearance_m along the ray.
+    surface does not shadow itself), at most 3·clearance_m along the ray — or, with ``defer_walks``,
+    only marked in the second output for a batched ray caster (:func:`walk_rays`).
+
+    Returns:
+        (visible (M, K), to_walk (M, K)); to_walk is all False unless walks are deferred.
     """
     m_count, k_count = lamps.shape[0], points.shape[0]
     n_sectors = horizons.shape[1]
@@ -297,6 +302,7 @@ def visible_pairs(
     for m in range(m_count):
         ball = max(ball, math.sqrt((lamps[m, 0] - cx) ** 2 + (lamps[m, 1] - cy) ** 2 + (lamps[m, 2] - cz) ** 2))
     out = np.empty((m_count, k_count), dtype=np.bool_)
+    walk = np.zeros((m_count, k_count), dtype=np.bool_)
     for k in numba.prange(k_count):
         px, py, pz = points[k, 0], points[k, 1], points[k, 2]
         row = rows[k] if n_sectors > 0 else 0
@@ -339,6 +345,41 @@ def visible_pairs(
             if t0 >= length:
                 out[m, k] = True
                 continue
+            if defer_walks:
+                out[m, k] = False
+                walk[m, k] = True
+                continue
             ux, uy, uz = dx / length, dy / length, e / length
             out[m, k] = not segment_blocked(occ, top_z, origin, res, px, py, pz, ux, uy, uz, t0, length)
+    return out, walk
+
+
+@numba.njit(cache=True)
+def walk_rays(
+    lamps: FloatArray,
+    points: FloatArray,
+    pair_m: npt.NDArray[np.int64],
+    pair_k: npt.NDArray[np.int64],
+    clearance_m: float,
+) -> npt.NDArray[np.float32]:
+    """Rays (origin, direction) for Open3D's ``test_occlusions`` with tnear = 0, tfar = 1.
+
+    Each is the part of the segment from point k to lamp m that :func:`visible_pairs` would walk.
+    """
+    out = np.empty((pair_m.shape[0], 6), dtype=np.float32)
+    for w in range(pair_m.shape[0]):
+        m, k = pair_m[w], pair_k[w]
+        dx, dy, dz = lamps[m, 0] - points[k, 0], lamps[m, 1] - points[k, 1], lamps[m, 2] - points[k, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        cos_up = dz / length
+        t0 = 3.0 * clearance_m
+        if cos_up > 1.0 / 3.0:
+            t0 = clearance_m / cos_up
+        f = t0 / length
+        out[w, 0] = points[k, 0] + f * dx
+        out[w, 1] = points[k, 1] + f * dy
+        out[w, 2] = points[k, 2] + f * dz
+        out[w, 3] = (1.0 - f) * dx
+        out[w, 4] = (1.0 - f) * dy
+        out[w, 5] = (1.0 - f) * dz
     return out
