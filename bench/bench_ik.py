@@ -1,5 +1,4 @@
-"""Benchmark: the demo table's full plan — parts, IK of every lamp sample at all base poses (target < 1 s),
-time efficiency T_min/T_plan (target ≥ 0.6), and the executed dose on the simulated Fetch vs D_req."""
+"""Benchmark: the demo table's full plan: parts, IK time (< 1 s), efficiency (≥ 0.6), executed dose vs D_req."""
 
 from __future__ import annotations
 
@@ -13,10 +12,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.job import JobRequest, execute_job, plan_job  # noqa: E402
-from app.job_robot import lamp_ik  # noqa: E402
-from app.robot.timing import TimingParams, densify, fillet_corners, to_base  # noqa: E402
-from app.scene import load_scene  # noqa: E402
+from app.job import JobRequest, execute_job, plan_job
+from app.job_robot import lamp_ik
+from app.robot.timing import TimingParams, densify, fillet_corners, to_base
+from app.scene import load_scene
 
 INSET_M = 0.02
 

@@ -29,7 +29,8 @@ def test_default_planner_executed_dose_meets_dreq(strip_plan):
     d_req = math.log(1000.0) / EBOLA_K_M2_PER_J  # 79.7 J/m², first-order kinetics
     assert strip_plan.required_dose_j_per_m2 == pytest.approx(d_req, rel=1e-3)
     res = execute_job(strip_plan, time_scale=math.inf).wait()
-    assert res is not None and not res.stopped_early
+    assert res is not None
+    assert not res.stopped_early
     v = res.executed.grid_verdict
     assert v.coverage_fraction == 1.0
     assert v.min_dose_j_per_m2 >= d_req
@@ -56,7 +57,8 @@ def test_estop_mid_lane_keeps_partial_dose(strip_plan):
 
     ex = JobExecution(strip_plan, time_scale=math.inf, on_state=on_state)
     res = ex.start().wait()
-    assert res is not None and res.stopped_early
+    assert res is not None
+    assert res.stopped_early
     assert res.duration_s == pytest.approx(t_stop, abs=0.3)  # stopped within the 10-sample batch
     g = res.executed.grid.points_m
     d = res.executed.grid_dose_j_per_m2
@@ -71,7 +73,7 @@ def test_estop_mid_lane_keeps_partial_dose(strip_plan):
 
 
 def test_adaptive_speed_compensates_measured_decay():
-    """A 2.5 min job with the measured lamp decay (−9 % by its end): without compensation it under-doses, with adaptive speed it passes."""
+    """A 2.5 min job with the measured decay (−9 % by its end) under-doses; with adaptive speed it passes."""
     k = math.log(1000.0) / 800.0  # D_req = 800 J/m²: slow lanes, minutes of robot time
     req = JobRequest(corners_world_m=STRIP, reduction_percent=99.9, k_m2_per_j=k, base_pose_xy_yaw=BASE, cell_m=0.02,
                      lamp_decay=True)
@@ -111,9 +113,11 @@ def paper_run():
 def test_paper_rule_overdoses_lane_ends(paper_run):
     """Paper's rule, no run-up or overshoot: both lane ends get ≥ 1.2× the lane middle's executed dose."""
     plan, res = paper_run
-    assert plan.coverage[0].run_up_m == 0.0 and plan.coverage[0].overshoot_m == 0.0
+    assert plan.coverage[0].run_up_m == 0.0
+    assert plan.coverage[0].overshoot_m == 0.0
     start, end = _end_to_middle(res.executed.grid.points_m, res.executed.grid_dose_j_per_m2, 0.4)
-    assert start > 1.2 and end > 1.2
+    assert start > 1.2
+    assert end > 1.2
 
 
 def test_paper_lane_end_overdose_like_the_measured_run(paper_run, shared_dir):
