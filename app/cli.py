@@ -75,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base", default=None, help="'x y yaw' base pose by hand [m, m, rad] (default: planned)")
     p.add_argument("--execute", action="store_true", help="run the plan on the simulated robot")
     p.add_argument("--no-robot", action="store_true", help="plan the lamp path only (no base placement, IK, execution)")
+    p.add_argument("--sensor-bar", action="store_true",
+                   help="with --execute: measure the run with a simulated 15-sensor UV bar read over serial")  # fmt: skip
     p.add_argument("--lamp-decay", action="store_true", help="apply the lamp's measured output decay")
     p.add_argument("--adaptive-speed", action="store_true", help="slow down as the lamp fades (with --lamp-decay)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors")
@@ -166,7 +168,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         raise InputError("--execute needs the robot: drop --no-robot")
     if args.execute:
         result = execute_job(plan, time_scale=math.inf, scene=scene).wait()
-    report = write_report(args.out, plan, result, build_report(plan, result), images=True)
+    sensors = None
+    if args.sensor_bar:
+        if result is None:
+            raise InputError("--sensor-bar measures an executed run: add --execute")
+        from app.sensor_run import measure_run_with_sensor_bar
+
+        sensors = measure_run_with_sensor_bar(plan, result, seed=args.seed)
+    report = write_report(args.out, plan, result, build_report(plan, result, sensors=sensors), images=True)
     if args.json:
         print(json.dumps(report, default=float))
     else:
@@ -202,6 +211,10 @@ def _summary(r: dict, out: Path) -> str:
         f"verdict        {r['verdict'].upper()}"
         + (f", failing area {r['failing_area_m2'] * 1e4:.1f} cm²" if r["verdict"] != "pass" else "")
     )
+    if "sensors" in r:
+        s = r["sensors"]
+        lines.append(f"UV sensors     {s['verdict']} (measured/model ratio {s['ratio_min']} … {s['ratio_max']})")
+    lines += [f"note: {n}" for n in r.get("verdict_notes", [])]
     lines += [f"warning: {w}" for w in r["warnings"]]
     lines.append(f"report         {out / 'report.json'}")
     return "\n".join(lines)

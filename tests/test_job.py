@@ -78,3 +78,20 @@ def test_report_folder_is_atomic(plan_and_half_run, tmp_path: Path, monkeypatch:
         report_io.write_report_folder(tmp_path, plan, run, rep)
     assert [p.name for p in tmp_path.iterdir()] == [first.name]
     assert json.loads((first / "report.json").read_text()) == saved
+
+
+def test_sensor_bar_measures_the_run(plan_and_half_run) -> None:
+    """A simulated 15-sensor bar read over a pty agrees with the model within the sensor's tolerance."""
+    plan, _ = plan_and_half_run
+    from app.sensor_run import measure_run_with_sensor_bar
+
+    run = ExecutionResult(executed=plan.predicted, duration_s=plan.planned_duration_s, stopped_early=False,
+                          executed_path=plan.planned_path)  # fmt: skip
+    out = measure_run_with_sensor_bar(plan, run, seed=1)
+    assert len(out["sensors"]) == 15
+    assert out["lines_bad"] == 0
+    measured = np.array([s["measured_j_per_m2"] for s in out["sensors"]])
+    predicted = np.array([s["predicted_j_per_m2"] for s in out["sensors"]])
+    # ±1 mW/cm² (10 W/m²) over the ~1 s each sensor spends under the bright core at ~0.2 m/s, plus the gate.
+    assert np.all(np.abs(measured - predicted) <= 0.25 * predicted + 10.0)
+    assert np.all(predicted >= plan.required_dose_j_per_m2 * 0.99)

@@ -88,8 +88,10 @@ def build_report(
     report["failing_area_m2"] = v.failing_area_m2
     if result is not None and result.stopped_early:
         report["verdict_reason"] = "execution was stopped before the end"
-    if sensors is not None and sensors.get("below_required"):
-        report["sensor_note"] = f"sensors below D_req: {sensors['below_required']}"
+    if sensors is not None:
+        below = [s["sensor"] for s in sensors.get("sensors", []) if s.get("below_required")]
+        if below:
+            report["verdict_notes"] = [f"UV sensor(s) {below} measured less than D_req"]
     if supervisor is not None:
         report["supervisor"] = {
             "decision": supervisor,
