@@ -1,4 +1,4 @@
-"""The web app without a browser: a real ViserServer on 127.0.0.1 driven by websocket tabs that send the page's messages."""
+"""The web app without a browser: a real ViserServer driven by websocket tabs that send what the page sends."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from app.world import DemoSceneParams
 from tests.viser_ws import WsTab
 
 TABLE = DemoSceneParams()
-REGION_XY_M = ((0.55, -0.15), (0.85, -0.15), (0.85, 0.05), (0.55, 0.05))
+REGION_XY_M = ((0.55, -0.10), (0.85, -0.10), (0.85, 0.10), (0.55, 0.10))
 """A 30 × 20 cm patch of the demo table between the mug and the box."""
 
 
@@ -118,7 +118,7 @@ def test_new_tab_sees_corners_and_settings(ui: UvApp, tab: WsTab) -> None:
 
 
 def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab, tmp_path: Path) -> None:
-    """Plan → execute (the first tab closes midway, the run goes on) → a new tab gets the dose live at ≥ 5 Hz → approve writes the report."""
+    """Plan, execute (first tab closed midway: the run goes on), a new tab sees the live dose, approve writes it."""
     _place_region(ui, tab)
     tab.click_button(ui.panel.gui_plan)
     assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0)
@@ -142,5 +142,5 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
         watcher.close()
     out = ui.session.decision.report_dir
     report = json.loads((out / "report.json").read_text())
-    assert report["decision"]["verdict"] == "approved"
+    assert report["supervisor"]["decision"] == "approved"
     assert any(p.suffix == ".png" for p in out.iterdir())

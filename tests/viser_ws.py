@@ -14,6 +14,14 @@ from viser import _messages
 from websockets.sync.client import connect
 
 
+def decode_frame(raw: bytes, dctx: zstandard.ZstdDecompressor | None = None) -> list[dict[str, Any]]:
+    """The messages of one server → page websocket frame (16-byte header, zstd msgpack, raw buffers)."""
+    inner_len = int.from_bytes(raw[:8], "little")
+    comp_len = int.from_bytes(raw[8:16], "little")
+    inner = (dctx or zstandard.ZstdDecompressor()).decompress(raw[16 : 16 + comp_len], max_output_size=inner_len)
+    return msgspec.msgpack.decode(inner)["messages"]
+
+
 class WsTab:
     """One connected tab: receives every message the server sends and can send the page's messages."""
 
@@ -39,13 +47,10 @@ class WsTab:
         try:
             for raw in self.ws:
                 assert isinstance(raw, bytes)
-                inner_len = int.from_bytes(raw[:8], "little")
-                comp_len = int.from_bytes(raw[8:16], "little")
-                inner = self._dctx.decompress(raw[16 : 16 + comp_len], max_output_size=inner_len)
-                batch = msgspec.msgpack.decode(inner)
+                batch = decode_frame(raw, self._dctx)
                 with self._lock:
                     self.frames.append((time.monotonic(), len(raw)))
-                    self.messages.extend(batch["messages"])
+                    self.messages.extend(batch)
         except Exception:  # connection closed
             return
 

@@ -111,11 +111,11 @@ def grid_image(samples: SurfaceSamples, dose_j_per_m2: npt.ArrayLike, style: Hea
     return np.ascontiguousarray(dose_to_rgba(d, samples.region_mask, style, rows_cols=samples.grid_shape)[::-1])
 
 
-def grid_placement(samples: SurfaceSamples, *, lift_m: float = 0.002) -> tuple[FloatArray, FloatArray, float, float]:
+def grid_placement(samples: SurfaceSamples, *, lift_m: float = 0.008) -> tuple[FloatArray, FloatArray, float, float]:
     """Where a grid image goes: (T_world_image (4, 4), centre [m], width [m], height [m]).
 
-    The image's centre sits at the grid's centre, ``lift_m`` along the normal so it is not z-fighting
-    with the cloud; its x/y axes are the grid's u/v axes.
+    The image's centre sits at the grid's centre, ``lift_m`` along the normal so the cloud's points (with
+    their scan noise) do not poke through it; its x/y axes are the grid's u/v axes.
     """
     if samples.grid_shape is None or samples.T_world_grid is None or samples.cell_m is None:
         raise InputError("the dose map's samples are not a plane grid; cannot place an image")

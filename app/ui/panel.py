@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -88,7 +87,7 @@ class Panel:
             self.gui_rate = gui.add_button_group("Disinfection rate", RATE_LABELS)
             self.gui_rate_text = gui.add_markdown("")
             self.gui_dose_text = gui.add_markdown("")
-        with gui.add_folder("Lamp and path"):
+        with gui.add_folder("Lamp and path", expand_by_default=False):
             self.gui_lamp = gui.add_dropdown("Lamp", BUILTIN_LAMPS, initial_value=defaults.lamp)
             self.gui_height = gui.add_slider(
                 "Height [m]", min=0.10, max=0.60, step=0.01, initial_value=defaults.height_m
@@ -104,25 +103,14 @@ class Panel:
             self.gui_phase_text = gui.add_markdown("**idle**")
             self.gui_plan_text = gui.add_markdown("")
             self.gui_result_text = gui.add_markdown("")
+            self.gui_legend = gui.add_html("")
             self.gui_touch_up = gui.add_button("Touch up", disabled=True)
             self.gui_approve = gui.add_button("Approve", color="green", disabled=True)
             self.gui_reject = gui.add_button("Reject", color="red", disabled=True)
-            self.gui_legend = gui.add_html("")
 
-    def settings_from_widgets(self, current: JobSettings) -> JobSettings:
-        """The settings the menu shows now (the rate comes from the button group's last click)."""
-        rate = (
-            float(self.gui_rate.value.split()[0]) if self.gui_rate.value in RATE_LABELS else current.reduction_percent
-        )
-        return dataclasses.replace(
-            current,
-            pathogen=self.gui_pathogen.value,
-            k_m2_per_j=float(self.gui_k.value),
-            reduction_percent=rate,
-            lamp=self.gui_lamp.value,
-            height_m=float(self.gui_height.value),
-            speed_rule=self.gui_speed_rule.value,
-        )
+    def rate_percent(self) -> float:
+        """The disinfection rate of the button group's last click [%]."""
+        return float(self.gui_rate.value.split()[0])
 
     def show_settings(self, s: JobSettings, lamp_wavelength_nm: float | None) -> None:
         """Show the session's settings (so a new tab and the other tabs agree)."""
@@ -196,7 +184,7 @@ def plan_summary(plan: Any) -> str:
 def result_summary(result: Any, decision: Any) -> str:
     """Markdown for an executed run: coverage %, minimum dose, area below D_req, and the supervisor's decision."""
     v = result.executed.verdict
-    head = "✅ **PASS**" if v.passed else "❌ **FAIL**"
+    head = "**PASS**" if v.passed else "**FAIL**"
     lines = [
         f"{head} · Coverage {100 * v.coverage_fraction:.1f} %",
         f"min dose {v.min_dose_j_per_m2:.1f} J/m² · mean {v.mean_dose_j_per_m2:.1f} J/m²"

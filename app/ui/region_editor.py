@@ -89,7 +89,7 @@ class RegionEditor:
 
     def _new_handle(self, i: int) -> viser.TransformControlsHandle:
         h = self.server.scene.add_transform_controls(
-            f"/corners/c{i}", scale=0.12, disable_rotations=True, depth_test=False, line_width=2.0
+            f"/corners/c{i}", scale=0.08, disable_rotations=True, line_width=2.0
         )
         h.on_update(lambda _: self.on_corner_moved(i, np.asarray(h.position, dtype=np.float64)))
         return h
@@ -112,7 +112,7 @@ class RegionEditor:
         self._poly_mesh = self.server.scene.add_mesh_simple(
             "/region/polygon", v, f, color=REGION_RGB, opacity=0.3, side="double", cast_shadow=False
         )
-        ring = region.plane.to_world(np.column_stack([region.polygon_uv_m, np.full(len(region.polygon_uv_m), 0.004)]))
+        ring = region.plane.to_world(np.column_stack([region.polygon_uv_m, np.full(len(region.polygon_uv_m), 0.012)]))
         segs = np.stack([ring, np.roll(ring, -1, axis=0)], axis=1)
         self._poly_line = self.server.scene.add_line_segments(
             "/region/outline", segs, colors=REGION_RGB, thickness=3.0, thickness_units="screen"

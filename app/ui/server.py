@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -12,20 +13,23 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
-from app.planning.region import make_region
-from app.scene import load_scene
 from app.exceptions import InputError, UvAppError
+from app.io.cloud_io import voxel_downsample
 from app.io.lamp_files import load_lamp
 from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+from app.scene import load_scene
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
 from app.ui.region_editor import RegionEditor, pick_cloud_point
 from app.ui.scene_view import SceneView
 from app.ui.session import Phase, Session, Topic
+from app.world.surface_helpers import auto_corners, snap_to_surface
 
 log = logging.getLogger(__name__)
 
 PATH_RGB = (30, 90, 255)
+DISPLAY_VOXEL_M = 0.01
+"""The cloud is drawn at one point per 1 cm voxel: a quarter of the points, a smooth page in software WebGL."""
 LOCALHOST = ("127.0.0.1", "localhost", "::1")
 
 
@@ -37,8 +41,9 @@ class UvApp:
         self.server = server
         self.scene = scene
         self.session = Session(scene, report_root=report_root, time_scale=time_scale)
-        cloud = scene.cloud
+        cloud = voxel_downsample(scene.cloud, DISPLAY_VOXEL_M)  # what the browser draws; picking uses the full cloud
         colors = cloud.colors_rgb if cloud.colors_rgb is not None else np.full(cloud.points_m.shape, 160, np.uint8)
+        threading.Thread(target=lambda: scene.occluder, name="uvbot-warm", daemon=True).start()  # first plan faster
         self.view = SceneView(
             server,
             cloud_points_m=cloud.points_m,
@@ -46,7 +51,7 @@ class UvApp:
             voxel_centers_m=scene.voxels.voxel_centers_m(),
             voxel_size_m=scene.voxel_resolution_m,
         )
-        self.editor = RegionEditor(server, cloud.points_m)
+        self.editor = RegionEditor(server, scene.cloud.points_m)
         self.panel = Panel(server, has_voxels=True)
         self.heatmap = HeatmapLayer(server)
         self._path_nodes: list[Any] = []
@@ -68,8 +73,12 @@ class UvApp:
         wire(p.gui_remove_last, "Remove corner", s.remove_corner)
         wire(p.gui_clear, "Clear corners", lambda: s.set_corners(np.zeros((0, 3))))
         wire(p.gui_voxels, "Voxel view", lambda: self.view.set_voxel_view(p.gui_voxels.value))
-        for h in (p.gui_k, p.gui_rate, p.gui_lamp, p.gui_height, p.gui_speed_rule):
-            wire(h, "Settings", lambda: s.update_settings(**_fields(p.settings_from_widgets(s.settings))))
+        # One field per widget: re-showing the session's values in the widgets is then a no-op, not a loop.
+        wire(p.gui_k, "k", lambda: s.update_settings(k_m2_per_j=float(p.gui_k.value)))
+        wire(p.gui_rate, "Disinfection rate", lambda: s.update_settings(reduction_percent=p.rate_percent()))
+        wire(p.gui_lamp, "Lamp", lambda: s.update_settings(lamp=p.gui_lamp.value))
+        wire(p.gui_height, "Height", lambda: s.update_settings(height_m=float(p.gui_height.value)))
+        wire(p.gui_speed_rule, "Speed rule", lambda: s.update_settings(speed_rule=p.gui_speed_rule.value))
         wire(p.gui_pathogen, "Pathogen", self._pick_pathogen)
         wire(p.gui_plan, "Plan path", self._plan)
         wire(p.gui_execute, "Execute path", s.execute)
@@ -84,12 +93,12 @@ class UvApp:
         self.server.scene.on_click()(self._clicked)
 
     def _suggest(self) -> None:
-        if self.scene.demo is None:
-            raise InputError("this scene has no suggested corners; click on the surface to place them")
-        self.session.set_corners(self.scene.demo.table_top_corners_m)
+        self.session.set_corners(auto_corners(self.scene.cloud))
 
     def _snap(self) -> None:
-        self.session.set_corners(make_region(np.asarray(self.session.corners)).polygon_world_m)
+        if not self.session.corners:
+            raise InputError("snap needs a click on the surface first: click a point of it, then 'Snap to surface'")
+        self.session.set_corners(snap_to_surface(self.scene.cloud, np.mean(self.session.corners, axis=0)).corners_m)
 
     def _pick_pathogen(self) -> None:
         entry = self.panel.library[self.panel.gui_pathogen.value]
@@ -212,10 +221,6 @@ class UvApp:
             if state.q is not None:
                 self.view.set_robot(state.q, state.T_world_base)
             self.panel.show_progress(state.progress_fraction)
-
-
-def _fields(settings: Any) -> dict[str, Any]:
-    return {f: getattr(settings, f) for f in settings.__dataclass_fields__}
 
 
 def start(

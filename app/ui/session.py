@@ -8,7 +8,6 @@ Views subscribe to topics and render from the session, so every tab shows the sa
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import enum
 import logging
 import threading
@@ -23,6 +22,7 @@ import numpy.typing as npt
 from app import job
 from app.dose.pathogens import pathogen_library, required_dose_j_per_m2
 from app.exceptions import InputError
+from app.io.report import build_report, write_report_folder
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -79,7 +79,7 @@ class Decision:
     verdict: str
     """"approved" or "rejected"."""
     timestamp: str
-    """ISO 8601, local time with offset."""
+    """ISO 8601, UTC."""
     report_dir: Path
 
 
@@ -121,6 +121,8 @@ class Session:
         self.result: Any = None
         self.decision: Decision | None = None
         self.last_error: BaseException | None = None
+        self.executed_between_s: tuple[float, float] | None = None
+        """(start, end) of the last execution on the monotonic clock [s] (end = nan while it runs)."""
         self.live_pushes = 0
         self._stop_ticker = threading.Event()
         self._ticker = threading.Thread(target=self._tick_loop, name="uvbot-live", daemon=True)
@@ -261,6 +263,7 @@ class Session:
             if self.phase != Phase.PLANNED or self.plan is None:
                 raise InputError(f"nothing to execute: plan a path first (the session is {self.phase.value})")
             self.execution = job.execute_job(self.plan, time_scale=self.time_scale, scene=self.scene)
+            self.executed_between_s = (time.monotonic(), float("nan"))
             self.phase = Phase.EXECUTING
             execution = self.execution
         threading.Thread(target=self._watch, args=(execution,), name="uvbot-exec", daemon=True).start()
@@ -278,6 +281,8 @@ class Session:
                 return
             self.result = execution.result
             self.last_error = error
+            if self.executed_between_s is not None:
+                self.executed_between_s = (self.executed_between_s[0], time.monotonic())
             self.phase = Phase.DONE if self.result is not None else Phase.PLANNED
         self._publish(Topic.LIVE, Topic.RESULT, Topic.PHASE, *((Topic.ERROR,) if error is not None else ()))
 
@@ -327,10 +332,9 @@ class Session:
         with self._lock:
             if self.phase != Phase.DONE or self.result is None:
                 raise InputError(f"approve/reject needs a finished run; the session is {self.phase.value}")
-            now = datetime.datetime.now().astimezone()
-            out = self.report_root / f"{now.strftime('%Y%m%d-%H%M%S')}-{verdict}"
-            job.write_report_folder(out, self.plan, self.result, verdict=verdict, decided_at=now.isoformat())
-            self.decision = Decision(verdict=verdict, timestamp=now.isoformat(), report_dir=out)
+            report = build_report(self.plan, self.result, supervisor=verdict)
+            out = write_report_folder(self.report_root, self.plan, self.result, report)
+            self.decision = Decision(verdict=verdict, timestamp=report["supervisor"]["at_utc"], report_dir=out)
             self.phase = Phase.APPROVED if verdict == "approved" else Phase.REJECTED
         self._publish(Topic.RESULT, Topic.PHASE)
         return self.decision

@@ -1,0 +1,187 @@
+"""The supervisor's flow in headless Chromium (Playwright), shared by tests/test_browser.py and bench/bench_ui.py.
+
+Corners are placed by real mouse clicks on the WebGL canvas: the camera is put at a known pose, the
+corner's world point is projected to a pixel with the camera the page reports, and the mouse clicks
+there; viser's client casts the ray and the app picks the cloud point under it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+from playwright.sync_api import BrowserContext, Page, sync_playwright
+
+from app.ui.server import UvApp
+from app.ui.session import Phase
+from tests.viser_ws import decode_frame
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+HEATMAP_NODE = "/dose/heatmap"
+VIEWPORT = {"width": 1280, "height": 800}
+TABLE_Z_M = 0.72
+REGION_XY_M = ((0.55, -0.10), (0.85, -0.10), (0.85, 0.10), (0.55, 0.10))
+"""A 30 × 20 cm patch of the demo table between the mug and the box."""
+CAMERA_POSITION_M = (0.7, -0.9, 1.9)
+"""Beside the table, above the mug's top: every corner is seen without the robot or the mug in the way."""
+CAMERA_LOOK_AT_M = (0.7, -0.02, 0.72)
+SHOT_CAMERA_POSITION_M = (1.45, -0.75, 1.55)
+"""The screenshot's view: from the far side of the table, the region, the heat map and the robot behind it."""
+SHOT_CAMERA_LOOK_AT_M = (0.65, 0.0, 0.72)
+
+
+@dataclasses.dataclass(kw_only=True)
+class FlowMetrics:
+    """What the flow measured in the browser."""
+
+    plan_click_to_path_s: float
+    """From the "Plan path" click to the plan's summary shown in the page (sent with the path) [s]."""
+    execution_wall_s: float
+    frames_during_execution: int
+    """All websocket frames the page received while the robot moved."""
+    heatmap_frames: int
+    """Websocket frames that carried a heat-map texture during execution."""
+    heatmap_rate_hz: float
+    """Heat-map frames per second seen by the browser during execution [Hz]."""
+    heatmap_bytes_per_frame: float
+    """Mean websocket frame size of those frames [bytes]."""
+    coverage_text: str
+    report_dir: Path
+    screenshot: Path
+
+
+@contextmanager
+def chromium_page() -> Iterator[tuple[BrowserContext, Page]]:
+    """A headless Chromium page from the system's browser (never a downloaded one)."""
+    with tempfile.TemporaryDirectory(prefix="uvbot-chromium-") as profile, sync_playwright() as pw:
+        # Playwright takes the profile as user_data_dir (it refuses --user-data-dir in args): same flag.
+        ctx = pw.chromium.launch_persistent_context(
+            profile, executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS, viewport=VIEWPORT
+        )
+        try:
+            yield ctx, ctx.pages[0] if ctx.pages else ctx.new_page()
+        finally:
+            ctx.close()
+
+
+def _pixel_of(camera: viser.CameraHandle, p_world_m: tuple[float, float, float]) -> tuple[float, float]:
+    """Project a world point with the page's camera (OpenCV frame: z forward, y down; fov is vertical)."""
+    R = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    pc = R.T @ (np.asarray(p_world_m) - np.asarray(camera.position))
+    f = (camera.image_height / 2) / np.tan(camera.fov / 2)
+    return float(f * pc[0] / pc[2] + camera.image_width / 2), float(f * pc[1] / pc[2] + camera.image_height / 2)
+
+
+def _move_camera(client: viser.ClientHandle, position: tuple, look_at: tuple) -> None:
+    """Move the page's camera and wait until the page itself reports the new pose (the server's copy is optimistic)."""
+    reports: list[np.ndarray] = []
+    client.camera.on_update(lambda cam: reports.append(np.asarray(cam.position)))
+    client.camera.position, client.camera.look_at = position, look_at
+    _wait(lambda: any(np.allclose(p, position, atol=1e-3) for p in reports), 20.0, "the page to report its camera")
+    time.sleep(0.3)
+
+
+def _wait(predicate, timeout_s: float, what: str, page: Page | None = None) -> None:
+    """Poll; with a page, poll through Playwright so its events (websocket frames) are delivered on time."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        if page is not None:
+            page.wait_for_timeout(20)
+        else:
+            time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0) -> FlowMetrics:
+    """Open the page, click 4 corners, choose 99.9 %, plan, execute (~run_wall_s), approve; measure on the way."""
+    frames: list[tuple[float, bytes | str]] = []
+    page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.monotonic(), payload))))
+    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+    page.get_by_role("button", name="Plan path").wait_for(timeout=60_000)
+    _wait(lambda: len(app.server.get_clients()) > 0, 20.0, "the page's websocket client")
+    client = next(iter(app.server.get_clients().values()))
+    _move_camera(client, CAMERA_POSITION_M, CAMERA_LOOK_AT_M)
+    for x, y in REGION_XY_M:
+        n = len(app.session.corners)
+        u, v = _pixel_of(client.camera, (x, y, TABLE_Z_M))
+        page.mouse.click(u, v)
+        try:
+            _wait(lambda n=n: len(app.session.corners) == n + 1, 15.0, f"corner {n + 1} from a canvas click")
+        except AssertionError:
+            artifacts.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(artifacts / "ui_flow_failed_click.png"))
+            raise AssertionError(
+                f"click at pixel ({u:.0f}, {v:.0f}) for {(x, y)} added no corner; corners {app.session.corners},"
+                f" camera {client.camera.position} {client.camera.wxyz} fov {client.camera.fov}"
+            ) from None
+    page.get_by_text("plane RMS").wait_for(timeout=10_000)
+    page.get_by_role("button", name="99.9 %", exact=True).click()
+    _wait(lambda: app.session.settings.reduction_percent == 99.9, 10.0, "the 99.9 % choice")
+
+    t_click = time.monotonic()
+    page.get_by_role("button", name="Plan path").click()
+    page.get_by_text("estimated time").wait_for(timeout=60_000)
+    plan_click_to_path_s = time.monotonic() - t_click
+
+    app.session.time_scale = app.session.plan.planned_duration_s / run_wall_s
+    page.get_by_role("button", name="Execute path").click()
+    _wait(lambda: app.session.phase == Phase.EXECUTING, 10.0, "execution to start", page)
+    _wait(lambda: app.session.phase == Phase.DONE, 120.0, "execution to finish", page)
+    page.get_by_text("Coverage").wait_for(timeout=20_000)
+    coverage_text = page.get_by_text(re.compile(r"Coverage \d")).first.inner_text()
+    t0, t1 = app.session.executed_between_s or (0.0, 0.0)
+
+    # Heat-map frames: the page's websocket frames that carry a new texture for the heat-map node, received
+    # while the robot moved (plus a short grace for the last ones in flight).
+    during = [(t, raw) for t, raw in frames if t0 <= t <= t1 + 0.3]
+    heat = [len(raw) for _, raw in during if isinstance(raw, bytes) and _has_heatmap(raw)]
+    page.get_by_role("button", name="Approve").click()
+    _wait(lambda: app.session.phase == Phase.APPROVED, 30.0, "the approval to be recorded")
+    page.get_by_text("approved at").wait_for(timeout=10_000)
+    _move_camera(client, SHOT_CAMERA_POSITION_M, SHOT_CAMERA_LOOK_AT_M)
+    time.sleep(1.0)
+    artifacts.mkdir(parents=True, exist_ok=True)
+    shot = artifacts / "ui_flow.png"
+    page.screenshot(path=str(shot))
+    assert app.session.decision is not None
+    return FlowMetrics(
+        plan_click_to_path_s=plan_click_to_path_s,
+        execution_wall_s=t1 - t0,
+        frames_during_execution=len(during),
+        heatmap_frames=len(heat),
+        heatmap_rate_hz=len(heat) / (t1 - t0) if t1 > t0 else 0.0,
+        heatmap_bytes_per_frame=float(np.mean(heat)) if heat else 0.0,
+        coverage_text=coverage_text,
+        report_dir=app.session.decision.report_dir,
+        screenshot=shot,
+    )
+
+
+def _has_heatmap(raw: bytes) -> bool:
+    return any(m["type"] == "SceneNodeUpdateMessage" and m["name"] == HEATMAP_NODE for m in decode_frame(raw))
+
+
+def artifacts_dir() -> Path:
+    """test-artifacts/ at the repository root (or $UVBOT_ARTIFACTS)."""
+    return Path(os.environ.get("UVBOT_ARTIFACTS", Path(__file__).resolve().parents[1] / "test-artifacts"))
