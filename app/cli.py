@@ -75,8 +75,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base", default=None, help="'x y yaw' base pose by hand [m, m, rad] (default: planned)")
     p.add_argument("--execute", action="store_true", help="run the plan on the simulated robot")
     p.add_argument("--no-robot", action="store_true", help="plan the lamp path only (no base placement, IK, execution)")
-    p.add_argument("--sensor-bar", action="store_true",
-                   help="with --execute: measure the run with a simulated 15-sensor UV bar read over serial")  # fmt: skip
+    p.add_argument(
+        "--sensor-bar",
+        action="store_true",
+        help="with --execute: measure the run with a simulated 15-sensor UV bar read over serial",
+    )
     p.add_argument("--lamp-decay", action="store_true", help="apply the lamp's measured output decay")
     p.add_argument("--adaptive-speed", action="store_true", help="slow down as the lamp fades (with --lamp-decay)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors")
