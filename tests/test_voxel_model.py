@@ -18,8 +18,7 @@ def _plane(z_m: float, half_m: float = 0.4, step_m: float = 0.004) -> np.ndarray
 
 
 def _surface(mesh: trimesh.Trimesh, count: int) -> np.ndarray:
-    pts, _ = trimesh.sample.sample_surface(mesh, count, seed=0)
-    return np.asarray(pts)
+    return np.asarray(trimesh.sample.sample_surface(mesh, count, seed=0)[0])
 
 
 def _box(center: tuple[float, float, float], extents: tuple[float, float, float]) -> trimesh.Trimesh:
@@ -60,6 +59,16 @@ def test_occupancy_lookup() -> None:
     assert model.is_occupied([[0.1, 0.1, 0.5]])[0]
     assert not model.is_occupied([[0.1, 0.1, 0.55]])[0]
     assert model.occupied_count == pytest.approx((0.8 / 0.02) ** 2, rel=0.06)
+
+
+def test_boundary_mesh_counts_exposed_faces() -> None:
+    """Two adjacent voxels expose 10 faces (20 triangles), all on the block's outer surface."""
+    model = VoxelModel.from_points([[0.005, 0.005, 0.005], [0.015, 0.005, 0.005]])
+    vertices, faces = model.boundary_mesh()
+    assert faces.shape == (20, 3)
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    assert area == pytest.approx(2 * 0.01 * 0.02 * 2 + 2 * 0.01 * 0.01, rel=1e-5)  # a 2 × 1 × 1 cm box
 
 
 def test_a_surface_does_not_shadow_itself() -> None:

@@ -98,7 +98,7 @@ def _patch(
     img = np.zeros(ij.max(axis=0) + 3, dtype=bool)
     img[ij[:, 0], ij[:, 1]] = True
     img = ndimage.binary_fill_holes(ndimage.binary_closing(img, iterations=2))
-    labels, count = ndimage.label(img, structure=np.ones((3, 3)))
+    labels, count = ndimage.label(img, structure=np.ones((3, 3)))  # type: ignore[misc]
     if count == 0:
         raise CloudError("the plane has no connected patch of points")
     if seed_m is None:
@@ -121,7 +121,10 @@ def _patch(
     offset = float(-normal @ origin)
     u, v = _plane_axes(normal)
     q_uv = np.c_[q @ u, q @ v]
-    hull = np.asarray(MultiPoint(q_uv[ConvexHull(q_uv).vertices]).minimum_rotated_rectangle.exterior.coords)
+    box = MultiPoint(q_uv[ConvexHull(q_uv).vertices]).minimum_rotated_rectangle
+    if not isinstance(box, Polygon):
+        raise CloudError(f"the surface patch's {q.shape[0]} points lie on a line: no rectangle fits them")
+    hull = np.asarray(box.exterior.coords)
     edge = hull[1] - hull[0]
     ax1 = edge / np.linalg.norm(edge)
     ax2 = np.array([-ax1[1], ax1[0]])
@@ -240,6 +243,7 @@ def find_horizontal_surface(
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(region)).voxel_down_sample(cell_m)
     rest = np.asarray(pc.points)
     best: SurfacePatch | None = None
+    best_plane = (np.array([0.0, 0.0, 1.0]), 0.0)
     for i in range(max_planes):
         if rest.shape[0] < 100:
             break

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 import open3d as o3d
-from scipy.spatial import cKDTree
+from scipy.spatial import KDTree
 
 from app.dose.surface import SurfaceSamples
 from app.exceptions import CloudError, InputError
@@ -84,7 +84,7 @@ def surface_samples_on_cloud(
     if not np.any(inside):
         raise CloudError(f"no cloud point lies over the region ({region.area_m2:.3f} m²) after filtering")
     r = float(normal_radius_m)
-    counts = cKDTree(pts).query_ball_point(pts[inside], r, return_length=True)
+    counts = KDTree(pts).query_ball_point(pts[inside], r, return_length=True)
     area = np.pi * r * r / np.maximum(np.asarray(counts, dtype=np.float64), 1.0)
     pts, nrm = pts[inside], nrm[inside]
     if viewpoint_m is None:
