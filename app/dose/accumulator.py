@@ -61,23 +61,30 @@ class DoseAccumulator:
         self.occluder = occluder
         self.apply_decay = apply_decay
         self.max_step_m = float(max_step_m)
+        # Internally the samples are kept in a spatial order (1 cm bins, row by row) so that the points
+        # under one footprint sit together in memory; unordered clouds otherwise run ~2x slower.
+        key = np.floor(surface.points_m[:, :2] / 0.01).astype(np.int64)
+        self._order = np.lexsort((key[:, 0], key[:, 1]))
+        self._points = np.ascontiguousarray(surface.points_m[self._order])
+        self._normals = np.ascontiguousarray(surface.normals[self._order])
         self._dose = np.zeros(surface.count)
         if initial_dose_j_per_m2 is not None:
             start = np.asarray(initial_dose_j_per_m2, dtype=np.float64).reshape(-1)
             if start.shape != self._dose.shape or np.any(~np.isfinite(start)) or np.any(start < 0):
                 raise InputError(f"initial dose must be {surface.count} finite values ≥ 0 J/m²")
-            self._dose[:] = start
+            self._dose[:] = start[self._order]
         self._last: tuple[float, FloatArray, FloatArray, bool] | None = None
         self._lock = threading.Lock()
         self._tan_cone = float(np.tan(min(lamp.cone_half_angle_rad, np.deg2rad(89.0))))
         self.samples_integrated = 0
-        self._normals = np.ascontiguousarray(surface.normals)
 
     @property
     def dose_j_per_m2(self) -> FloatArray:
         """A copy of the accumulated dose at each sample [J/m²], shape (N,)."""
         with self._lock:
-            return self._dose.copy()
+            out = np.empty_like(self._dose)
+            out[self._order] = self._dose
+            return out
 
     def reset(self) -> None:
         """Forget all dose and the last sample."""
@@ -163,7 +170,7 @@ class DoseAccumulator:
         spread_m = float(np.max(np.linalg.norm(pos - centre, axis=1)))
         spread_rad = float(np.max(np.arccos(np.clip(ax @ mean_axis, -1.0, 1.0))))
         tan_cone = float(np.tan(min(np.arctan(self._tan_cone) + spread_rad, 1.55)))
-        points = self.surface.points_m
+        points = self._points
         cand = cone_candidates(centre, mean_axis, tan_cone, spread_m, points)
         if cand.size == 0:
             return
