@@ -481,3 +481,21 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
         planning_time_s=time.perf_counter() - t0,
         prior=prior,
     )
+
+
+def warm_up(scene: Scene | None = None) -> None:
+    """Load what the first plan would otherwise wait for (a server calls this at start).
+
+    That is the pathogen table, the robot model and IK, the compiled beam kernel and, for a scene,
+    its world model.
+    """
+    from app.dose.pathogens import pathogen_library
+    from app.job_robot import kinematics, lamp_ik
+
+    pathogen_library()
+    kinematics()
+    lamp_ik()
+    lamp = load_lamp("seed-flashlight")
+    lamp.perpendicular_irradiance_w_per_m2(np.zeros(1), np.full(1, 0.3))
+    if scene is not None:
+        _ = scene.occluder
