@@ -57,7 +57,7 @@ def main() -> None:
     build_s = _best_of(lambda: VoxelModel.from_points(points))
     model = VoxelModel.from_points(points)
     occluder_s = _best_of(lambda: VoxelOccluder(model))
-    ray_scene_s = _best_of(lambda: VoxelOccluder(model)._ray_scene())
+    ray_scene_s = _best_of(lambda: VoxelOccluder(model, ray_caster="embree")._ray_scene())
 
     Ts = [T_world_camera_from_pan_tilt(pan_rad=a) for a in (-0.5, 0.0, 0.5)]
     cloud = scan_scene(scene, Ts, seed=0)
@@ -68,7 +68,7 @@ def main() -> None:
     keep = np.random.default_rng(0).choice(surf.count, min(N_POINTS, surf.count), replace=False)
     surf = SurfaceSamples(points_m=surf.points_m[keep], normals=surf.normals[keep], area_m2=surf.area_m2[keep])
     world = VoxelModel.from_points(cloud.points_m)
-    occ = VoxelOccluder(world)
+    occ = VoxelOccluder(world, ray_caster="grid")
     lamp = load_lamp("seed-flashlight")
     times, pos, axes = _lanes()
 
@@ -81,9 +81,9 @@ def main() -> None:
     run(occ)  # compile, and fill the occluder's column cache
     rate_open = max(run(None) for _ in range(2))
     rate_occ = max(run(occ) for _ in range(2))
-    grid = VoxelOccluder(world, ray_caster="grid")
-    run(grid)
-    rate_grid = max(run(grid) for _ in range(2))
+    embree = VoxelOccluder(world, ray_caster="embree")
+    run(embree)
+    rate_embree = max(run(embree) for _ in range(2))
 
     # The occluder alone: pairs per second over the candidates of one chunk of 24 sub-steps.
     lamps = pos[400:424]
@@ -99,16 +99,16 @@ def main() -> None:
         "cloud_points_640x480": int(points.shape[0]),
         "voxel_model_build_s": round(build_s, 4),
         "occluder_build_s": round(occluder_s, 4),
-        "occluder_ray_scene_build_s": round(ray_scene_s, 4),
-        "world_model_total_s": round(build_s + ray_scene_s, 4),
+        "world_model_total_s": round(build_s + occluder_s, 4),
         "world_model_target_s": 1.0,
-        "world_model_pass": build_s + ray_scene_s < 1.0,
+        "world_model_pass": build_s + occluder_s < 1.0,
+        "embree_ray_scene_build_s": round(ray_scene_s, 4),
         "surface_points": int(surf.count),
         "surface_samples_build_s": round(samples_s, 3),
         "lamp_samples": int(pos.shape[0]),
         "samples_per_s_no_occluder": round(rate_open, 1),
         "samples_per_s_with_occluder": round(rate_occ, 1),
-        "samples_per_s_with_occluder_grid_walk": round(rate_grid, 1),
+        "samples_per_s_with_occluder_embree": round(rate_embree, 1),
         "samples_per_s_target": 2000,
         "accumulation_pass": rate_occ >= 2000,
         "occluder_pairs_per_s": round(lamps.shape[0] * near.shape[0] / pair_s),

@@ -105,26 +105,32 @@ def test_nothing_reaches_under_an_overhang() -> None:
     assert not occ.visible(lamps, pts).any()
 
 
-def test_horizon_shortcut_matches_the_full_walk() -> None:
-    """In a cluttered scene the horizon shortcut + Embree agree with walking every segment (≤ 1e-4 of pairs)."""
+@pytest.mark.parametrize("ray_caster", ["grid", "embree"])
+def test_horizon_shortcut_matches_the_full_walk(ray_caster: str) -> None:
+    """Cluttered scene: horizons + blocker memory (grid) or + Embree agree with walking every segment.
+
+    The grid path must agree exactly; Embree on the voxels' faces may differ on rays grazing a voxel
+    edge (≤ 1e-4 of pairs).
+    """
     rng = np.random.default_rng(4)
     things = [_plane(0.72)] + [
         _surface(_box((*rng.uniform(-0.3, 0.3, 2), 0.72 + h / 2), (*rng.uniform(0.03, 0.15, 2), h)), 8000)
         for h in rng.uniform(0.03, 0.2, 6)
     ]
     model = VoxelModel.from_points(np.vstack(things))
-    occ = VoxelOccluder(model)
+    occ = VoxelOccluder(model, ray_caster=ray_caster)  # type: ignore[arg-type]
     cloud = np.vstack(things)
     pts = cloud[rng.choice(cloud.shape[0], 3000, replace=False)]
     lamps = np.c_[rng.uniform(-0.4, 0.4, (30, 2)), rng.uniform(0.8, 1.2, 30)]
+    allowed = 0.0 if ray_caster == "grid" else 1e-4
     fast, exact = occ.visible(lamps, pts), occ.visible_exact(lamps, pts)
     assert 0.02 < 1 - exact.mean() < 0.5  # the scene does shadow
-    # Embree on the voxel faces and the grid walk may disagree only on rays grazing a voxel edge.
-    assert np.count_nonzero(fast != exact) <= 1e-4 * fast.size
-    for centre in lamps[:10]:  # the accumulator's calls: 24 sub-steps 2 mm apart
-        chunk = centre + np.outer(np.arange(24) * 0.002, rng.normal(size=3) / np.sqrt(3))
-        fast, exact = occ.visible(chunk, pts), occ.visible_exact(chunk, pts)
-        assert np.count_nonzero(fast != exact) <= 1e-4 * fast.size
+    assert np.count_nonzero(fast != exact) <= allowed * fast.size
+    for centre in lamps[:10]:  # the accumulator's calls: 24 sub-steps 2 mm apart, along a pass
+        for step in range(3):
+            chunk = centre + np.outer(np.arange(24) * 0.002 + step * 0.048, [1.0, 0.3, 0.0])
+            fast, exact = occ.visible(chunk, pts), occ.visible_exact(chunk, pts)
+            assert np.count_nonzero(fast != exact) <= allowed * fast.size
 
 
 def test_bad_inputs() -> None:

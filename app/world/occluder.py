@@ -35,9 +35,9 @@ class VoxelOccluder:
     next to (its own surface, with sensor noise) never shadow it. Exact per voxel; for speed, most pairs
     are accepted without walking the grid: each point gets a horizon (the steepest obstacle rise over
     distance in each of ``n_sectors`` azimuth sectors within ``reach_m``), computed on first sight and
-    kept, and a lamp above the horizon in its sector sees the point. Only the remaining pairs (in or
-    near a shadow, under overhangs, far lamps) are ray cast, in one batch, by Open3D's RaycastingScene
-    (Embree) against the voxels' boundary faces.
+    kept, and a lamp above the horizon in its sector sees the point. The remaining pairs (in or near a
+    shadow, under overhangs, far lamps) are first tested against the voxel that last shadowed the point,
+    then walked through the grid (or ray cast by Embree, see ``ray_caster``).
     """
 
     def __init__(
@@ -47,7 +47,7 @@ class VoxelOccluder:
         self_clearance_m: float | None = None,
         reach_m: float = 0.25,
         n_sectors: int = 64,
-        ray_caster: Literal["embree", "grid"] = "embree",
+        ray_caster: Literal["embree", "grid"] = "grid",
     ) -> None:
         """Create the occluder.
 
@@ -56,9 +56,11 @@ class VoxelOccluder:
             self_clearance_m: Rise above a point below which occupancy is ignored [m]; 2.5 voxels by default.
             reach_m: Horizontal reach of the horizons [m]; lamps farther away always walk.
             n_sectors: Azimuth sectors of the horizons.
-            ray_caster: "embree": the pairs the horizons leave open are ray cast in one batch against the
-                voxels' faces (Open3D RaycastingScene, built on first use); "grid": they are walked column
-                by column in the compiled kernel (no build cost, slower per ray).
+            ray_caster: "grid" (default): the pairs the horizons leave open are walked column by column in
+                the compiled kernel, which remembers each point's last blocking voxel (shadows move little
+                between lamp poses, so most shadowed pairs cost one slab test); "embree": they are ray cast
+                in one batch against the voxels' faces (Open3D RaycastingScene, built on first use, ~0.2 s
+                per 50 k voxels) — faster per ray, but without the blocker memory it measured slower here.
         """
         c = 2.5 * model.resolution_m if self_clearance_m is None else float(self_clearance_m)
         if not (c >= 0 and reach_m > 0 and n_sectors >= 4):
@@ -73,6 +75,7 @@ class VoxelOccluder:
         self._top_z = model.top_z_m()
         self._keys = np.empty(0, dtype=np.int64)
         self._horizons = np.empty((0, self.n_sectors), dtype=np.float32)
+        self._blockers = np.empty(0, dtype=np.int64)
         self._lock = threading.Lock()
         self._rays: o3d.t.geometry.RaycastingScene | None = None
 
@@ -114,6 +117,7 @@ class VoxelOccluder:
                 fresh = self._compute(points_m[~known][first])
                 self._keys = keys_all[order]
                 self._horizons = np.concatenate([self._horizons, fresh])[order]
+                self._blockers = np.concatenate([self._blockers, np.full(fresh.shape[0], -1, np.int64)])[order]
                 idx = np.searchsorted(self._keys, keys)
             return idx
 
@@ -150,6 +154,7 @@ class VoxelOccluder:
             self.reach_m,
             self.self_clearance_m,
             self.ray_caster == "embree",
+            self._blockers if self.ray_caster == "grid" else np.empty(0, dtype=np.int64),
         )
         pair_m, pair_k = np.nonzero(walk)
         if pair_m.size:
@@ -181,5 +186,6 @@ class VoxelOccluder:
             self.reach_m,
             self.self_clearance_m,
             False,
+            np.empty(0, dtype=np.int64),
         )
         return out

@@ -93,7 +93,7 @@ def first_occupied_t(
 
 
 @numba.njit(cache=True)
-def segment_blocked(
+def segment_blocker(
     occ: npt.NDArray[np.bool_],
     top_z: FloatArray,
     origin: FloatArray,
@@ -106,9 +106,10 @@ def segment_blocked(
     dz: float,
     t0: float,
     t1: float,
-) -> bool:
-    """Whether the segment o + t·d, t in [t0, t1] (d unit), passes through an occupied voxel.
+) -> int:
+    """First occupied voxel (linear index (i·ny + j)·nz + k) on the segment o + t·d, t in [t0, t1]; −1 if none.
 
+    d is a unit vector.
     Walks the grid's columns (2D Amanatides & Woo) instead of its voxels: in each column the segment
     spans a z interval, and only when that interval dips below the column's highest occupied voxel
     (``top_z``) are the voxels of the interval looked up. Same voxels as a 3D walk, far fewer steps.
@@ -123,7 +124,7 @@ def segment_blocked(
         b1 = origin[a] + (nx if a == 0 else ny) * res
         if abs(d[a]) < 1e-12:
             if o[a] < b0 or o[a] >= b1:
-                return False
+                return -1
         else:
             ta = (b0 - o[a]) / d[a]
             tb = (b1 - o[a]) / d[a]
@@ -132,7 +133,7 @@ def segment_blocked(
             lo = max(lo, ta)
             hi = min(hi, tb)
     if lo > hi:
-        return False
+        return -1
     idx = np.empty(2, np.int64)
     step = np.empty(2, np.int64)
     t_max = np.empty(2)
@@ -167,15 +168,55 @@ def segment_blocked(
             k1 = min(int(math.floor((z_hi - origin[2]) / res)), nz - 1)
             for k in range(k0, k1 + 1):
                 if occ[i, j, k]:
-                    return True
+                    return (i * ny + j) * nz + k
         if t_max[a] > hi:
-            return False
+            return -1
         t = t_max[a]
         t_max[a] += t_delta[a]
         idx[a] += step[a]
         if idx[a] < 0 or idx[a] >= (nx if a == 0 else ny):
-            return False
-    return False
+            return -1
+    return -1
+
+
+@numba.njit(cache=True)
+def segment_hits_voxel(
+    origin: FloatArray,
+    res: float,
+    ny: int,
+    nz: int,
+    key: int,
+    ox: float,
+    oy: float,
+    oz: float,
+    dx: float,
+    dy: float,
+    dz: float,
+    t0: float,
+    t1: float,
+) -> bool:
+    """Whether the segment o + t·d, t in [t0, t1], passes through voxel ``key`` (slab test)."""
+    i = key // (ny * nz)
+    j = (key // nz) % ny
+    k = key % nz
+    lo = t0
+    hi = t1
+    for a, (o, d, c) in enumerate(((ox, dx, i), (oy, dy, j), (oz, dz, k))):
+        b0 = origin[a] + c * res
+        b1 = b0 + res
+        if abs(d) < 1e-12:
+            if o < b0 or o > b1:
+                return False
+        else:
+            ta = (b0 - o) / d
+            tb = (b1 - o) / d
+            if ta > tb:
+                ta, tb = tb, ta
+            lo = max(lo, ta)
+            hi = min(hi, tb)
+            if lo > hi:
+                return False
+    return lo <= hi
 
 
 @numba.njit(cache=True, parallel=True)
@@ -274,6 +315,7 @@ def visible_pairs(
     reach_m: float,
     clearance_m: float,
     defer_walks: bool,
+    blockers: npt.NDArray[np.int64],
 ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Shadow test of every (lamp m, point k): True where the segment is free of occupied voxels (+z up).
 
@@ -285,9 +327,15 @@ def visible_pairs(
     surface does not shadow itself), at most 3·clearance_m along the ray — or, with ``defer_walks``,
     only marked in the second output for a batched ray caster (:func:`walk_rays`).
 
+    ``blockers`` (one per horizon row, −1 = none; pass an empty array to disable) remembers the voxel
+    that last shadowed each point: shadows move little between lamp poses, so a pair whose segment
+    passes through that (occupied) voxel is blocked without a walk — a slab test against one cube.
+
     Returns:
         (visible (M, K), to_walk (M, K)); to_walk is all False unless walks are deferred.
     """
+    _, ny_g, nz_g = occ.shape
+    use_blockers = blockers.shape[0] > 0
     m_count, k_count = lamps.shape[0], points.shape[0]
     n_sectors = horizons.shape[1]
     width = 2.0 * math.pi / max(n_sectors, 1)
@@ -345,12 +393,19 @@ def visible_pairs(
             if t0 >= length:
                 out[m, k] = True
                 continue
+            ux, uy, uz = dx / length, dy / length, e / length
+            if use_blockers and blockers[row] >= 0:
+                if segment_hits_voxel(origin, res, ny_g, nz_g, blockers[row], px, py, pz, ux, uy, uz, t0, length):
+                    out[m, k] = False
+                    continue
             if defer_walks:
                 out[m, k] = False
                 walk[m, k] = True
                 continue
-            ux, uy, uz = dx / length, dy / length, e / length
-            out[m, k] = not segment_blocked(occ, top_z, origin, res, px, py, pz, ux, uy, uz, t0, length)
+            hit = segment_blocker(occ, top_z, origin, res, px, py, pz, ux, uy, uz, t0, length)
+            out[m, k] = hit < 0
+            if use_blockers and hit >= 0:
+                blockers[row] = hit
     return out, walk
 
 
