@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 import trimesh
@@ -131,6 +133,28 @@ def test_horizon_shortcut_matches_the_full_walk(ray_caster: str) -> None:
             chunk = centre + np.outer(np.arange(24) * 0.002 + step * 0.048, [1.0, 0.3, 0.0])
             fast, exact = occ.visible(chunk, pts), occ.visible_exact(chunk, pts)
             assert np.count_nonzero(fast != exact) <= allowed * fast.size
+
+
+def test_concurrent_callers_get_exact_answers() -> None:
+    """Two threads asking about new points at once (the web app's two maps) both get the exact answer."""
+    rng = np.random.default_rng(5)
+    cube = _surface(_box((0.0, 0.0, 0.77), (0.1, 0.1, 0.1)), 20000)
+    cloud = np.vstack([_plane(0.72), cube])
+    occ = VoxelOccluder(VoxelModel.from_points(cloud))
+    batches = [cloud[rng.choice(cloud.shape[0], 2000, replace=False)] for _ in range(8)]
+    lamps = np.c_[rng.uniform(-0.2, 0.2, (24, 2)), np.full(24, 1.0)]
+    results: dict[int, np.ndarray] = {}
+
+    def work(i: int) -> None:
+        results[i] = occ.visible(lamps, batches[i])
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(len(batches))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i, pts in enumerate(batches):
+        np.testing.assert_array_equal(results[i], occ.visible_exact(lamps, pts))
 
 
 def test_bad_inputs() -> None:

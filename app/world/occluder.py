@@ -103,8 +103,14 @@ class VoxelOccluder:
             float(np.sqrt(3.0) * _KEY_STEP_M),
         )
 
-    def horizon_rows(self, points_m: FloatArray) -> npt.NDArray[np.int64]:
-        """Rows of the horizon table (see :meth:`horizons`) for each point, computing unseen points' rows."""
+    def _table(
+        self, points_m: FloatArray
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64]]:
+        """(rows, horizon table, blocker table) for the points, computing unseen points' rows.
+
+        The three come from one consistent snapshot: another thread adding points re-sorts the tables
+        into new arrays and never touches the ones handed out.
+        """
         keys = _point_keys(points_m)
         with self._lock:
             idx = np.searchsorted(self._keys, keys)
@@ -119,12 +125,12 @@ class VoxelOccluder:
                 self._horizons = np.concatenate([self._horizons, fresh])[order]
                 self._blockers = np.concatenate([self._blockers, np.full(fresh.shape[0], -1, np.int64)])[order]
                 idx = np.searchsorted(self._keys, keys)
-            return idx
+            return idx, self._horizons, self._blockers
 
     def horizons(self, points_m: FloatArray) -> npt.NDArray[np.float32]:
         """Each point's horizon (tan of the obstacle elevation) per azimuth sector, shape (K, n_sectors)."""
-        rows = self.horizon_rows(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
-        return self._horizons[rows]
+        rows, table, _ = self._table(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
+        return table[rows]
 
     def visible(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Whether the straight segment from each lamp position to each point is free.
@@ -140,7 +146,7 @@ class VoxelOccluder:
         pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
         if pts.shape[0] == 0 or lamps.shape[0] == 0:
             return np.ones((lamps.shape[0], pts.shape[0]), dtype=bool)
-        rows = self.horizon_rows(pts)
+        rows, horizons, blockers = self._table(pts)
         m = self.model
         out, walk = visible_pairs(
             m.occupancy,
@@ -149,12 +155,12 @@ class VoxelOccluder:
             m.resolution_m,
             lamps,
             pts,
-            self._horizons,
+            horizons,
             rows,
             self.reach_m,
             self.self_clearance_m,
             self.ray_caster == "embree",
-            self._blockers if self.ray_caster == "grid" else np.empty(0, dtype=np.int64),
+            blockers if self.ray_caster == "grid" else np.empty(0, dtype=np.int64),
         )
         pair_m, pair_k = np.nonzero(walk)
         if pair_m.size:
