@@ -37,7 +37,7 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 HEATMAP_NODE = "/dose/heatmap"
-VIEWPORT = {"width": 1280, "height": 800}
+VIEWPORT = {"width": 1120, "height": 700}
 TABLE_Z_M = 0.72
 REGION_XY_M = ((0.55, -0.10), (0.85, -0.10), (0.85, 0.10), (0.55, 0.10))
 """A 30 × 20 cm patch of the demo table between the mug and the box."""
@@ -61,6 +61,10 @@ class FlowMetrics:
     heatmap_frames: int
     """Websocket frames that carried a heat-map texture during execution."""
     heatmap_rate_hz: float
+    server_rate_hz: float
+    page_fps: float
+    """Animation frames per second the page managed meanwhile (software WebGL here) [Hz]."""
+    """Heat-map pushes per second the server made in the same time [Hz]."""
     """Heat-map frames per second seen by the browser during execution [Hz]."""
     heatmap_bytes_per_frame: float
     """Mean websocket frame size of those frames [bytes]."""
@@ -145,12 +149,17 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     plan_click_to_path_s = time.monotonic() - t_click
 
     app.session.time_scale = app.session.plan.planned_duration_s / run_wall_s
+    pushes0 = app.session.live_pushes
+    page.evaluate("window.__raf = 0; (function f() { window.__raf++; requestAnimationFrame(f); })()")
     page.get_by_role("button", name="Execute path").click()
     _wait(lambda: app.session.phase == Phase.EXECUTING, 10.0, "execution to start", page)
     _wait(lambda: app.session.phase == Phase.DONE, 120.0, "execution to finish", page)
     page.get_by_text("Coverage").wait_for(timeout=20_000)
     coverage_text = page.get_by_text(re.compile(r"Coverage \d")).first.inner_text()
     t0, t1 = app.session.executed_between_s or (0.0, 0.0)
+    server_pushes = app.session.live_pushes - pushes0
+    raf = page.evaluate("window.__raf")
+    raf_window_s = time.monotonic() - t0
 
     # Heat-map frames: the page's websocket frames that carry a new texture for the heat-map node, received
     # while the robot moved (plus a short grace for the last ones in flight).
@@ -170,6 +179,8 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
         execution_wall_s=t1 - t0,
         frames_during_execution=len(during),
         heatmap_frames=len(heat),
+        server_rate_hz=server_pushes / (t1 - t0) if t1 > t0 else 0.0,
+        page_fps=raf / raf_window_s,
         heatmap_rate_hz=len(heat) / (t1 - t0) if t1 > t0 else 0.0,
         heatmap_bytes_per_frame=float(np.mean(heat)) if heat else 0.0,
         coverage_text=coverage_text,

@@ -57,6 +57,7 @@ def test_supervisor_flow_in_chromium(tmp_path: Path) -> None:
     assert _viridis_like_pixels(img) > 500, "the heat map's colours do not appear in the screenshot"
     assert m.heatmap_frames >= 5, f"{m.heatmap_frames} heat-map frames of {m.frames_during_execution}"
     print(
-        f"\nplan click → path {m.plan_click_to_path_s:.2f} s; heat map {m.heatmap_rate_hz:.1f} Hz in the browser,"
+        f"\nplan click → path {m.plan_click_to_path_s:.2f} s; heat map {m.heatmap_rate_hz:.1f} Hz in the browser"
+        f" ({m.server_rate_hz:.1f} Hz pushed, page at {m.page_fps:.1f} fps),"
         f" {m.heatmap_bytes_per_frame / 1000:.1f} KB/frame over {m.execution_wall_s:.1f} s"
     )

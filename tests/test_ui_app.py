@@ -55,9 +55,9 @@ def _notifications(t: WsTab) -> list[str]:
 
 
 def _place_region(ui: UvApp, t: WsTab) -> None:
-    for x, y in REGION_XY_M:
+    for i, (x, y) in enumerate(REGION_XY_M):  # one click after the other, as a person clicks
         _click_down_at(t, x, y)
-    assert t.wait_for(lambda: len(ui.session.corners) == 4)
+        assert t.wait_for(lambda i=i: len(ui.session.corners) == i + 1)
 
 
 def test_click_on_table_drops_corner_on_its_surface(ui: UvApp, tab: WsTab) -> None:
@@ -95,9 +95,9 @@ def test_rate_choice_sets_required_dose(ui: UvApp, tab: WsTab) -> None:
 
 def test_bad_corners_plan_is_a_notification_and_app_lives_on(ui: UvApp, tab: WsTab) -> None:
     """Planning three collinear corners shows the RegionError in the page; the next click still works."""
-    for x in (0.6, 0.7, 0.8):
+    for i, x in enumerate((0.6, 0.7, 0.8)):
         _click_down_at(tab, x, 0.0)
-    assert tab.wait_for(lambda: len(ui.session.corners) == 3)
+        assert tab.wait_for(lambda i=i: len(ui.session.corners) == i + 1)
     tab.click_button(ui.panel.gui_plan)
     assert tab.wait_for(lambda: any("collinear" in b for b in _notifications(tab)))
     assert ui.session.phase == Phase.IDLE
@@ -112,7 +112,9 @@ def test_new_tab_sees_corners_and_settings(ui: UvApp, tab: WsTab) -> None:
     try:
         names = lambda: {m["name"] for m in late.of_type("TransformControlsMessage")}  # noqa: E731
         assert late.wait_for(lambda: {f"/corners/c{i}" for i in range(4)} <= names())
-        assert late.wait_for(lambda: any("plane RMS" in str(m) for m in late.messages))
+        assert late.wait_for(lambda: any("plane RMS" in str(m) for m in late.messages)), (
+            ui.panel.gui_region_text.content
+        )
     finally:
         late.close()
 
@@ -121,7 +123,7 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
     """Plan, execute (first tab closed midway: the run goes on), a new tab sees the live dose, approve writes it."""
     _place_region(ui, tab)
     tab.click_button(ui.panel.gui_plan)
-    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
     plan = ui.session.plan
     ui.session.time_scale = plan.planned_duration_s / 3.0  # a ~3 s run
     tab.click_button(ui.panel.gui_execute)

@@ -28,7 +28,7 @@ from app.world.surface_helpers import auto_corners, snap_to_surface
 log = logging.getLogger(__name__)
 
 PATH_RGB = (30, 90, 255)
-DISPLAY_VOXEL_M = 0.01
+DISPLAY_VOXEL_M = 0.015
 """The cloud is drawn at one point per 1 cm voxel: a quarter of the points, a smooth page in software WebGL."""
 LOCALHOST = ("127.0.0.1", "localhost", "::1")
 
