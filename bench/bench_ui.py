@@ -82,7 +82,7 @@ def _browser() -> dict[str, object]:
                 with chromium_page() as (_, page):
                     m = run_flow(app, page, Path(tmp) / "artifacts", run_wall_s=5.0)
             finally:
-                app.session.close()
+                app.close()
                 server.stop()
     return {
         "plan_click_to_path_s": round(m.plan_click_to_path_s, 3),

@@ -40,7 +40,7 @@ def test_supervisor_flow_in_chromium(tmp_path: Path) -> None:
         with chromium_page() as (_, page):
             m = run_flow(app, page, artifacts_dir())
     finally:
-        app.session.close()
+        app.close()
         server.stop()
     v = app.session.result.executed.verdict
     shown = float(re.search(r"Coverage (\d+\.\d) %", m.coverage_text).group(1))

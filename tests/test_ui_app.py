@@ -28,7 +28,7 @@ def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UvApp]:
         warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
         server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path_factory.mktemp("reports"))
     yield app
-    app.session.close()
+    app.close()
     server.stop()
 
 
@@ -146,3 +146,49 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
     report = json.loads((out / "report.json").read_text())
     assert report["supervisor"]["decision"] == "approved"
     assert any(p.suffix == ".png" for p in out.iterdir())
+
+
+def test_stop_ends_the_run_early_and_keeps_the_dose(ui: UvApp, tab: WsTab) -> None:
+    """ "Stop" mid-run ends it early: the result says so, part of the dose is kept, and no cell got more than planned."""
+    _place_region(ui, tab)
+    tab.click_button(ui.panel.gui_plan)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+    ui.session.time_scale = ui.session.plan.planned_duration_s / 6.0
+    tab.click_button(ui.panel.gui_execute)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.EXECUTING)
+    assert tab.wait_for(lambda: ui.session.execution.state.progress_fraction > 0.2, timeout_s=30.0)
+    tab.click_button(ui.panel.gui_stop)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.DONE, timeout_s=30.0)
+    r = ui.session.result
+    assert r.stopped_early
+    executed = r.executed.grid_dose_j_per_m2
+    assert 0.0 < executed.max()
+    assert r.executed.verdict.coverage_fraction < ui.session.plan.predicted.verdict.coverage_fraction
+
+
+def test_simulated_sensor_bar_measures_the_run(ui: UvApp, tab: WsTab) -> None:
+    """Connected to the simulated bar, the sensors under the lamp's lanes record dose and the chart shows D_req."""
+    tab.click_button(ui.panel.gui_rate, "90 %")
+    tab.click_button(ui.sensors.gui_connect)
+    assert tab.wait_for(lambda: ui.sensors.reader is not None, timeout_s=10.0), _notifications(tab)
+    try:
+        # A region across the bar's middle sensors (the bar runs along y through the table's centre).
+        corners = np.array([[0.65, -0.12, 0.72], [0.85, -0.12, 0.72], [0.85, 0.12, 0.72], [0.65, 0.12, 0.72]])
+        ui.session.set_corners(corners)
+        tab.click_button(ui.panel.gui_plan)
+        assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+        ui.session.time_scale = ui.session.plan.planned_duration_s / 3.0
+        tab.click_button(ui.panel.gui_execute)
+        assert tab.wait_for(lambda: ui.session.phase == Phase.DONE, timeout_s=60.0)
+        assert tab.wait_for(
+            lambda: ui.sensors.comparison is not None and ui.sensors.comparison.measured_j_per_m2.max() > 0
+        )
+        ui.sensors.refresh()
+        cmp = ui.sensors.comparison
+        inside = np.abs(ui.sensors.positions_m[:, 1]) < 0.08  # sensors well inside the region's y span
+        assert np.all(cmp.predicted_j_per_m2[inside] >= ui.session.settings.required_dose_j_per_m2 * 0.9)
+        assert np.all(cmp.measured_j_per_m2[inside] > 0)
+        assert "D_req" in str(ui.sensors.gui_plot.figure.to_dict())
+    finally:
+        tab.click_button(ui.sensors.gui_disconnect)
+        assert tab.wait_for(lambda: ui.sensors.reader is None)

@@ -22,6 +22,7 @@ from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
 from app.ui.region_editor import RegionEditor, pick_cloud_point
 from app.ui.scene_view import SceneView
+from app.ui.sensor_panel import SensorPanel
 from app.ui.session import Phase, Session, Topic
 from app.world.surface_helpers import auto_corners, snap_to_surface
 
@@ -54,6 +55,10 @@ class UvApp:
         self.editor = RegionEditor(server, scene.cloud.points_m)
         self.panel = Panel(server, has_voxels=True)
         self.heatmap = HeatmapLayer(server)
+        bar_center = (
+            scene.demo.table_top_corners_m.mean(axis=0) if scene.demo is not None else np.median(cloud.points_m, axis=0)
+        )
+        self.sensors = SensorPanel(server, self.session, bar_center_m=bar_center)
         self._path_nodes: list[Any] = []
         self._q = np.asarray(INITIAL_POSE, dtype=np.float64)
         self._lamp_cache: dict[str, Any] = {}
@@ -91,6 +96,11 @@ class UvApp:
         self.editor.on_corner_moved = self._corner_moved
         self.view.on_base_moved(self._base_moved)
         self.server.scene.on_click()(self._clicked)
+
+    def close(self) -> None:
+        """Stop the run, the sensors and the timers (the server itself is stopped by its owner)."""
+        self.sensors.close()
+        self.session.close()
 
     def _suggest(self) -> None:
         self.session.set_corners(auto_corners(self.scene.cloud))
@@ -260,5 +270,5 @@ def serve(
     except KeyboardInterrupt:
         pass
     finally:
-        app.session.close()
+        app.close()
         server.stop()
