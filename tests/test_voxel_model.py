@@ -66,7 +66,8 @@ def test_occupancy_lookup() -> None:
 def test_boundary_mesh_counts_exposed_faces() -> None:
     """Two adjacent voxels expose 10 faces (20 triangles), all on the block's outer surface."""
     model = VoxelModel.from_points([[0.005, 0.005, 0.005], [0.015, 0.005, 0.005]])
-    vertices, faces = model.boundary_mesh()
+    vertices, faces, owners = model.boundary_mesh()
+    assert owners.shape == (10,)
     assert faces.shape == (20, 3)
     tri = vertices[faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()

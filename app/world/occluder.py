@@ -60,7 +60,7 @@ class VoxelOccluder:
                 the compiled kernel, which remembers each point's last blocking voxel (shadows move little
                 between lamp poses, so most shadowed pairs cost one slab test); "embree": they are ray cast
                 in one batch against the voxels' faces (Open3D RaycastingScene, built on first use, ~0.2 s
-                per 50 k voxels) — faster per ray, but without the blocker memory it measured slower here.
+                per 50 k voxels; the hit's voxel becomes the blocker) — faster per ray, about even overall.
         """
         c = 2.5 * model.resolution_m if self_clearance_m is None else float(self_clearance_m)
         if not (c >= 0 and reach_m > 0 and n_sectors >= 4):
@@ -78,15 +78,17 @@ class VoxelOccluder:
         self._blockers = np.empty(0, dtype=np.int64)
         self._lock = threading.Lock()
         self._rays: o3d.t.geometry.RaycastingScene | None = None
+        self._quad_voxel = np.empty(0, dtype=np.int64)
 
     def _ray_scene(self) -> o3d.t.geometry.RaycastingScene:
         """Open3D's (Embree) scene of the voxels' boundary faces, built on the first walk."""
         with self._lock:
             if self._rays is None:
-                vertices, faces = self.model.boundary_mesh()
+                vertices, faces, owners = self.model.boundary_mesh()
                 scene = o3d.t.geometry.RaycastingScene()
                 scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(faces))
                 self._rays = scene
+                self._quad_voxel = owners
             return self._rays
 
     def _compute(self, points_m: FloatArray) -> npt.NDArray[np.float32]:
@@ -160,15 +162,19 @@ class VoxelOccluder:
             self.reach_m,
             self.self_clearance_m,
             self.ray_caster == "embree",
-            blockers if self.ray_caster == "grid" else np.empty(0, dtype=np.int64),
+            blockers,
         )
         pair_m, pair_k = np.nonzero(walk)
         if pair_m.size:
             rays = walk_rays(lamps, pts, pair_m, pair_k, self.self_clearance_m)
             scene = self._ray_scene()
-            hits = scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0, nthreads=numba.get_num_threads())
-            blocked = hits.numpy()
+            hit = scene.cast_rays(o3d.core.Tensor(rays), nthreads=numba.get_num_threads())
+            t_hit = hit["t_hit"].numpy()
+            blocked = t_hit <= 1.0
             out[pair_m, pair_k] = ~blocked
+            # Remember the voxel behind each point's hit: the next poses' rays mostly meet it again.
+            quad = hit["primitive_ids"].numpy()[blocked].astype(np.int64) % self._quad_voxel.size
+            blockers[rows[pair_k[blocked]]] = self._quad_voxel[quad]
         return out
 
     def visible_exact(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:

@@ -194,15 +194,17 @@ class VoxelModel:
         top_k = nz - 1 - np.argmax(self.occupancy[:, :, ::-1], axis=2)
         return np.where(any_occ, self.origin_m[2] + (top_k + 1) * self.resolution_m, -np.inf)
 
-    def boundary_mesh(self) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]:
+    def boundary_mesh(self) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32], npt.NDArray[np.int64]]:
         """The faces between occupied and free voxels as triangles (for ray casting and a voxel view).
 
         Returns:
-            (vertices (V, 3) [m], faces (F, 3)), two triangles per exposed voxel face.
+            (vertices (V, 3) [m], faces (F, 3), voxel key of each face's quad (F/2,)): two triangles per
+            exposed voxel face; triangles q and q + F/2 make quad q.
         """
         occ = self.occupancy
         padded = np.pad(occ, 1)
         quads = []
+        owners: list[npt.NDArray[np.int64]] = []
         unit = np.eye(3, dtype=np.int64)
         for a in range(3):
             b, c = [x for x in range(3) if x != a]
@@ -210,6 +212,7 @@ class VoxelModel:
                 sl = [slice(1, -1)] * 3
                 sl[a] = slice(1 + side, padded.shape[a] - 1 + side)
                 ijk = np.argwhere(occ & ~padded[tuple(sl)])
+                owners.append((ijk[:, 0] * occ.shape[1] + ijk[:, 1]) * occ.shape[2] + ijk[:, 2])
                 base = ijk + unit[a] * (side > 0)
                 corners = [base, base + unit[b], base + unit[b] + unit[c], base + unit[c]]
                 quads.append(np.stack(corners, axis=1))
@@ -217,4 +220,4 @@ class VoxelModel:
         vertices = (self.origin_m + q.reshape(-1, 3) * self.resolution_m).astype(np.float32)
         first = 4 * np.arange(q.shape[0], dtype=np.uint32)[:, None]
         faces = np.concatenate([first + np.array([0, 1, 2]), first + np.array([0, 2, 3])]).astype(np.uint32)
-        return vertices, faces
+        return vertices, faces, np.concatenate(owners).astype(np.int64)

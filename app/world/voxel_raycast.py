@@ -349,8 +349,9 @@ def visible_pairs(
     ball = 0.0
     for m in range(m_count):
         ball = max(ball, math.sqrt((lamps[m, 0] - cx) ** 2 + (lamps[m, 1] - cy) ** 2 + (lamps[m, 2] - cz) ** 2))
-    out = np.empty((m_count, k_count), dtype=np.bool_)
-    walk = np.zeros((m_count, k_count), dtype=np.bool_)
+    # Stored point-major (each point's poses side by side), returned transposed as (M, K) views.
+    out = np.empty((k_count, m_count), dtype=np.bool_)
+    walk = np.zeros((k_count, m_count), dtype=np.bool_)
     for k in numba.prange(k_count):
         px, py, pz = points[k, 0], points[k, 1], points[k, 2]
         row = rows[k] if n_sectors > 0 else 0
@@ -371,7 +372,7 @@ def visible_pairs(
                     worst = max(worst, horizons[row, s % n_sectors])
                 if e_lo > hd_hi * worst:
                     for m in range(m_count):
-                        out[m, k] = True
+                        out[k, m] = True
                     continue
         for m in range(m_count):
             dx, dy, e = lamps[m, 0] - px, lamps[m, 1] - py, lamps[m, 2] - pz
@@ -381,32 +382,32 @@ def visible_pairs(
             if n_sectors > 0 and e * 2.8284271247461903 > hd and 1e-9 < hd <= reach_m:
                 s = int((math.atan2(dy, dx) + math.pi) / width) % n_sectors
                 if e > hd * horizons[row, s]:
-                    out[m, k] = True
+                    out[k, m] = True
                     continue
             if length < 1e-12:
-                out[m, k] = True
+                out[k, m] = True
                 continue
             cos_up = e / length
             t0 = 3.0 * clearance_m
             if cos_up > 1.0 / 3.0:
                 t0 = clearance_m / cos_up
             if t0 >= length:
-                out[m, k] = True
+                out[k, m] = True
                 continue
             ux, uy, uz = dx / length, dy / length, e / length
             if use_blockers and blockers[row] >= 0:
                 if segment_hits_voxel(origin, res, ny_g, nz_g, blockers[row], px, py, pz, ux, uy, uz, t0, length):
-                    out[m, k] = False
+                    out[k, m] = False
                     continue
             if defer_walks:
-                out[m, k] = False
-                walk[m, k] = True
+                out[k, m] = False
+                walk[k, m] = True
                 continue
             hit = segment_blocker(occ, top_z, origin, res, px, py, pz, ux, uy, uz, t0, length)
-            out[m, k] = hit < 0
+            out[k, m] = hit < 0
             if use_blockers and hit >= 0:
                 blockers[row] = hit
-    return out, walk
+    return out.T, walk.T
 
 
 @numba.njit(cache=True)
