@@ -90,6 +90,8 @@ def _browser() -> dict[str, object]:
         "execution_wall_s": round(m.execution_wall_s, 2),
         "heatmap_frames": m.heatmap_frames,
         "heatmap_rate_hz_in_browser": round(m.heatmap_rate_hz, 2),
+        "heatmap_rate_hz_pushed_by_server": round(m.server_rate_hz, 2),
+        "page_fps_software_webgl": round(m.page_fps, 2),
         "heatmap_bytes_per_frame_on_wire": round(m.heatmap_bytes_per_frame),
         "server_heatmap_ms_per_frame": round(app.heatmap.last_frame_ms, 2),
         "coverage_text": m.coverage_text,

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import viser
 import viser.transforms as vtf
-from playwright.sync_api import BrowserContext, Page, sync_playwright
+from playwright.sync_api import BrowserContext, Page, ViewportSize, sync_playwright
 
 from app.ui.server import UvApp
 from app.ui.session import Phase
@@ -37,14 +37,14 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 HEATMAP_NODE = "/dose/heatmap"
-VIEWPORT = {"width": 1120, "height": 700}
+VIEWPORT: ViewportSize = {"width": 1120, "height": 700}
 TABLE_Z_M = 0.72
 REGION_XY_M = ((0.55, -0.10), (0.85, -0.10), (0.85, 0.10), (0.55, 0.10))
 """A 30 × 20 cm patch of the demo table between the mug and the box."""
 CAMERA_POSITION_M = (0.7, -0.9, 1.9)
 """Beside the table, above the mug's top: every corner is seen without the robot or the mug in the way."""
 CAMERA_LOOK_AT_M = (0.7, -0.02, 0.72)
-SHOT_CAMERA_POSITION_M = (1.45, -0.75, 1.55)
+SHOT_CAMERA_POSITION_M = (1.3, -0.6, 1.35)
 """The screenshot's view: from the far side of the table, the region, the heat map and the robot behind it."""
 SHOT_CAMERA_LOOK_AT_M = (0.65, 0.0, 0.72)
 

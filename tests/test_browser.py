@@ -43,7 +43,9 @@ def test_supervisor_flow_in_chromium(tmp_path: Path) -> None:
         app.close()
         server.stop()
     v = app.session.result.executed.verdict
-    shown = float(re.search(r"Coverage (\d+\.\d) %", m.coverage_text).group(1))
+    match = re.search(r"Coverage (\d+\.\d) %", m.coverage_text)
+    assert match is not None, m.coverage_text
+    shown = float(match.group(1))
     assert shown == pytest.approx(100 * v.coverage_fraction, abs=0.05)
     assert shown >= 95.0  # planned at D_req × the safety margin: the executed run must cover the region
     report = json.loads((m.report_dir / "report.json").read_text())

@@ -142,6 +142,7 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
         assert watcher.wait_for(lambda: ui.session.phase == Phase.APPROVED, timeout_s=20.0)
     finally:
         watcher.close()
+    assert ui.session.decision is not None
     out = ui.session.decision.report_dir
     report = json.loads((out / "report.json").read_text())
     assert report["supervisor"]["decision"] == "approved"
@@ -149,7 +150,7 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
 
 
 def test_stop_ends_the_run_early_and_keeps_the_dose(ui: UvApp, tab: WsTab) -> None:
-    """ "Stop" mid-run ends it early: the result says so, part of the dose is kept, and no cell got more than planned."""
+    """Stop mid-run ends the run early: the result says so and part of the planned dose is delivered, not all."""
     _place_region(ui, tab)
     tab.click_button(ui.panel.gui_plan)
     assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
@@ -185,6 +186,7 @@ def test_simulated_sensor_bar_measures_the_run(ui: UvApp, tab: WsTab) -> None:
         )
         ui.sensors.refresh()
         cmp = ui.sensors.comparison
+        assert cmp is not None
         inside = np.abs(ui.sensors.positions_m[:, 1]) < 0.08  # sensors well inside the region's y span
         assert np.all(cmp.predicted_j_per_m2[inside] >= ui.session.settings.required_dose_j_per_m2 * 0.9)
         assert np.all(cmp.measured_j_per_m2[inside] > 0)

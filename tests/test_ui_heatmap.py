@@ -81,7 +81,8 @@ def test_grid_image_puts_largest_v_on_top() -> None:
     """Image row 0 is the grid's last row (largest v), so the texture is not mirrored on the plane."""
     g = _grid()
     d = np.zeros(g.count)
-    d[(g.grid_shape[0] - 1) * g.grid_shape[1] :] = 2 * D_REQ  # last grid row fully dosed
+    rows, cols = 4, 6
+    d[(rows - 1) * cols :] = 2 * D_REQ  # last grid row fully dosed
     img = grid_image(g, d, HeatmapStyle(required_dose_j_per_m2=D_REQ))
     assert img.shape == (4, 6, 4)
     assert img[0, :, :3].tolist() == [[253, 231, 37]] * 6

@@ -12,6 +12,7 @@ import viser
 import zstandard
 from viser import _messages
 from websockets.sync.client import connect
+from websockets.typing import Subprotocol
 
 
 def decode_frame(raw: bytes, dctx: zstandard.ZstdDecompressor | None = None) -> list[dict[str, Any]]:
@@ -27,7 +28,9 @@ class WsTab:
 
     def __init__(self, port: int) -> None:
         """Connect to ``ws://127.0.0.1:port`` with viser's version subprotocol."""
-        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+        self.ws = connect(
+            f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol(f"viser-v{viser.__version__}")], max_size=None
+        )
         self.messages: list[dict[str, Any]] = []
         self.frames: list[tuple[float, int]] = []
         """(arrival time [s], bytes) of every websocket frame."""

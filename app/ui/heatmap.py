@@ -111,7 +111,7 @@ def grid_image(samples: SurfaceSamples, dose_j_per_m2: npt.ArrayLike, style: Hea
     return np.ascontiguousarray(dose_to_rgba(d, samples.region_mask, style, rows_cols=samples.grid_shape)[::-1])
 
 
-def grid_placement(samples: SurfaceSamples, *, lift_m: float = 0.008) -> tuple[FloatArray, FloatArray, float, float]:
+def grid_placement(samples: SurfaceSamples, *, lift_m: float = 0.015) -> tuple[FloatArray, FloatArray, float, float]:
     """Where a grid image goes: (T_world_image (4, 4), centre [m], width [m], height [m]).
 
     The image's centre sits at the grid's centre, ``lift_m`` along the normal so the cloud's points (with

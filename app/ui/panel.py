@@ -177,6 +177,13 @@ def plan_summary(plan: Any) -> str:
         f" · planned in {plan.planning_time_s:.2f} s",
         f"predicted: coverage {100 * v.coverage_fraction:.1f} % · min {v.min_dose_j_per_m2:.1f} J/m²",
     ]
+    if plan.robot is not None:
+        lines.append(f"reachable {100 * plan.robot.reachable_fraction:.1f} % of the lamp poses")
+        for k, part in enumerate(plan.robot.parts):
+            failed = part.timed.ik.failures()
+            if failed:
+                why = ", ".join(f"{len(ix)} × {reason}" for reason, ix in failed.items())
+                lines.append(f"<span style='color:#d01010'>part {k + 1}: unreachable lamp poses ({why})</span>")
     lines += [f"⚠ <small>{w}</small>" for w in plan.warnings]
     return "  \n".join(lines)
 

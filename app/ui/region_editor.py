@@ -53,7 +53,7 @@ def polygon_mesh(region: Region, *, lift_m: float = 0.003) -> tuple[FloatArray, 
     tris = shapely.constrained_delaunay_triangles(region.shape)
     verts, faces = [], []
     for k, tri in enumerate(tris.geoms):
-        uv = np.asarray(tri.exterior.coords)[:3]
+        uv = np.asarray(shapely.get_coordinates(tri))[:3]
         verts.append(np.column_stack([uv, np.full(3, lift_m)]))
         faces.append([3 * k, 3 * k + 1, 3 * k + 2])
     uvw = np.vstack(verts)
@@ -84,7 +84,7 @@ class RegionEditor:
                 if i == len(self._handles):
                     self._handles.append(self._new_handle(i))
                     self._labels.append(self.server.scene.add_label(f"/corners/c{i}/label", f"{i + 1}"))
-                self._handles[i].position = tuple(float(x) for x in c)
+                self._handles[i].position = np.asarray(c, dtype=np.float64)
             return self._draw_region(corners_world_m)
 
     def _new_handle(self, i: int) -> viser.TransformControlsHandle:
@@ -112,7 +112,7 @@ class RegionEditor:
         self._poly_mesh = self.server.scene.add_mesh_simple(
             "/region/polygon", v, f, color=REGION_RGB, opacity=0.3, side="double", cast_shadow=False
         )
-        ring = region.plane.to_world(np.column_stack([region.polygon_uv_m, np.full(len(region.polygon_uv_m), 0.012)]))
+        ring = region.plane.to_world(np.column_stack([region.polygon_uv_m, np.full(len(region.polygon_uv_m), 0.018)]))
         segs = np.stack([ring, np.roll(ring, -1, axis=0)], axis=1)
         self._poly_line = self.server.scene.add_line_segments(
             "/region/outline", segs, colors=REGION_RGB, thickness=3.0, thickness_units="screen"

@@ -69,7 +69,7 @@ class SceneView:
         scene = server.scene
         scene.set_up_direction("+z")
         self.cloud = scene.add_point_cloud(
-            "/world/cloud", np.asarray(cloud_points_m, np.float32), np.asarray(cloud_colors, np.uint8), point_size=0.016
+            "/world/cloud", np.asarray(cloud_points_m, np.float32), np.asarray(cloud_colors, np.uint8), point_size=0.013
         )
         self.voxels: viser.BatchedMeshHandle | None = None
         if voxel_centers_m is not None and voxel_size_m is not None and len(voxel_centers_m):

@@ -89,7 +89,7 @@ class SensorPanel:
         wire(self.gui_disconnect, "Disconnect sensors", self.disconnect)
         self.gui_export.on_click(self._export)
         self.markers = server.scene.add_point_cloud(
-            "/sensors/bar", self.positions_m.astype(np.float32) + np.float32([0, 0, 0.004]), (255, 140, 0),
+            "/sensors/bar", self.positions_m.astype(np.float32) + np.array([0, 0, 0.004], np.float32), (255, 140, 0),
             point_size=0.015, visible=False,
         )  # fmt: skip
         self._thread = threading.Thread(target=self._refresh_loop, name="uvbot-sensors", daemon=True)

@@ -16,7 +16,7 @@ import viser
 from app.exceptions import InputError, UvAppError
 from app.io.cloud_io import voxel_downsample
 from app.io.lamp_files import load_lamp
-from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+from app.robot.kinematics import INITIAL_POSE, TUCK_POSE, rotation_to_wxyz
 from app.scene import load_scene
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
@@ -29,6 +29,7 @@ from app.world.surface_helpers import auto_corners, snap_to_surface
 log = logging.getLogger(__name__)
 
 PATH_RGB = (30, 90, 255)
+UNREACHABLE_RGB = (230, 20, 20)
 DISPLAY_VOXEL_M = 0.015
 """The cloud is drawn at one point per 1 cm voxel: a quarter of the points, a smooth page in software WebGL."""
 LOCALHOST = ("127.0.0.1", "localhost", "::1")
@@ -214,8 +215,28 @@ class UvApp:
                     thickness_units="screen",
                 )
             )
+            for k, part in enumerate(plan.robot.parts if plan.robot is not None else ()):
+                self._path_nodes.extend(self._draw_part(k, part))
             self.panel.show_plan_text(plan_summary(plan))
             self._show_dose(plan.predicted.grid, plan.predicted.grid_dose_j_per_m2, plan.required_dose_j_per_m2)
+
+    def _draw_part(self, k: int, part: Any) -> list[Any]:
+        """A part's base pose (a frame with its number) and, if some lamp poses are unreachable, its lanes in red."""
+        frame = self.server.scene.add_frame(
+            f"/plan/base{k}", axes_length=0.25, axes_radius=0.008, wxyz=rotation_to_wxyz(part.T_world_base[:3, :3]),
+            position=part.T_world_base[:3, 3],
+        )  # fmt: skip
+        self.server.scene.add_label(f"/plan/base{k}/label", f"base {k + 1}")
+        nodes = [frame]
+        if part.timed.ik.failures():
+            w = part.coverage.waypoints.positions_m
+            segs = np.stack([w[:-1], w[1:]], axis=1)
+            nodes.append(
+                self.server.scene.add_line_segments(
+                    f"/plan/unreachable{k}", segs, colors=UNREACHABLE_RGB, thickness=4.0, thickness_units="screen"
+                )
+            )
+        return nodes
 
     def _show_dose(self, samples: Any, dose: npt.ArrayLike, d_req: float) -> None:
         self.heatmap.show(samples, dose, HeatmapStyle(required_dose_j_per_m2=d_req))
