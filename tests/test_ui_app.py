@@ -150,7 +150,7 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
 
 
 def test_stop_ends_the_run_early_and_keeps_the_dose(ui: UvApp, tab: WsTab) -> None:
-    """Stop mid-run ends the run early: the result says so and part of the planned dose is delivered, not all."""
+    """Stop mid-run ends the run early (result says so, coverage below the plan's); Touch up raises the coverage."""
     _place_region(ui, tab)
     tab.click_button(ui.panel.gui_plan)
     assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
@@ -165,6 +165,10 @@ def test_stop_ends_the_run_early_and_keeps_the_dose(ui: UvApp, tab: WsTab) -> No
     executed = r.executed.grid_dose_j_per_m2
     assert 0.0 < executed.max()
     assert r.executed.verdict.coverage_fraction < ui.session.plan.predicted.verdict.coverage_fraction
+    tab.click_button(ui.panel.gui_touch_up)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+    # The touch-up's prediction (earlier dose + the new pass) covers more than the stopped run did.
+    assert ui.session.plan.predicted.verdict.coverage_fraction > r.executed.verdict.coverage_fraction
 
 
 def test_simulated_sensor_bar_measures_the_run(ui: UvApp, tab: WsTab) -> None:
