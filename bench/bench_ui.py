@@ -7,6 +7,7 @@ and frame size that the browser's websocket receives while the robot moves.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import sys
@@ -77,19 +78,22 @@ def _browser() -> dict[str, object]:
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
         with tempfile.TemporaryDirectory() as tmp:
-            server, app = start("demo", host="127.0.0.1", port=0, report_root=Path(tmp))
+            with contextlib.redirect_stdout(sys.stderr):  # viser's banner; stdout carries the JSON only
+                server, app = start("demo", host="127.0.0.1", port=0, report_root=Path(tmp))
             try:
                 with chromium_page() as (_, page):
                     m = run_flow(app, page, Path(tmp) / "artifacts", run_wall_s=5.0)
             finally:
                 app.close()
-                server.stop()
+                with contextlib.redirect_stdout(sys.stderr):
+                    server.stop()
     return {
         "plan_click_to_path_s": round(m.plan_click_to_path_s, 3),
         "planning_time_s": round(app.session.plan.planning_time_s, 3),
         "execution_wall_s": round(m.execution_wall_s, 2),
         "heatmap_frames": m.heatmap_frames,
         "heatmap_rate_hz_in_browser": round(m.heatmap_rate_hz, 2),
+        "heatmap_rate_hz_in_browser_mean_over_run": round(m.heatmap_mean_rate_hz, 2),
         "heatmap_rate_hz_pushed_by_server": round(m.server_rate_hz, 2),
         "page_fps_software_webgl": round(m.page_fps, 2),
         "heatmap_bytes_per_frame_on_wire": round(m.heatmap_bytes_per_frame),

@@ -61,11 +61,16 @@ class FlowMetrics:
     heatmap_frames: int
     """Websocket frames that carried a heat-map texture during execution."""
     heatmap_rate_hz: float
+    """Heat-map frames per second reaching the page while the dose changes: 1 / median gap between them [Hz].
+
+    viser sends nothing when the texture is unchanged (lamp off: transfers and base drives), so the mean
+    over the whole run (``heatmap_mean_rate_hz``) counts those pauses as well."""
+    heatmap_mean_rate_hz: float
+    """Heat-map frames per second over the whole run [Hz]."""
     server_rate_hz: float
+    """Live pushes per second the server made in the same time [Hz]."""
     page_fps: float
     """Animation frames per second the page managed meanwhile (software WebGL here) [Hz]."""
-    """Heat-map pushes per second the server made in the same time [Hz]."""
-    """Heat-map frames per second seen by the browser during execution [Hz]."""
     heatmap_bytes_per_frame: float
     """Mean websocket frame size of those frames [bytes]."""
     coverage_text: str
@@ -164,7 +169,9 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     # Heat-map frames: the page's websocket frames that carry a new texture for the heat-map node, received
     # while the robot moved (plus a short grace for the last ones in flight).
     during = [(t, raw) for t, raw in frames if t0 <= t <= t1 + 0.3]
-    heat = [len(raw) for _, raw in during if isinstance(raw, bytes) and _has_heatmap(raw)]
+    heat_frames = [(t, len(raw)) for t, raw in during if isinstance(raw, bytes) and _has_heatmap(raw)]
+    heat = [b for _, b in heat_frames]
+    gaps = np.diff([t for t, _ in heat_frames])
     page.get_by_role("button", name="Approve").click()
     _wait(lambda: app.session.phase == Phase.APPROVED, 30.0, "the approval to be recorded")
     page.get_by_text("approved at").wait_for(timeout=10_000)
@@ -181,7 +188,8 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
         heatmap_frames=len(heat),
         server_rate_hz=server_pushes / (t1 - t0) if t1 > t0 else 0.0,
         page_fps=raf / raf_window_s,
-        heatmap_rate_hz=len(heat) / (t1 - t0) if t1 > t0 else 0.0,
+        heatmap_rate_hz=float(1.0 / np.median(gaps)) if gaps.size else 0.0,
+        heatmap_mean_rate_hz=len(heat) / (t1 - t0) if t1 > t0 else 0.0,
         heatmap_bytes_per_frame=float(np.mean(heat)) if heat else 0.0,
         coverage_text=coverage_text,
         report_dir=app.session.decision.report_dir,

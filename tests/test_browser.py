@@ -58,8 +58,10 @@ def test_supervisor_flow_in_chromium(tmp_path: Path) -> None:
     assert img.std() > 20.0, "the screenshot is blank"
     assert _viridis_like_pixels(img) > 500, "the heat map's colours do not appear in the screenshot"
     assert m.heatmap_frames >= 5, f"{m.heatmap_frames} heat-map frames of {m.frames_during_execution}"
+    assert m.heatmap_rate_hz >= 5.0, "the heat map must reach the page at ≥ 5 Hz while the robot doses"
     print(
         f"\nplan click → path {m.plan_click_to_path_s:.2f} s; heat map {m.heatmap_rate_hz:.1f} Hz in the browser"
-        f" ({m.server_rate_hz:.1f} Hz pushed, page at {m.page_fps:.1f} fps),"
+        f" while dosing ({m.heatmap_mean_rate_hz:.1f} Hz over the run, {m.server_rate_hz:.1f} Hz pushed,"
+        f" page at {m.page_fps:.1f} fps),"
         f" {m.heatmap_bytes_per_frame / 1000:.1f} KB/frame over {m.execution_wall_s:.1f} s"
     )

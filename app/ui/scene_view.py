@@ -68,6 +68,7 @@ class SceneView:
         self.kin = kinematics or FetchKinematics(urdf_path)
         scene = server.scene
         scene.set_up_direction("+z")
+        scene.configure_default_lights(cast_shadow=False)  # shadow maps double the cost of a frame in software WebGL
         self.cloud = scene.add_point_cloud(
             "/world/cloud", np.asarray(cloud_points_m, np.float32), np.asarray(cloud_colors, np.uint8), point_size=0.013
         )

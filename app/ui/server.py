@@ -30,6 +30,9 @@ log = logging.getLogger(__name__)
 
 PATH_RGB = (30, 90, 255)
 UNREACHABLE_RGB = (230, 20, 20)
+ROBOT_EVERY_N_TICKS = 2
+"""The robot is redrawn every other live tick (5 Hz): moving its ~30 links is the page's dearest update (a
+software-rendered page drew 10 fps with robot and heat map every tick, 26 fps with the robot every other one)."""
 DISPLAY_VOXEL_M = 0.015
 """The cloud is drawn at one point per 1 cm voxel: a quarter of the points, a smooth page in software WebGL."""
 LOCALHOST = ("127.0.0.1", "localhost", "::1")
@@ -64,6 +67,7 @@ class UvApp:
         self._q = np.asarray(INITIAL_POSE, dtype=np.float64)
         self._lamp_cache: dict[str, Any] = {}
         self.plan_shown_at: float | None = None
+        self._live_ticks = 0
         self._wire()
         self.session.subscribe(self._render)
         self.view.set_robot(self._q, np.eye(4))
@@ -204,7 +208,9 @@ class UvApp:
             self._clear_plan()
             path = plan.planned_path
             on = path.lamp_on if path.lamp_on is not None else np.ones(path.times_s.shape, bool)
-            segs = np.stack([path.positions_m[:-1], path.positions_m[1:]], axis=1)
+            keep = display_samples(path.positions_m, on)
+            pts, on = path.positions_m[keep], on[keep]
+            segs = np.stack([pts[:-1], pts[1:]], axis=1)
             colors = np.where(on[:-1, None, None], PATH_RGB, (150, 170, 220)).astype(np.uint8)
             self._path_nodes.append(
                 self.server.scene.add_line_segments(
@@ -246,12 +252,26 @@ class UvApp:
         execution, plan = s.execution, s.plan
         if execution is None or plan is None:
             return
+        self._live_ticks += 1
         with self.server.atomic():
             self._show_dose(plan.predicted.grid, execution.dose_j_per_m2, plan.required_dose_j_per_m2)
             state = execution.state
-            if state.q is not None:
+            if state.q is not None and (self._live_ticks % ROBOT_EVERY_N_TICKS == 0 or state.finished):
                 self.view.set_robot(state.q, state.T_world_base)
             self.panel.show_progress(state.progress_fraction)
+
+
+def display_samples(positions_m: npt.NDArray[np.float64], lamp_on: npt.NDArray[np.bool_], *, step_m: float = 0.01):
+    """Indices of a timed path worth drawing: one sample per ``step_m`` of arc length, every lamp switch, the ends.
+
+    The timed path has a sample every few milliseconds (thousands of segments); drawn as thick lines they
+    would cost every frame of a software-rendered page far more than they show.
+    """
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(positions_m, axis=0), axis=1))])
+    bucket = np.floor(arc / step_m)
+    keep = np.flatnonzero(np.diff(bucket, prepend=-1.0) != 0)
+    switches = np.flatnonzero(np.diff(lamp_on.astype(np.int8)) != 0)
+    return np.unique(np.concatenate([keep, switches, switches + 1, [len(arc) - 1]]))
 
 
 def start(
