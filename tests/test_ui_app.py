@@ -198,3 +198,38 @@ def test_simulated_sensor_bar_measures_the_run(ui: UvApp, tab: WsTab) -> None:
     finally:
         tab.click_button(ui.sensors.gui_disconnect)
         assert tab.wait_for(lambda: ui.sensors.reader is None)
+
+
+def test_snap_to_surface_proposes_corners_on_the_table(ui: UvApp, tab: WsTab) -> None:
+    """One click on the table and "Snap to surface" give 4 corners on the table top (0.72 m), inside its edges."""
+    _click_down_at(tab, 0.6, 0.0)
+    assert tab.wait_for(lambda: len(ui.session.corners) == 1)
+    tab.click_button(ui.panel.gui_snap)
+    assert tab.wait_for(lambda: len(ui.session.corners) == 4, timeout_s=20.0), _notifications(tab)
+    c = np.asarray(ui.session.corners)
+    x0 = TABLE.table_near_edge_x_m
+    assert np.allclose(c[:, 2], TABLE.table_height_m, atol=0.01)
+    assert np.all((c[:, 0] > x0 - 0.005) & (c[:, 0] < x0 + TABLE.table_size_m[0] + 0.005))
+    assert np.all(np.abs(c[:, 1]) < TABLE.table_size_m[1] / 2 + 0.005)
+
+
+def test_pathogen_choice_shows_its_constant_and_dose(ui: UvApp, tab: WsTab) -> None:
+    """Choosing a library pathogen sets k to its value, shows its medium and reference, and D_req = −ln(S)/k."""
+    name = next(n for n, p in ui.panel.library.items() if p.medium == "surface" and n != ui.session.settings.pathogen)
+    entry = ui.panel.library[name]
+    tab.set_value(ui.panel.gui_pathogen, name)
+    assert tab.wait_for(lambda: ui.session.settings.pathogen == name)
+    assert ui.session.settings.k_m2_per_j == entry.k_m2_per_j
+    s = 1.0 - ui.session.settings.reduction_percent / 100.0
+    assert ui.session.settings.required_dose_j_per_m2 == pytest.approx(-math.log(s) / entry.k_m2_per_j, rel=1e-12)
+    assert entry.medium in ui.panel.gui_pathogen_info.content
+    assert f"{entry.k_m2_per_j:.4g} m²/J" in ui.panel.gui_pathogen_info.content
+
+
+def test_voxel_toggle_swaps_points_for_voxels(ui: UvApp, tab: WsTab) -> None:
+    """The voxel-view checkbox shows the world model's voxels and hides the points, and back."""
+    assert ui.view.voxels is not None
+    tab.set_value(ui.panel.gui_voxels, True)
+    assert tab.wait_for(lambda: ui.view.voxels is not None and ui.view.voxels.visible and not ui.view.cloud.visible)
+    tab.set_value(ui.panel.gui_voxels, False)
+    assert tab.wait_for(lambda: ui.view.cloud.visible)
