@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from viser import _messages
 
 from app.ui.server import UvApp, start
 from app.ui.session import Phase
@@ -233,3 +234,18 @@ def test_voxel_toggle_swaps_points_for_voxels(ui: UvApp, tab: WsTab) -> None:
     assert tab.wait_for(lambda: ui.view.voxels is not None and ui.view.voxels.visible and not ui.view.cloud.visible)
     tab.set_value(ui.panel.gui_voxels, False)
     assert tab.wait_for(lambda: ui.view.cloud.visible)
+
+
+def test_base_handle_fixes_the_plans_base_pose(ui: UvApp, tab: WsTab) -> None:
+    """Dragging the base handle makes the request carry that planar pose (x, y, yaw); "Clear corners" keeps it."""
+    yaw = 0.3
+    tab.send(
+        _messages.TransformControlsUpdateMessage(
+            name="/base_handle", wxyz=(math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), position=(0.1, -0.05, 0.0)
+        )
+    )
+    assert tab.wait_for(lambda: ui.session.base_pose is not None)
+    _place_region(ui, tab)
+    x, y, got_yaw = ui.session.request().base_pose_xy_yaw or (np.nan, np.nan, np.nan)
+    assert (x, y, got_yaw) == pytest.approx((0.1, -0.05, yaw), abs=1e-6)
+    ui.session.set_base_pose(None)

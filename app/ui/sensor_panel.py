@@ -3,7 +3,8 @@
 The simulated bar (port "simulated") prints the board's protocol on a pseudo-terminal and is read through
 pyserial like the real board. It sees the planned lamp path at the executing robot's clock (the
 simulator's joint-state stream is not exposed pose by pose); the model's bars come from the same
-accumulator as the dose map, fed the planned path up to the robot's time, and the executed path at the end.
+accumulator as the dose map (``predicted_sensor_dose_j_per_m2``), fed the planned path up to the robot's time,
+and the executed path at the end.
 """
 
 from __future__ import annotations
@@ -19,10 +20,10 @@ import numpy.typing as npt
 import plotly.graph_objects as go
 import viser
 
-from app.dose.accumulator import DoseAccumulator
-from app.dose.sensor_compare import SensorComparison, compare_sensors, predicted_sensor_dose_j_per_m2, sensor_surface
+from app.dose.sensor_compare import SensorComparison, compare_sensors, predicted_sensor_dose_j_per_m2
 from app.exceptions import InputError
 from app.io.sensor_csv import recording_from_reader, write_sensor_csv
+from app.planning.path import LampPath
 from app.robot.lamp_state import lamp_state_from_path
 from app.robot.sensor_sim import SimulatedSensorArray, default_sensor_bar
 from app.robot.uv_sensors import SensorArrayReader
@@ -154,10 +155,12 @@ class SensorPanel:
             return np.zeros(count)
         path = plan.planned_path
         k = int(np.searchsorted(path.times_s, float(s.execution.state.robot_time_s), side="right"))
-        acc = DoseAccumulator(plan.lamp, sensor_surface(self.positions_m))
-        if k >= 2:
-            acc.add_samples(path.times_s[:k], path.positions_m[:k], path.axes[:k], _on(path)[:k])
-        return acc.dose_j_per_m2
+        if k < 2:
+            return np.zeros(count)
+        so_far = LampPath(
+            times_s=path.times_s[:k], positions_m=path.positions_m[:k], axes=path.axes[:k], lamp_on=_on(path)[:k]
+        )
+        return predicted_sensor_dose_j_per_m2(plan.lamp, so_far, self.positions_m)
 
     def _refresh_loop(self) -> None:
         while not self._stop.wait(1.0 / REFRESH_HZ):
