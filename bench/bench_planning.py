@@ -78,7 +78,7 @@ def main() -> None:
         },
         "efficiency_target": 0.6,
         "efficiency_pass": t_min / plan.duration_s >= 0.6,
-        "note": "Cartesian plan with the lamp's acceleration limit (0.5 m/s²) and turn speed; the arm's own limits"
+        "note": "Cartesian plan with the lamp acceleration limit (1 m/s²) and turn speed; the arm joint limits"
         " are in bench_ik.py",
     }
     print(json.dumps(out, indent=2))

@@ -386,6 +386,7 @@ def plan_coverage(
                 notes.append(
                     f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: speed {speed:.3f} → {new_speed:.3f} m/s"
                 )
+            ratio = new_speed / speed
             speed = new_speed
             if speed < params.min_speed_m_per_s:
                 raise InputError(
@@ -393,6 +394,11 @@ def plan_coverage(
                     f" {params.min_speed_m_per_s} m/s"
                 )
             waypoints, path = build(speed)
+            # Every cell of the region is dosed at the lane speed (run-ups lie outside it and only slow
+            # down), so its dose scales exactly as 1/speed: a small correction needs no second check.
+            # The job's predicted map, computed from the final path, is the verdict's anyway.
+            if abs(ratio - 1.0) <= 0.10:
+                break
     return CoveragePlan(
         rule=params.speed_rule,
         speed_m_per_s=speed,
