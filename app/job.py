@@ -22,7 +22,7 @@ from app.dose.surface import SurfaceSamples
 from app.dose.verdict import Verdict, judge
 from app.exceptions import CloudError, InputError
 from app.io.lamp_files import load_lamp
-from app.planning.coverage import CoverageParams, CoveragePlan, SpeedRule
+from app.planning.coverage import CoverageParams, CoveragePlan, SpeedRule, plan_coverage
 from app.planning.path import LampPath
 from app.planning.region import Region, make_region
 from app.planning.surface_grid import region_grid
@@ -499,3 +499,23 @@ def warm_up(scene: Scene | None = None) -> None:
     lamp.perpendicular_irradiance_w_per_m2(np.zeros(1), np.full(1, 0.3))
     if scene is not None:
         _ = scene.occluder
+
+
+def preview_path(scene: Scene | None, request: JobRequest) -> LampPath:
+    """The lanes the planner will fly over the whole region, fast (no base placement, IK or dose maps).
+
+    For showing at once what a "Plan path" will do while :func:`plan_job` places the base and solves
+    the arm's motion (which then replaces this preview). Checked on a 1 cm grid.
+
+    Raises:
+        UvAppError: as :func:`plan_job` for the region, constants and lamp.
+    """
+    lamp = load_lamp(request.lamp)
+    _, _, d_req, _ = resolve_dose(request, lamp)
+    region = make_region(request.corners_world_m)
+    params = CoverageParams(
+        height_m=request.height_m, speed_rule=request.speed_rule, safety_margin=request.safety_margin
+    )
+    offset = scene.surface_offset if scene is not None else None
+    grid = region_grid(region, cell_m=max(request.cell_m, 0.01), surface_offset=offset)
+    return plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset).path

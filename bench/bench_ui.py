@@ -88,6 +88,7 @@ def _browser() -> dict[str, object]:
                 with contextlib.redirect_stdout(sys.stderr):
                     server.stop()
     return {
+        "plan_click_to_preview_s": round(m.plan_click_to_preview_s, 3),
         "plan_click_to_path_s": round(m.plan_click_to_path_s, 3),
         "planning_time_s": round(app.session.plan.planning_time_s, 3),
         "execution_wall_s": round(m.execution_wall_s, 2),
@@ -118,7 +119,8 @@ def main() -> None:
     }
     if "plan_click_to_path_s" in browser:
         out["pass"] = {
-            "plan_click_to_path": browser["plan_click_to_path_s"] < TARGET_PLAN_S,  # type: ignore[operator]
+            "plan_click_to_preview": browser["plan_click_to_preview_s"] < TARGET_PLAN_S,  # type: ignore[operator]
+            "plan_click_to_full_plan": browser["plan_click_to_path_s"] < TARGET_PLAN_S,  # type: ignore[operator]
             "heatmap_rate": browser["heatmap_rate_hz_in_browser"] >= TARGET_RATE_HZ,  # type: ignore[operator]
         }
     print(json.dumps(out, indent=1))

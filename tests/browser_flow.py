@@ -53,6 +53,8 @@ SHOT_CAMERA_LOOK_AT_M = (0.65, 0.0, 0.72)
 class FlowMetrics:
     """What the flow measured in the browser."""
 
+    plan_click_to_preview_s: float
+    """From the "Plan path" click to the lanes' preview shown in the page [s]."""
     plan_click_to_path_s: float
     """From the "Plan path" click to the plan's summary shown in the page (sent with the path) [s]."""
     execution_wall_s: float
@@ -122,7 +124,7 @@ def _wait(predicate, timeout_s: float, what: str, page: Page | None = None) -> N
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0) -> FlowMetrics:
+def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0) -> FlowMetrics:  # noqa: PLR0915 - one flow, read top to bottom
     """Open the page, click 4 corners, choose 99.9 %, plan, execute (~run_wall_s), approve; measure on the way."""
     frames: list[tuple[float, bytes | str]] = []
     page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.monotonic(), payload))))
@@ -150,6 +152,8 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
 
     t_click = time.monotonic()
     page.get_by_role("button", name="Plan path").click()
+    page.get_by_text("Lanes shown").or_(page.get_by_text("estimated time")).first.wait_for(timeout=60_000)
+    plan_click_to_preview_s = time.monotonic() - t_click
     page.get_by_text("estimated time").wait_for(timeout=60_000)
     plan_click_to_path_s = time.monotonic() - t_click
 
@@ -182,6 +186,7 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     page.screenshot(path=str(shot))
     assert app.session.decision is not None
     return FlowMetrics(
+        plan_click_to_preview_s=plan_click_to_preview_s,
         plan_click_to_path_s=plan_click_to_path_s,
         execution_wall_s=t1 - t0,
         frames_during_execution=len(during),

@@ -13,6 +13,7 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
+from app import job
 from app.exceptions import InputError, UvAppError
 from app.io.cloud_io import voxel_downsample
 from app.io.lamp_files import load_lamp
@@ -48,7 +49,8 @@ class UvApp:
         self.session = Session(scene, report_root=report_root, time_scale=time_scale)
         cloud = voxel_downsample(scene.cloud, DISPLAY_VOXEL_M)  # what the browser draws; picking uses the full cloud
         colors = cloud.colors_rgb if cloud.colors_rgb is not None else np.full(cloud.points_m.shape, 160, np.uint8)
-        threading.Thread(target=lambda: scene.occluder, name="uvbot-warm", daemon=True).start()  # first plan faster
+        # The first plan should not wait for the pathogen table, the robot model or the world model.
+        threading.Thread(target=job.warm_up, args=(scene,), name="uvbot-warm", daemon=True).start()
         self.view = SceneView(
             server,
             cloud_points_m=cloud.points_m,
@@ -178,6 +180,8 @@ class UvApp:
                 self._clear_plan()
         elif topic == Topic.PLAN:
             self._show_plan(s.plan)
+        elif topic == Topic.PREVIEW and s.preview is not None:
+            self._show_preview(s.preview)
         elif topic == Topic.LIVE:
             self._show_live()
         elif topic == Topic.RESULT:
@@ -203,24 +207,27 @@ class UvApp:
         self.panel.show_result_text("")
         self.panel.show_progress(0.0)
 
+    def _show_preview(self, path: Any) -> None:
+        with self.server.atomic():
+            self._clear_plan()
+            self._path_nodes.append(self._path_lines(path))
+            self.panel.show_plan_text("Lanes shown; placing the base and solving the arm's motion …")
+
+    def _path_lines(self, path: Any) -> Any:
+        on = path.lamp_on if path.lamp_on is not None else np.ones(path.times_s.shape, bool)
+        keep = display_samples(path.positions_m, on)
+        pts, on = path.positions_m[keep], on[keep]
+        segs = np.stack([pts[:-1], pts[1:]], axis=1)
+        colors = np.where(on[:-1, None, None], PATH_RGB, (150, 170, 220)).astype(np.uint8)
+        return self.server.scene.add_line_segments(
+            "/plan/path", segs, colors=np.broadcast_to(colors, segs.shape).copy(), thickness=3.0,
+            thickness_units="screen",
+        )  # fmt: skip
+
     def _show_plan(self, plan: Any) -> None:
         with self.server.atomic():
             self._clear_plan()
-            path = plan.planned_path
-            on = path.lamp_on if path.lamp_on is not None else np.ones(path.times_s.shape, bool)
-            keep = display_samples(path.positions_m, on)
-            pts, on = path.positions_m[keep], on[keep]
-            segs = np.stack([pts[:-1], pts[1:]], axis=1)
-            colors = np.where(on[:-1, None, None], PATH_RGB, (150, 170, 220)).astype(np.uint8)
-            self._path_nodes.append(
-                self.server.scene.add_line_segments(
-                    "/plan/path",
-                    segs,
-                    colors=np.broadcast_to(colors, segs.shape).copy(),
-                    thickness=3.0,
-                    thickness_units="screen",
-                )
-            )
+            self._path_nodes.append(self._path_lines(plan.planned_path))
             for k, part in enumerate(plan.robot.parts if plan.robot is not None else ()):
                 self._path_nodes.extend(self._draw_part(k, part))
             self.panel.show_plan_text(plan_summary(plan))

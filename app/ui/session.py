@@ -46,6 +46,8 @@ class Topic(str, enum.Enum):
     SETTINGS = "settings"
     PHASE = "phase"
     PLAN = "plan"
+    PREVIEW = "preview"
+    """The lanes over the region, shown at once while the full plan (base, arm, dose) is computed."""
     LIVE = "live"
     """Published by the ticker while executing (and once after): dose so far, joints, progress."""
     RESULT = "result"
@@ -117,6 +119,7 @@ class Session:
         self.settings = JobSettings()
         self.base_pose: FloatArray | None = None
         self.plan: Any = None
+        self.preview: Any = None
         self.execution: Any = None
         self.result: Any = None
         self.decision: Decision | None = None
@@ -240,7 +243,15 @@ class Session:
         """Plan the job for the current corners and settings (UvAppError when impossible)."""
         with self._lock:
             self._require_editable()
-            plan = job.plan_job(self.scene, self.request())
+            request = self.request()
+            self.preview = job.preview_path(self.scene, request)
+        self._publish(Topic.PREVIEW)
+        with self._lock:
+            self._require_editable()
+            try:
+                plan = job.plan_job(self.scene, request)
+            finally:
+                self.preview = None
             self.plan, self.result, self.decision, self.execution = plan, None, None, None
             self.phase = Phase.PLANNED
         self._publish(Topic.PLAN, Topic.PHASE)
