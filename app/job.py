@@ -323,7 +323,12 @@ class JobExecution:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
-        self._samples: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = []
+        # The executed lamp samples so far (world frame), in buffers that grow by doubling.
+        self._n = 0
+        self._t = np.zeros(1024)
+        self._p = np.zeros((1024, 3))
+        self._a = np.zeros((1024, 3))
+        self._on = np.zeros(1024, dtype=bool)
         self.state = ExecState(0.0, 0.0, None, None, None, False)
         self.result: ExecutionResult | None = None
         self.error: BaseException | None = None
@@ -351,6 +356,30 @@ class JobExecution:
             raise self.error
         return self.result
 
+    def executed_path_so_far(self) -> LampPath | None:
+        """The lamp poses of the actual joint states so far (world frame); None before the first."""
+        with self._lock:
+            n = self._n
+            if n == 0:
+                return None
+            return LampPath(times_s=self._t[:n].copy(), positions_m=self._p[:n].copy(), axes=self._a[:n].copy(),
+                            lamp_on=self._on[:n].copy())  # fmt: skip
+
+    def lamp_state_at(self, time_s: float) -> tuple[FloatArray, FloatArray, bool]:
+        """Where the lamp actually was at robot time ``time_s`` (the latest pose if later): position, axis, on."""
+        with self._lock:
+            n = self._n
+            if n == 0:
+                return np.zeros(3), np.array([0.0, 0.0, -1.0]), False
+            t = self._t[:n]
+            i = int(np.clip(np.searchsorted(t, time_s, side="right") - 1, 0, n - 1))
+            if i == n - 1 or time_s <= t[0]:
+                return self._p[i].copy(), self._a[i].copy(), bool(self._on[i]) and time_s <= t[-1]
+            w = (time_s - t[i]) / max(t[i + 1] - t[i], 1e-12)
+            p = self._p[i] + w * (self._p[i + 1] - self._p[i])
+            a = self._a[i] + w * (self._a[i + 1] - self._a[i])
+            return p, a / np.linalg.norm(a), bool(self._on[i])
+
     @property
     def running(self) -> bool:
         """Whether the worker is still running."""
@@ -364,7 +393,16 @@ class JobExecution:
         if self.acc_surface is not None:
             self.acc_surface.add_samples(times_s, positions_m, axes, lamp_on)
         with self._lock:
-            self._samples.append((np.asarray(times_s), np.asarray(positions_m), np.asarray(axes), np.asarray(lamp_on)))
+            k = len(times_s)
+            if self._n + k > self._t.shape[0]:
+                size = max(2 * self._t.shape[0], self._n + k)
+                self._t, self._p, self._a, self._on = (
+                    np.resize(self._t, size), np.resize(self._p, (size, 3)), np.resize(self._a, (size, 3)),
+                    np.resize(self._on, size),
+                )  # fmt: skip
+            sl = slice(self._n, self._n + k)
+            self._t[sl], self._p[sl], self._a[sl], self._on[sl] = times_s, positions_m, axes, lamp_on
+            self._n += k
             self.state = state
         if self.on_state is not None:
             self.on_state(state)
@@ -376,17 +414,16 @@ class JobExecution:
             duration, notes = execute_robot(
                 self.plan, time_scale=self.time_scale, stop_event=self._stop, on_samples=self._on_samples
             )
-            with self._lock:
-                t = np.concatenate([s[0] for s in self._samples]) if self._samples else np.zeros(1)
-                p = np.concatenate([s[1] for s in self._samples]) if self._samples else np.zeros((1, 3))
-                a = np.concatenate([s[2] for s in self._samples]) if self._samples else np.tile([0, 0, -1.0], (1, 1))
-                on = np.concatenate([s[3] for s in self._samples]) if self._samples else np.zeros(1, bool)
+            path = self.executed_path_so_far()
+            if path is None:
+                path = LampPath(times_s=np.zeros(1), positions_m=np.zeros((1, 3)), axes=np.array([[0.0, 0.0, -1.0]]),
+                                lamp_on=np.zeros(1, bool))  # fmt: skip
             executed = maps_from(self.acc_grid, self.acc_surface, self.plan.required_dose_j_per_m2)
             self.result = ExecutionResult(
                 executed=executed,
                 duration_s=duration,
                 stopped_early=self._stop.is_set(),
-                executed_path=LampPath(times_s=t, positions_m=p, axes=a, lamp_on=on),
+                executed_path=path,
                 notes=tuple(notes),
             )
             with self._lock:

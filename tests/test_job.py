@@ -95,3 +95,27 @@ def test_sensor_bar_measures_the_run(plan_and_half_run) -> None:
     # ±1 mW/cm² (10 W/m²) over the ~1 s each sensor spends under the bright core at ~0.2 m/s, plus the gate.
     assert np.all(np.abs(measured - predicted) <= 0.25 * predicted + 10.0)
     assert np.all(predicted >= plan.required_dose_j_per_m2 * 0.99)
+
+
+def test_execution_keeps_the_actual_lamp_samples(plan_and_half_run) -> None:
+    """Streamed lamp samples are kept in order and integrated; the lamp state in between is interpolated."""
+    from app.job import ExecState, JobExecution
+
+    plan, _ = plan_and_half_run
+    ex = JobExecution(plan)
+    p = plan.planned_path
+    for chunk in np.array_split(np.arange(len(p.times_s)), 9):  # as the robot side streams them
+        on = np.ones(chunk.size, bool)
+        ex._on_samples(
+            p.times_s[chunk], p.positions_m[chunk], p.axes[chunk], on, ExecState(0, 0, None, None, None, False)
+        )
+    got = ex.executed_path_so_far()
+    assert got is not None
+    np.testing.assert_array_equal(got.times_s, p.times_s)
+    np.testing.assert_array_equal(got.positions_m, p.positions_m)
+    np.testing.assert_allclose(ex.dose_j_per_m2, plan.predicted.grid_dose_j_per_m2, rtol=1e-9, atol=1e-9)
+    t_mid = 0.5 * (p.times_s[10] + p.times_s[11])
+    pos, axis, lit = ex.lamp_state_at(t_mid)
+    np.testing.assert_allclose(pos, 0.5 * (p.positions_m[10] + p.positions_m[11]), atol=1e-12)
+    assert lit
+    assert axis[2] < -0.99

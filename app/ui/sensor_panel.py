@@ -23,8 +23,6 @@ import viser
 from app.dose.sensor_compare import SensorComparison, compare_sensors, predicted_sensor_dose_j_per_m2
 from app.exceptions import InputError
 from app.io.sensor_csv import recording_from_reader, write_sensor_csv
-from app.planning.path import LampPath
-from app.robot.lamp_state import lamp_state_from_path
 from app.robot.sensor_sim import SimulatedSensorArray, default_sensor_bar
 from app.robot.uv_sensors import SensorArrayReader
 from app.ui.panel import wire
@@ -56,10 +54,11 @@ class _RobotClock:
         return self.offset_s + float(ex.state.robot_time_s)
 
     def lamp_state(self, time_s: float) -> tuple[FloatArray, FloatArray, bool]:
-        plan = self.session.plan
-        if plan is None or self.session.execution is None:
+        """The lamp where the robot actually put it (FK of the simulated joint states)."""
+        ex = self.session.execution
+        if ex is None:
             return np.zeros(3), np.array([0.0, 0.0, -1.0]), False
-        return lamp_state_from_path(plan.planned_path)(time_s - self.offset_s)
+        return ex.lamp_state_at(time_s - self.offset_s)
 
 
 class SensorPanel:
@@ -144,7 +143,7 @@ class SensorPanel:
 
     # ---- live chart -----------------------------------------------------------------------------
     def predicted_j_per_m2(self, count: int) -> FloatArray:
-        """The model at the sensors: executed path when a run finished, planned path up to the robot's time now."""
+        """The model at the sensors, from the lamp poses the robot actually made (so far, or the whole run)."""
         s = self.session
         if count != len(self.positions_m) or s.plan is None:
             return np.zeros(count)
@@ -153,13 +152,9 @@ class SensorPanel:
             return predicted_sensor_dose_j_per_m2(plan.lamp, s.result.executed_path, self.positions_m)
         if s.phase != Phase.EXECUTING or s.execution is None:
             return np.zeros(count)
-        path = plan.planned_path
-        k = int(np.searchsorted(path.times_s, float(s.execution.state.robot_time_s), side="right"))
-        if k < 2:
+        so_far = s.execution.executed_path_so_far()
+        if so_far is None or so_far.times_s.size < 2:
             return np.zeros(count)
-        so_far = LampPath(
-            times_s=path.times_s[:k], positions_m=path.positions_m[:k], axes=path.axes[:k], lamp_on=_on(path)[:k]
-        )
         return predicted_sensor_dose_j_per_m2(plan.lamp, so_far, self.positions_m)
 
     def _refresh_loop(self) -> None:
@@ -220,7 +215,3 @@ class SensorPanel:
             if not isinstance(exc, InputError):
                 log.exception("sensor export failed")
             notify_error(event.client, "Export CSV", exc)
-
-
-def _on(path: Any) -> npt.NDArray[np.bool_]:
-    return path.lamp_on if path.lamp_on is not None else np.ones(path.times_s.shape, bool)
