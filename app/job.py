@@ -67,6 +67,10 @@ class JobRequest:
             raise InputError(f"cell size {self.cell_m} m is not allowed: use 0.001 … 0.05 m")
         object.__setattr__(self, "corners_world_m", np.asarray(self.corners_world_m, dtype=np.float64))
 
+    def coverage_params(self) -> CoverageParams:
+        """The coverage planner's knobs this request sets."""
+        return CoverageParams(height_m=self.height_m, speed_rule=self.speed_rule, safety_margin=self.safety_margin)
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DoseMaps:
@@ -223,9 +227,7 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     lamp = load_lamp(request.lamp, with_decay=request.lamp_decay)
     pathogen, k, d_req, warnings = resolve_dose(request, lamp)
     region = make_region(request.corners_world_m)
-    params = CoverageParams(
-        height_m=request.height_m, speed_rule=request.speed_rule, safety_margin=request.safety_margin
-    )
+    params = request.coverage_params()
     surface_offset = scene.surface_offset if scene is not None else None
     if scene is not None:
         probe = region.plane.to_world(region.polygon_uv_m)
@@ -489,9 +491,7 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
         hull = hull.convex_hull
     corners = plan.region.plane.to_world(np.asarray(hull.simplify(cell / 2).exterior.coords)[:-1])
     sub = make_region(corners)
-    params = CoverageParams(
-        height_m=plan.request.height_m, speed_rule=plan.request.speed_rule, safety_margin=plan.request.safety_margin
-    )
+    params = plan.request.coverage_params()
     surface_offset = scene.surface_offset if scene is not None else None
     grid = region_grid(sub, cell_m=max(cell, 0.01), surface_offset=surface_offset)
     from app.job_robot import plan_robot
@@ -550,9 +550,7 @@ def preview_path(scene: Scene | None, request: JobRequest) -> LampPath:
     lamp = load_lamp(request.lamp)
     _, _, d_req, _ = resolve_dose(request, lamp)
     region = make_region(request.corners_world_m)
-    params = CoverageParams(
-        height_m=request.height_m, speed_rule=request.speed_rule, safety_margin=request.safety_margin
-    )
+    params = request.coverage_params()
     offset = scene.surface_offset if scene is not None else None
     grid = region_grid(region, cell_m=max(request.cell_m, 0.01), surface_offset=offset)
     return plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset).path
