@@ -1,5 +1,7 @@
-"""The robot side of a job: base poses and parts, per-part coverage, IK and timing, and execution on
-the simulated Fetch with the lamp poses of the actual joint states streamed to the dose accumulators."""
+"""The robot side of a job: base parts, per-part coverage, IK, timing, and simulated execution.
+
+Execution streams the lamp poses of the actual joint states to the dose accumulators.
+"""
 
 from __future__ import annotations
 
@@ -48,12 +50,18 @@ class RobotPlan:
     @property
     def base_poses_xy_yaw(self) -> list[tuple[float, float, float]]:
         """(x [m], y [m], yaw [rad]) of each part's base pose."""
-        return [(float(p.T_world_base[0, 3]), float(p.T_world_base[1, 3]),
-                 float(math.atan2(p.T_world_base[1, 0], p.T_world_base[0, 0]))) for p in self.parts]
+        return [
+            (
+                float(p.T_world_base[0, 3]),
+                float(p.T_world_base[1, 3]),
+                float(math.atan2(p.T_world_base[1, 0], p.T_world_base[0, 0])),
+            )
+            for p in self.parts
+        ]
 
 
 @functools.cache
-def kinematics():  # noqa: ANN201 - app.robot.kinematics.FetchKinematics
+def kinematics():
     """The Fetch kinematics from our URDF (loaded once)."""
     from app.robot.kinematics import FetchKinematics
 
@@ -61,7 +69,7 @@ def kinematics():  # noqa: ANN201 - app.robot.kinematics.FetchKinematics
 
 
 @functools.cache
-def lamp_ik():  # noqa: ANN201 - app.robot.ik.LampIk
+def lamp_ik():
     """The lamp IK without collision checks (used for reach maps)."""
     from app.robot.ik import LampIk
 
@@ -83,10 +91,15 @@ def obstacle_boxes(scene: Scene | None, region: Region) -> list[object]:
     boxes = []
     if len(surface):
         smin, smax = np.percentile(surface[:, :2], 0.5, axis=0), np.percentile(surface[:, :2], 99.5, axis=0)
-        boxes.append(ObstacleBox(center_m=np.array([*(smin + smax) / 2, top_z / 2]),
-                                 size_m=np.array([*(smax - smin), top_z])))
-        above = near[(near[:, 2] > top_z + 0.02) & (near[:, 2] < top_z + 0.6)
-                     & np.all(near[:, :2] >= smin, axis=1) & np.all(near[:, :2] <= smax, axis=1)]
+        boxes.append(
+            ObstacleBox(center_m=np.array([*(smin + smax) / 2, top_z / 2]), size_m=np.array([*(smax - smin), top_z]))
+        )
+        above = near[
+            (near[:, 2] > top_z + 0.02)
+            & (near[:, 2] < top_z + 0.6)
+            & np.all(near[:, :2] >= smin, axis=1)
+            & np.all(near[:, :2] <= smax, axis=1)
+        ]
         if len(above) > 20:
             import open3d as o3d
 
@@ -119,8 +132,14 @@ def lamp_path_from_trajectory(traj: object) -> LampPath:
 
 
 def _plan_part(
-    part: object, lamp: Lamp, d_req: float, params: CoverageParams, *, boxes: list[object],
-    offset: object, cell_m: float,
+    part: object,
+    lamp: Lamp,
+    d_req: float,
+    params: CoverageParams,
+    *,
+    boxes: list[object],
+    offset: object,
+    cell_m: float,
 ) -> tuple[Region, CoveragePlan, object, list[str]]:
     """One part's coverage plan and timed arm motion from its base pose (IK with box collision).
 
@@ -151,8 +170,9 @@ def _plan_part(
             # slow lanes near an awkward posture are not worth slowing the whole part down).
             notes.append(f"{timed.summary()}")
             break
-        notes.append(f"the arm cannot hold {cov.speed_m_per_s:.3f} m/s ({timed.summary()}); re-planned at"
-                     f" ≤ {slowest:.3f} m/s")
+        notes.append(
+            f"the arm cannot hold {cov.speed_m_per_s:.3f} m/s ({timed.summary()}); re-planned at ≤ {slowest:.3f} m/s"
+        )
         prm = dataclasses.replace(prm, max_speed_m_per_s=max(slowest * 0.98, prm.min_speed_m_per_s))
     return sub, cov, timed, notes
 
@@ -166,14 +186,21 @@ def _hold(q: FloatArray, T_world_base: FloatArray, duration_s: float, *, part_in
     """A joint trajectory that stands still at q for duration_s, lamp off."""
     from app.robot.timing import JointTrajectory
 
-    n = int(round(duration_s / dt_s)) + 1
-    return JointTrajectory(times_s=np.linspace(0.0, duration_s, n), q=np.tile(np.asarray(q, float), (n, 1)),
-                           qd=np.zeros((n, 8)), Ts_world_base=np.broadcast_to(T_world_base, (n, 4, 4)).copy(),
-                           lamp_on=np.zeros(n, dtype=bool), lamp_speed_m_per_s=np.zeros(n),
-                           part_index=np.full(n, part_index, dtype=np.int64))
+    n = round(duration_s / dt_s) + 1
+    return JointTrajectory(
+        times_s=np.linspace(0.0, duration_s, n),
+        q=np.tile(np.asarray(q, float), (n, 1)),
+        qd=np.zeros((n, 8)),
+        Ts_world_base=np.broadcast_to(T_world_base, (n, 4, 4)).copy(),
+        lamp_on=np.zeros(n, dtype=bool),
+        lamp_speed_m_per_s=np.zeros(n),
+        part_index=np.full(n, part_index, dtype=np.int64),
+    )
 
 
-def floor_free_from(scene: Scene | None, *, z_from_m: float = 0.03, z_to_m: float = 1.9) -> Callable[[float, float], bool] | None:
+def floor_free_from(
+    scene: Scene | None, *, z_from_m: float = 0.03, z_to_m: float = 1.9
+) -> Callable[[float, float], bool] | None:
     """floor_free(x, y) for base placement: no world-model point between z_from and z_to within 5 cm of (x, y)."""
     if scene is None:
         return None
@@ -187,15 +214,19 @@ def floor_free_from(scene: Scene | None, *, z_from_m: float = 0.03, z_to_m: floa
     return lambda x, y: not tree.query_ball_point([x, y], 0.05)
 
 
-def _base_route(T_from: FloatArray, T_to: FloatArray, boxes: list[object], *, radius_m: float = 0.33) -> list[tuple[FloatArray, FloatArray]]:
+def _base_route(
+    T_from: FloatArray, T_to: FloatArray, boxes: list[object], *, radius_m: float = 0.33
+) -> list[tuple[FloatArray, FloatArray]]:
     """Legs of the base drive between two poses: the shortest way around the boxes (grown by the base radius)."""
     import heapq
 
     from shapely.geometry import LineString, box
 
     a, b = T_from[:2, 3], T_to[:2, 3]
-    grown = [box(*(o.center_m[:2] - o.size_m[:2] / 2 - radius_m), *(o.center_m[:2] + o.size_m[:2] / 2 + radius_m))
-             for o in boxes]  # type: ignore[attr-defined]
+    grown = [
+        box(*(o.center_m[:2] - o.size_m[:2] / 2 - radius_m), *(o.center_m[:2] + o.size_m[:2] / 2 + radius_m))
+        for o in boxes
+    ]  # type: ignore[attr-defined]
     inner = [g.buffer(-1e-6) for g in grown]
     nodes = [a, b] + [np.asarray(c) for g in grown for c in np.asarray(g.exterior.coords)[:4]]
     nodes = [p for i, p in enumerate(nodes) if i < 2 or not any(g.contains(shapely_point(p)) for g in inner)]
@@ -257,8 +288,12 @@ def plan_robot(
 
     from app.robot.base_placement import BasePart, plan_base_parts
     from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+    from app.robot.sim_backend import SimParams
     from app.robot.timing import JointTrajectory, base_drive, transfer
 
+    # The arm's controller lags by τ and cuts turn-around corners by about speed·τ: run up for 2τ so the
+    # lane ends are still dosed by the lamp on the lane line (seen in execution, not in the plan).
+    params = dataclasses.replace(params, run_up_time_s=max(params.run_up_time_s, 2 * SimParams().controller_lag_s))
     kin = kinematics()
     boxes = obstacle_boxes(scene, region)
     notes: list[str] = []
@@ -268,20 +303,34 @@ def plan_robot(
 
     if base_pose_xy_yaw is not None:
         T = _planar_T(*base_pose_xy_yaw)
-        part = BasePart(T_world_base=T, polygon_world_m=region.polygon_world_m, lane_direction_world=T[:3, 1].copy(),
-                        area_m2=region.area_m2)
+        part = BasePart(
+            T_world_base=T,
+            polygon_world_m=region.polygon_world_m,
+            lane_direction_world=T[:3, 1].copy(),
+            area_m2=region.area_m2,
+        )
         try:
             parts = [dataclasses.replace(part, verified=check_part(part))]
         except UnreachableError as exc:
-            raise UnreachableError(f"from the base pose given by hand (x = {T[0, 3]:.2f}, y = {T[1, 3]:.2f} m, yaw ="
-                                   f" {math.degrees(base_pose_xy_yaw[2]):.0f}°): {exc}; move the base or let the"
-                                   " planner place it") from None
+            raise UnreachableError(
+                f"from the base pose given by hand (x = {T[0, 3]:.2f}, y = {T[1, 3]:.2f} m, yaw ="
+                f" {math.degrees(base_pose_xy_yaw[2]):.0f}°): {exc}; move the base or let the"
+                " planner place it"
+            ) from None
     else:
         probe = plan_coverage(region, lamp, d_req, params)  # lanes run past each part by overshoot + run-up
-        parts = plan_base_parts(region.polygon_world_m, region.plane.normal, params.height_m,
-                                lamp.footprint_radius_m(params.height_m), ik=lamp_ik(), obstacles=boxes,
-                                floor_free=floor_free_from(scene), run_up_m=params.run_up_m,
-                                lane_extension_m=probe.overshoot_m + probe.run_up_m, check_part=check_part)
+        parts = plan_base_parts(
+            region.polygon_world_m,
+            region.plane.normal,
+            params.height_m,
+            lamp.footprint_radius_m(params.height_m),
+            ik=lamp_ik(),
+            obstacles=boxes,
+            floor_free=floor_free_from(scene),
+            run_up_m=params.run_up_m,
+            lane_extension_m=probe.overshoot_m + probe.run_up_m,
+            check_part=check_part,
+        )
     robot_parts: list[RobotPart] = []
     trajs: list[object] = []
     q_prev = np.asarray(INITIAL_POSE, dtype=np.float64)
@@ -329,7 +378,9 @@ def execute_robot(
     req = plan.request  # type: ignore[attr-defined]
     sim = SimulatedFetch(
         kinematics(),
-        params=SimParams(realtime_factor=None if math.isinf(time_scale) else time_scale, adaptive_speed=req.adaptive_speed),
+        params=SimParams(
+            realtime_factor=None if math.isinf(time_scale) else time_scale, adaptive_speed=req.adaptive_speed
+        ),
         lamp=plan.lamp if (req.lamp_decay or req.adaptive_speed) else None,  # type: ignore[attr-defined]
     )
     duration_plan = float(traj.duration_s)
@@ -339,9 +390,17 @@ def execute_robot(
         if not buf:
             return
         t = np.array([b[0] for b in buf])
-        state = ExecState(progress_fraction=min(1.0, buf[-1][0] / max(duration_plan, 1e-9)), robot_time_s=buf[-1][0],
-                          q=buf[-1][4], T_world_base=buf[-1][5], lamp_position_m=buf[-1][1], finished=False)
-        on_samples(t, np.array([b[1] for b in buf]), np.array([b[2] for b in buf]), np.array([b[3] for b in buf]), state)
+        state = ExecState(
+            progress_fraction=min(1.0, buf[-1][0] / max(duration_plan, 1e-9)),
+            robot_time_s=buf[-1][0],
+            q=buf[-1][4],
+            T_world_base=buf[-1][5],
+            lamp_position_m=buf[-1][1],
+            finished=False,
+        )
+        on_samples(
+            t, np.array([b[1] for b in buf]), np.array([b[2] for b in buf]), np.array([b[3] for b in buf]), state
+        )
         buf.clear()
 
     def on_joint_state(t: float, q: FloatArray, T_wb: FloatArray, p: FloatArray, a: FloatArray, on: bool) -> None:
@@ -355,8 +414,10 @@ def execute_robot(
     flush()
     notes = []
     if result.stopped:
-        notes.append(f"stopped after {result.completed_fraction * 100:.1f} % of the planned motion; the dose delivered"
-                     " so far is kept")
+        notes.append(
+            f"stopped after {result.completed_fraction * 100:.1f} % of the planned motion; the dose delivered"
+            " so far is kept"
+        )
     if req.adaptive_speed:
         notes.append(f"adaptive speed: slowest progress rate {float(result.progress_rate.min()):.3f}")
     return float(result.times_s[-1]), notes

@@ -11,17 +11,21 @@ import pytest
 from app.job import JobExecution, JobRequest, execute_job, plan_job
 from app.job_robot import lamp_path_from_trajectory
 
-STRIP = np.array([[0.5, -0.3, 0.72], [0.7, -0.3, 0.72], [0.7, 0.3, 0.72], [0.5, 0.3, 0.72]])
-"""A 0.2 × 0.6 m strip of the demo table, reachable from one base pose."""
-BASE = (0.05, 0.0, 0.0)
+STRIP = np.array([[0.5, -0.25, 0.72], [0.7, -0.25, 0.72], [0.7, 0.25, 0.72], [0.5, 0.25, 0.72]])
+"""A 0.2 × 0.5 m strip of the demo table, reachable from one base pose."""
+BASE = (0.0, 0.0, 0.0)
+BASE_SLOW = (0.1, 0.0, 0.0)
+"""For the slow (long-run-up) lanes of the decay test: the arm's continuous IK branch holds from here."""
 EBOLA_K_M2_PER_J = 0.0867
 """The seed paper's Ebola Sudan rate constant (254 nm)."""
 
 
 @pytest.fixture(scope="module")
 def strip_plan():
-    return plan_job(None, JobRequest(corners_world_m=STRIP, reduction_percent=99.9, pathogen="ebola",
-                                     base_pose_xy_yaw=BASE, cell_m=0.01))
+    return plan_job(
+        None,
+        JobRequest(corners_world_m=STRIP, reduction_percent=99.9, pathogen="ebola", base_pose_xy_yaw=BASE, cell_m=0.01),
+    )
 
 
 def test_default_planner_executed_dose_meets_dreq(strip_plan):
@@ -75,8 +79,14 @@ def test_estop_mid_lane_keeps_partial_dose(strip_plan):
 def test_adaptive_speed_compensates_measured_decay():
     """A 2.5 min job with the measured decay (−9 % by its end) under-doses; with adaptive speed it passes."""
     k = math.log(1000.0) / 800.0  # D_req = 800 J/m²: slow lanes, minutes of robot time
-    req = JobRequest(corners_world_m=STRIP, reduction_percent=99.9, k_m2_per_j=k, base_pose_xy_yaw=BASE, cell_m=0.02,
-                     lamp_decay=True)
+    req = JobRequest(
+        corners_world_m=STRIP,
+        reduction_percent=99.9,
+        k_m2_per_j=k,
+        base_pose_xy_yaw=BASE_SLOW,
+        cell_m=0.02,
+        lamp_decay=True,
+    )
     plan = plan_job(None, req)
     assert plan.robot.trajectory.duration_s > 120.0
     plain = execute_job(plan, time_scale=math.inf).wait()
@@ -104,8 +114,17 @@ def _end_to_middle(points_m: np.ndarray, dose: np.ndarray, half_m: float) -> tup
 
 @pytest.fixture(scope="module")
 def paper_run():
-    plan = plan_job(None, JobRequest(corners_world_m=PAPER_LANE, reduction_percent=99.9, pathogen="ebola",
-                                     speed_rule="paper", base_pose_xy_yaw=(0.0, 0.0, 0.0), cell_m=0.005))
+    plan = plan_job(
+        None,
+        JobRequest(
+            corners_world_m=PAPER_LANE,
+            reduction_percent=99.9,
+            pathogen="ebola",
+            speed_rule="paper",
+            base_pose_xy_yaw=(0.0, 0.0, 0.0),
+            cell_m=0.005,
+        ),
+    )
     res = execute_job(plan, time_scale=math.inf).wait()
     return plan, res
 

@@ -52,6 +52,10 @@ class CoverageParams:
     run_up_m: float = 0.05
     """Straight run before and after each lane's dosing stretch, to be at speed on the surface [m]; at
     least the braking distance v²/(2a). The lamp is slower there, so the run-up only adds dose."""
+    run_up_time_s: float = 0.0
+    """The run-up is also at least speed x this [s]: a robot whose controller lags by τ cuts the
+    turn-around corner by about speed·τ, so with 2τ here the lamp is still on the lane line a run-up
+    of speed·τ past the lane's dosing stretch (only that part is credited to the lane ends)."""
     turn_speed_m_per_s: float = 0.25
     """Speed limit on the sidestep between lanes [m/s]."""
     min_clearance_m: float = 0.10
@@ -74,7 +78,7 @@ class CoverageParams:
             raise InputError(
                 f"speeds must satisfy 0 < min ({self.min_speed_m_per_s}) ≤ max ({self.max_speed_m_per_s}) m/s"
             )
-        if self.run_up_m < 0 or not self.accel_m_per_s2 > 0:
+        if self.run_up_m < 0 or self.run_up_time_s < 0 or not self.accel_m_per_s2 > 0:
             raise InputError("run-up must be ≥ 0 m and acceleration > 0 m/s²")
 
 
@@ -178,6 +182,11 @@ def _sidestep_time_s(dist_m: float, v_m_per_s: float, a_m_per_s2: float) -> floa
     return dist_m / v_m_per_s + v_m_per_s / a_m_per_s2
 
 
+def _run_up_m(params: CoverageParams, speed_m_per_s: float) -> float:
+    """Run-up before and after a lane [m]: the set distance, the braking distance, and speed x run_up_time_s."""
+    return max(params.run_up_m, speed_m_per_s**2 / (2 * params.accel_m_per_s2), speed_m_per_s * params.run_up_time_s)
+
+
 def _optimal_layout(
     lamp: Lamp, params: CoverageParams, d_target: float, width_m: float, length_m: float
 ) -> tuple[int, float, float, float]:
@@ -191,7 +200,7 @@ def _optimal_layout(
     best: tuple[float, int, float, float, float] | None = None
     n_lo = max(1, int(np.floor(width_m / (2 * radius))))
     n_hi = max(n_lo, min(int(np.ceil(width_m / 0.01)) + 1, n_lo + 40))
-    a, ru = params.accel_m_per_s2, params.run_up_m
+    a = params.accel_m_per_s2
     for n in range(n_lo, n_hi + 1):
         if n == 1:
             spacings = np.array([0.0])
@@ -207,14 +216,13 @@ def _optimal_layout(
             for o in np.linspace(0.0, radius, 17):
                 # The lamp is at or below the lane speed over the run-up, so a lane end collects at
                 # least F(o + run-up); run-up is at least the braking distance.
-                ru_v = max(ru, v_side**2 / (2 * a))
-                f_o = cum[np.searchsorted(c, min(o + ru_v, c[-1]))]
+                credited = o + _run_up_m(params, v_side) - v_side * params.run_up_time_s / 2
+                f_o = cum[np.searchsorted(c, min(max(credited, 0.0), c[-1]))]
                 end_min = _lane_dose(c, f_o, offsets[k], y).min()
                 v = min(v_side, end_min / d_target)
                 if v < params.min_speed_m_per_s:
                     continue
-                ru_v = max(ru, v**2 / (2 * a))
-                lane_t = (length_m + 2 * o) / v + 4 * ru_v / v
+                lane_t = (length_m + 2 * o) / v + 4 * _run_up_m(params, v) / v
                 total = n * lane_t + (n - 1) * _sidestep_time_s(max(s, 1e-3), params.turn_speed_m_per_s, a)
                 if best is None or total < best[0]:
                     best = (total, n, s, v, float(o))
@@ -346,7 +354,7 @@ def plan_coverage(  # noqa: PLR0912 - one rule-by-rule recipe, kept in one place
         n, spacing, speed, overshoot = _optimal_layout(
             lamp, params, required_dose_j_per_m2 * params.safety_margin, width, length
         )
-        run_up = max(params.run_up_m, speed**2 / (2 * params.accel_m_per_s2))
+        run_up = _run_up_m(params, speed)
         offsets = (v0 + v1) / 2 + (np.arange(n) - (n - 1) / 2) * spacing
     half_band = max(spacing / 2, 1e-3) if n > 1 else width / 2 + 1e-6
     lanes: list[Lane] = []
