@@ -467,7 +467,10 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
         InputError: nothing is under-dosed.
         UvAppError: a patch cannot be planned or reached (as for any job).
     """
+    import shapely
     from shapely.geometry import MultiPoint
+
+    from app.planning.region import MIN_CORNER_SEPARATION_M
 
     t0 = time.perf_counter()
     prior = result.executed
@@ -489,7 +492,9 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
     hull = MultiPoint(uv).convex_hull.buffer(TOUCH_UP_PAD_M, join_style="mitre").intersection(plan.region.shape)
     if hull.geom_type != "Polygon":  # a sliver of the region: cover its whole hull
         hull = hull.convex_hull
-    corners = plan.region.plane.to_world(np.asarray(hull.simplify(cell / 2).exterior.coords)[:-1])
+    # Clipping leaves vertices a hair apart; the region needs corners ≥ 5 mm apart.
+    hull = shapely.remove_repeated_points(hull.simplify(cell / 2), tolerance=2 * MIN_CORNER_SEPARATION_M)
+    corners = plan.region.plane.to_world(np.asarray(hull.exterior.coords)[:-1])
     sub = make_region(corners)
     params = plan.request.coverage_params()
     surface_offset = scene.surface_offset if scene is not None else None

@@ -19,7 +19,7 @@ from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError, UnreachableError
 from app.planning.coverage import CoverageParams, CoveragePlan, plan_coverage
 from app.planning.path import LampPath
-from app.planning.region import Region, make_region
+from app.planning.region import MIN_CORNER_SEPARATION_M, Region, make_region
 from app.planning.surface_grid import region_grid
 from app.scene import Scene
 
@@ -113,6 +113,19 @@ def obstacle_boxes(scene: Scene | None, region: Region) -> list[object]:
     return boxes
 
 
+def _clean_outline(polygon_world_m: FloatArray) -> FloatArray:
+    """A part's outline without the near-duplicate vertices that clipping one polygon by another leaves."""
+    keep = [0]
+    for i in range(1, len(polygon_world_m)):
+        if np.linalg.norm(polygon_world_m[i] - polygon_world_m[keep[-1]]) >= 2 * MIN_CORNER_SEPARATION_M:
+            keep.append(i)
+    while (
+        len(keep) > 3 and np.linalg.norm(polygon_world_m[keep[-1]] - polygon_world_m[0]) < 2 * MIN_CORNER_SEPARATION_M
+    ):
+        keep.pop()
+    return polygon_world_m[keep]
+
+
 def _planar_T(x: float, y: float, yaw: float) -> FloatArray:
     T = np.eye(4)
     c, s = math.cos(yaw), math.sin(yaw)
@@ -153,7 +166,7 @@ def _plan_part(
     from app.robot.timing import time_lamp_path
 
     T = part.T_world_base  # type: ignore[attr-defined]
-    sub = make_region(part.polygon_world_m, lane_direction=part.lane_direction_world)  # type: ignore[attr-defined]
+    sub = make_region(_clean_outline(part.polygon_world_m), lane_direction=part.lane_direction_world)  # type: ignore[attr-defined]
     sub_grid = region_grid(sub, cell_m=max(cell_m, 0.01), surface_offset=offset)  # type: ignore[arg-type]
     ik = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
     notes: list[str] = []

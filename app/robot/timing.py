@@ -332,16 +332,16 @@ def time_lamp_path(
     hard_v = kin.velocity_limit
     for _attempt in range(5):
         ts, X, Xd = _run_toppra(vlim, a_plan, path9, grid, prm.sample_dt_s, part_index)
-        dt = np.diff(ts)
+        dt = np.maximum(np.diff(ts), 1e-9)
         v_fd = np.abs(np.diff(X[:, :8], axis=0)) / dt[:, None]
         a_fd = np.abs(np.diff(v_fd * np.sign(np.diff(X[:, :8], axis=0)), axis=0)) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
         ratio_a = a_fd.max(axis=0, initial=0.0) / hard_a
         ratio_v = v_fd.max(axis=0, initial=0.0) / hard_v
         if np.all(ratio_a <= 1.0) and np.all(ratio_v <= 1.0):
             break
-        a_plan = np.where(ratio_a > 1.0, a_plan / ratio_a * 0.97, a_plan)
+        a_plan = np.where(ratio_a > 1.0, a_plan / np.maximum(ratio_a, 1.0) * 0.97, a_plan)
         if np.any(ratio_v > 1.0):
-            vmax = np.where(ratio_v > 1.0, vmax / ratio_v * 0.97, vmax)
+            vmax = np.where(ratio_v > 1.0, vmax / np.maximum(ratio_v, 1.0) * 0.97, vmax)
     else:
         raise UnreachableError(f"part {part_index}: the timed path keeps exceeding the joint limits; ratios"
                                f" a {np.round(ratio_a, 3)}, v {np.round(ratio_v, 3)}")
@@ -442,7 +442,7 @@ def _run_toppra(
     ]
     algo = toppra.algorithm.TOPPRA(constraints, path9, gridpoints=grid, parametrizer="ParametrizeConstAccel")
     jt = algo.compute_trajectory(0.0, 0.0)
-    if jt is None:
+    if jt is None or not jt.duration > 1e-6:
         raise UnreachableError(f"part {part_index}: no time parameterization within the joint limits exists")
     n = int(np.ceil(jt.duration / dt_s)) + 1
     ts = np.linspace(0.0, jt.duration, n)  # uniform, ≤ dt_s apart, ending exactly at rest
