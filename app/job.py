@@ -494,7 +494,7 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
         hull = hull.convex_hull
     # Clipping leaves vertices a hair apart; the region needs corners ≥ 5 mm apart.
     hull = shapely.remove_repeated_points(hull.simplify(cell / 2), tolerance=2 * MIN_CORNER_SEPARATION_M)
-    corners = plan.region.plane.to_world(np.asarray(hull.exterior.coords)[:-1])
+    corners = plan.region.plane.to_world(np.asarray(hull.exterior.coords)[:-1])  # pyright: ignore[reportAttributeAccessIssue]
     sub = make_region(corners)
     params = plan.request.coverage_params()
     surface_offset = scene.surface_offset if scene is not None else None

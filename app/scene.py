@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.exceptions import InputError
+from app.world.cloud import Cloud
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -24,8 +25,8 @@ class Scene:
     """A cloud in the world frame, the world model built from it, and (for the demo) its ground truth."""
 
     name: str
-    cloud: object
-    """An ``app.world.Cloud`` (world frame)."""
+    cloud: Cloud
+    """The cloud, world frame."""
     voxel_resolution_m: float = 0.01
     demo: object | None = None
     """The ``app.world.DemoScene`` ground truth when the scene is the demo."""

@@ -141,7 +141,7 @@ class DoseAccumulator:
         self._integrate(t, p, a / np.linalg.norm(a, axis=1, keepdims=True), on)
         self.samples_integrated += t.size - 1
 
-    def _integrate(self, t: FloatArray, p: FloatArray, a: FloatArray, on: FloatArray) -> None:
+    def _integrate(self, t: FloatArray, p: FloatArray, a: FloatArray, on: npt.NDArray[np.bool_]) -> None:
         dt = np.diff(t)
         live = on[:-1] & (dt > 0)
         if not np.any(live):

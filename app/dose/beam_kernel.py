@@ -23,7 +23,7 @@ FloatArray = npt.NDArray[np.float64]
 
 # OpenMP first: it is thread-safe (the web app integrates in a worker thread while planning in another)
 # and always present with gcc's libgomp; an old TBB would only be tried, and warned about, after it.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]  # pyright: ignore[reportPrivateImportUsage, reportAttributeAccessIssue]
 
 
 @numba.njit(cache=True, inline="always")

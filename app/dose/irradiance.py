@@ -36,10 +36,10 @@ class Occluder(Protocol):
 
 def irradiance_w_per_m2(
     lamp: Lamp,
-    lamp_positions_m: FloatArray,
-    lamp_axes: FloatArray,
-    points_m: FloatArray,
-    normals: FloatArray | None = None,
+    lamp_positions_m: npt.ArrayLike,
+    lamp_axes: npt.ArrayLike,
+    points_m: npt.ArrayLike,
+    normals: npt.ArrayLike | None = None,
     *,
     occluder: Occluder | None = None,
 ) -> FloatArray:

@@ -113,8 +113,8 @@ def pathogen_library() -> dict[str, Pathogen]:
             reference="Seed paper (UV disinfection with a mobile manipulator): Ebola Sudan, k = 0.0867 m²/J",
         )
     }
-    for (species, medium, wl), group in df.groupby(["Species", "Medium", "wavelength [nm]"]):
-        k = group["k1 [cm2/mJ]"].astype(float).to_numpy() * 0.1
+    for (species, medium, wl), group in df.groupby(["Species", "Medium", "wavelength [nm]"]):  # pyright: ignore[reportGeneralTypeIssues]
+        k = group["k1 [cm2/mJ]"].astype(float).to_numpy() * 0.1  # pyright: ignore[reportAttributeAccessIssue]
         k_med = float(np.median(k))
         row = group.iloc[int(np.argmin(np.abs(k - k_med)))]
         resistant = row.get("% resistant")

@@ -20,7 +20,17 @@ _LAZY = {
     "write_report_folder": "app.io.report",
 }
 
-__all__ = sorted(_LAZY)
+__all__ = [  # noqa: RUF022 - grouped by module, as in _LAZY
+    "CLOUD_FORMATS",
+    "load_cloud",
+    "parse_cloud_to_base",
+    "rpy_to_matrix",
+    "voxel_downsample",
+    "load_lamp",
+    "build_report",
+    "write_report",
+    "write_report_folder",
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -132,7 +132,7 @@ def _npz_bytes(maps: Any) -> bytes:
             surface_inside=maps.surface.region_mask,
         )
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # pyright: ignore[reportArgumentType]
     return buf.getvalue()
 
 

@@ -126,7 +126,9 @@ class CoveragePlan:
         return self.path.duration_s
 
 
-def _square_to_lamp(lamp: Lamp, height_m: float, xx: FloatArray, yy: FloatArray) -> FloatArray:
+def _square_to_lamp(
+    lamp: Lamp, height_m: float, xx: npt.NDArray[np.floating], yy: npt.NDArray[np.floating]
+) -> FloatArray:
     """Irradiance at plane points (xx, yy) under a lamp ``height_m`` above the origin, square to the plane."""
     pts = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)])
     up = np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1))
@@ -149,7 +151,7 @@ def cross_track_profile(lamp: Lamp, height_m: float, *, step_m: float = 0.001) -
         (y [m], g [J/m² at 1 m/s]).
     """
     c, e = _perpendicular_map(lamp, height_m, step_m)
-    return c, np.trapezoid(e, c, axis=0)
+    return c, np.asarray(np.trapezoid(e, c, axis=0), dtype=np.float64)
 
 
 def paper_speed(lamp: Lamp, height_m: float, required_dose_j_per_m2: float, params: CoverageParams) -> PaperSpeed:
@@ -170,10 +172,11 @@ def paper_speed(lamp: Lamp, height_m: float, required_dose_j_per_m2: float, para
     return PaperSpeed(kernel_w_per_m2=kernel, d_min_j_per_m2=d_min, speed_m_per_s=v, scale_factor=sf)
 
 
-def _lane_dose(g_y: FloatArray, g: FloatArray, offsets: FloatArray, y: FloatArray) -> FloatArray:
+def _lane_dose(g_y: npt.ArrayLike, g: npt.ArrayLike, offsets: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
     """Σ_i g(y − offset_i) for every y (g zero outside its support). offsets (..., n) → (..., len(y))."""
+    y, offsets = np.asarray(y, dtype=np.float64), np.asarray(offsets, dtype=np.float64)
     rel = y[..., None, :] - offsets[..., :, None]
-    return np.interp(rel, g_y, g, left=0.0, right=0.0).sum(axis=-2)
+    return np.interp(rel, np.asarray(g_y), np.asarray(g), left=0.0, right=0.0).sum(axis=-2)
 
 
 def _sidestep_time_s(dist_m: float, v_m_per_s: float, a_m_per_s2: float) -> float:

@@ -38,12 +38,12 @@ class Plane:
         """Unit normal pointing out of the surface (towards the lamp side), shape (3,)."""
         return self.T_world_plane[:3, 2]
 
-    def to_plane(self, points_m: FloatArray) -> FloatArray:
+    def to_plane(self, points_m: npt.ArrayLike) -> FloatArray:
         """World points → plane coordinates (u, v, height above the plane), shape (N, 3)."""
         R, o = self.T_world_plane[:3, :3], self.T_world_plane[:3, 3]
         return (np.asarray(points_m, dtype=np.float64).reshape(-1, 3) - o) @ R
 
-    def to_world(self, uvw: FloatArray) -> FloatArray:
+    def to_world(self, uvw: npt.ArrayLike) -> FloatArray:
         """Plane coordinates (u, v[, w]) → world points, shape (N, 3)."""
         q = np.asarray(uvw, dtype=np.float64)
         if q.ndim == 1:
@@ -78,10 +78,10 @@ class Region:
         """The polygon's vertices projected onto the plane, world frame, shape (P, 3)."""
         return self.plane.to_world(self.polygon_uv_m)
 
-    def contains_uv(self, uv_m: FloatArray) -> npt.NDArray[np.bool_]:
+    def contains_uv(self, uv_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Whether plane points (u, v) lie inside the polygon (boundary included), shape (N,)."""
         uv = np.asarray(uv_m, dtype=np.float64).reshape(-1, 2)
-        return shapely.covers(self.shape, shapely.points(uv[:, 0], uv[:, 1]))
+        return np.asarray(shapely.covers(self.shape, shapely.points(uv[:, 0], uv[:, 1])), dtype=bool)
 
 
 def _parse_corners(corners_m: npt.ArrayLike) -> FloatArray:
@@ -156,7 +156,7 @@ def make_region(
     if poly.area < MIN_REGION_WIDTH_M**2:
         raise RegionError(f"the region's area is {poly.area * 1e4:.2f} cm²: corners too close or collinear")
     if lane_direction is None:
-        rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
+        rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]  # pyright: ignore[reportAttributeAccessIssue]
         edges = np.diff(np.vstack([rect, rect[:1]]), axis=0)
         longest = edges[np.argmax(np.linalg.norm(edges, axis=1))]
     else:
