@@ -17,6 +17,25 @@ FloatArray = npt.NDArray[np.float64]
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 
+@numba.njit(cache=True, inline="always")
+def _slab_clip(o, d, origin, dims, res, lo, hi):
+    """Clip the ray parameter interval [lo, hi] of o + t·d to the grid's box (slab method); lo > hi: a miss."""
+    for a in range(len(o)):
+        b0 = origin[a]
+        b1 = origin[a] + dims[a] * res
+        if abs(d[a]) < 1e-12:
+            if o[a] < b0 or o[a] >= b1:
+                return 1.0, 0.0
+        else:
+            ta = (b0 - o[a]) / d[a]
+            tb = (b1 - o[a]) / d[a]
+            if ta > tb:
+                ta, tb = tb, ta
+            lo = max(lo, ta)
+            hi = min(hi, tb)
+    return lo, hi
+
+
 @numba.njit(cache=True)
 def first_occupied_t(
     occ: npt.NDArray[np.bool_],
@@ -38,21 +57,7 @@ def first_occupied_t(
     n = occ.shape
     o = (ox, oy, oz)
     d = (dx, dy, dz)
-    lo = t0
-    hi = t1
-    for a in range(3):  # clip [t0, t1] to the grid's box (slab method)
-        b0 = origin[a]
-        b1 = origin[a] + n[a] * res
-        if abs(d[a]) < 1e-12:
-            if o[a] < b0 or o[a] >= b1:
-                return -1.0
-        else:
-            ta = (b0 - o[a]) / d[a]
-            tb = (b1 - o[a]) / d[a]
-            if ta > tb:
-                ta, tb = tb, ta
-            lo = max(lo, ta)
-            hi = min(hi, tb)
+    lo, hi = _slab_clip(o, d, origin, n, res, t0, t1)
     if lo > hi:
         return -1.0
     idx = np.empty(3, np.int64)
@@ -117,21 +122,7 @@ def segment_blocker(
     nx, ny, nz = occ.shape
     o = (ox, oy)
     d = (dx, dy)
-    lo = t0
-    hi = t1
-    for a in range(2):
-        b0 = origin[a]
-        b1 = origin[a] + (nx if a == 0 else ny) * res
-        if abs(d[a]) < 1e-12:
-            if o[a] < b0 or o[a] >= b1:
-                return -1
-        else:
-            ta = (b0 - o[a]) / d[a]
-            tb = (b1 - o[a]) / d[a]
-            if ta > tb:
-                ta, tb = tb, ta
-            lo = max(lo, ta)
-            hi = min(hi, tb)
+    lo, hi = _slab_clip(o, d, origin, (nx, ny), res, t0, t1)
     if lo > hi:
         return -1
     idx = np.empty(2, np.int64)
