@@ -9,21 +9,13 @@ what lets the accumulator integrate tens of thousands of lamp samples per second
 from __future__ import annotations
 
 import math
-import os
 
-# Idle OpenMP threads sleep instead of spinning: on a busy machine (a web server, a browser, other jobs)
-# spinning threads cost more than they win. Must be set before numba starts its thread pool.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-import numba
 import numpy as np
 import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from app.compiled import numba
 
-# OpenMP first: it is thread-safe (the web app integrates in a worker thread while planning in another)
-# and always present with gcc's libgomp; an old TBB would only be tried, and warned about, after it.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]  # pyright: ignore[reportPrivateImportUsage, reportAttributeAccessIssue]
+FloatArray = npt.NDArray[np.float64]
 
 
 @numba.njit(cache=True, inline="always")

@@ -5,11 +5,11 @@ from __future__ import annotations
 import threading
 from typing import Literal
 
-import numba
 import numpy as np
 import numpy.typing as npt
 import open3d as o3d
 
+from app.compiled import numba
 from app.exceptions import InputError
 from app.world.voxel_model import VoxelModel
 from app.world.voxel_raycast import point_horizons, visible_pairs, walk_rays

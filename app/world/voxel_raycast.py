@@ -7,14 +7,12 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from app.compiled import numba
 
-# As in app/dose/beam_kernel.py: OpenMP first (thread-safe, always there); an old TBB only warns.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+FloatArray = npt.NDArray[np.float64]
 
 
 @numba.njit(cache=True, inline="always")

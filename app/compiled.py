@@ -1,0 +1,19 @@
+"""numba, configured once for every compiled kernel of the app (beam model, voxel ray casting).
+
+OpenMP first: it is thread-safe (the web app integrates in a worker thread while planning in another)
+and always present with gcc's libgomp; an old TBB would only be tried, and warned about, after it.
+Idle OpenMP threads sleep instead of spinning: on a busy machine (a web server, a browser, other jobs)
+spinning threads cost more than they win. Both must be set before numba starts its thread pool.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba
+
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]  # pyright: ignore[reportPrivateImportUsage, reportAttributeAccessIssue]
+
+__all__ = ["numba"]
