@@ -146,7 +146,7 @@ def _cells_csv(maps: Any, d_req: float) -> bytes:
 
 
 def _heatmap_png(maps: Any, d_req: float) -> bytes:
-    from app.ui.heatmap import HeatmapStyle, grid_image, png_bytes
+    from app.io.dose_image import HeatmapStyle, grid_image, png_bytes
 
     return png_bytes(grid_image(maps.grid, maps.grid_dose_j_per_m2, HeatmapStyle(required_dose_j_per_m2=d_req)))
 
