@@ -280,6 +280,72 @@ def shapely_point(p: FloatArray) -> object:
     return Point(float(p[0]), float(p[1]))
 
 
+def _plan_sweeps(
+    region: Region,
+    lamp: Lamp,
+    d_req: float,
+    params: CoverageParams,
+    *,
+    grid: SurfaceSamples,
+    scene: Scene | None,
+    boxes: list[object],
+    offset: object,
+) -> RobotPlan:
+    """The whole region as one lane layout, driven along by the base from one or both sides of the table.
+
+    Raises:
+        UnreachableError: The region cannot be swept (too deep, tilted, blocked); the caller falls back to parts.
+    """
+    from app.robot.base_placement import make_box_collision_checker
+    from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+    from app.robot.sweep import SweepParams, assign_sides, plan_side
+    from app.robot.timing import JointTrajectory, TimedPath, base_drive, transfer
+
+    sp = SweepParams()
+    kin = kinematics()
+    params = dataclasses.replace(params, max_speed_m_per_s=min(params.max_speed_m_per_s, sp.base_max_speed_m_per_s),
+                                 accel_m_per_s2=min(params.accel_m_per_s2, sp.base_accel_m_per_s2))
+    cov = plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset)  # type: ignore[arg-type]
+    ik = lamp_ik()
+
+    def in_collision_at(q: FloatArray, T_world_base: FloatArray) -> bool:
+        return bool(boxes) and make_box_collision_checker(ik, boxes, T_world_base)(q)
+
+    sides = [
+        plan_side(
+            region, cov, lanes, heading_sign=sign, base_v_m=v_base, ik=ik, in_collision_at=in_collision_at,
+            floor_free=floor_free_from(scene), velocity_limit=kin.velocity_limit, params=sp, part_index=k,
+        )
+        for k, (sign, v_base, lanes) in enumerate(assign_sides(region, cov.lanes, boxes, sp))
+    ]  # fmt: skip
+    trajs: list[object] = []
+    parts: list[RobotPart] = []
+    q_prev = np.asarray(INITIAL_POSE, dtype=np.float64)
+    T_prev = sides[0].T_world_base_start
+    for k, side in enumerate(sides):
+        tr = side.trajectory
+        if k > 0:
+            trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=kin.velocity_limit, part_index=-1))
+            for a, b in _base_route(T_prev, side.T_world_base_start, boxes):
+                trajs.append(base_drive(np.asarray(TUCK_POSE, float), a, b))
+            q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
+        trajs.append(transfer(q_prev, tr.q[0], side.T_world_base_start, velocity_limit=kin.velocity_limit, part_index=k))
+        trajs.append(_hold(tr.q[0], side.T_world_base_start, SETTLE_S, part_index=k))
+        trajs.append(tr)
+        q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]
+        timed = TimedPath(trajectory=tr, ik=side.ik, sample_segment=np.arange(len(side.lanes)), speed_changes=(),
+                          max_path_deviation_m=0.0)
+        side_cov = dataclasses.replace(cov, lanes=side.lanes, waypoints=side.waypoints,
+                                       path=lamp_path_from_trajectory(tr))
+        parts.append(RobotPart(T_world_base=side.T_world_base_start, region=region, coverage=side_cov, timed=timed))
+    trajectory = JointTrajectory.concatenate(trajs)  # type: ignore[arg-type]
+    notes = [
+        f"drive-along sweep: {len(cov.lanes)} lanes at {cov.speed_m_per_s:.3f} m/s from {len(sides)} side(s) of the"
+        " table; the base drives each lane, the arm holds the lamp and steps it across between lanes"
+    ]
+    return RobotPlan(parts=tuple(parts), trajectory=trajectory, reachable_fraction=1.0, notes=tuple(notes))
+
+
 def plan_robot(
     region: Region,
     lamp: Lamp,
@@ -291,6 +357,7 @@ def plan_robot(
     use_robot: bool,
     base_pose_xy_yaw: tuple[float, float, float] | None,
     cell_m: float,
+    sweep: bool = True,
 ) -> tuple[list[CoveragePlan], RobotPlan | None, list[LampPath], list[str]]:
     """(coverage per part, robot plan, planned lamp paths for the predicted dose, warnings)."""
     offset = scene.surface_offset if scene is not None else None
@@ -314,6 +381,12 @@ def plan_robot(
     def check_part(part: BasePart) -> tuple[Region, CoveragePlan, object, list[str]]:
         return _plan_part(part, lamp, d_req, params, boxes=boxes, offset=offset, cell_m=cell_m)
 
+    if base_pose_xy_yaw is None and sweep:
+        try:
+            plan = _plan_sweeps(region, lamp, d_req, params, grid=grid, scene=scene, boxes=boxes, offset=offset)
+            return [p.coverage for p in plan.parts], plan, [lamp_path_from_trajectory(plan.trajectory)], list(plan.notes)
+        except UnreachableError as exc:
+            notes.append(f"no drive-along sweep ({exc}): the region is covered part by part")
     if base_pose_xy_yaw is not None:
         T = _planar_T(*base_pose_xy_yaw)
         part = BasePart(

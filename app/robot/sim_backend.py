@@ -31,6 +31,10 @@ class SimParams:
     ends of a 1 m lane get 1.7× the middle's dose (measured 1.66×), speed reached after ~0.35 m."""
     acceleration_limits: FloatArray = dataclasses.field(default_factory=lambda: ACCELERATION_LIMITS.copy())
     """Joint acceleration limits of the actual motion [m/s², rad/s²], shape (8,)."""
+    base_acceleration_limits: tuple[float, float, float] = (0.5, 0.5, 1.0)
+    """Base acceleration limits (x, y, yaw) [m/s², m/s², rad/s²]; the base's pose loop lags like the joints'."""
+    base_velocity_limits: tuple[float, float, float] = (1.0, 1.0, 1.5)
+    """Base velocity limits (x, y, yaw) [m/s, m/s, rad/s] (the Fetch's base is rated to 1 m/s)."""
     realtime_factor: float | None = None
     """Wall-clock pacing: 1.0 = real time, 10 = ten times faster, None = as fast as possible (headless)."""
     adaptive_speed: bool = False
@@ -131,6 +135,12 @@ class SimulatedFetch:
         n_max = int(np.ceil(duration / (dt * prm.min_progress_rate))) + int(10 * max(lag, dt) / dt) + 2
         ts, qs, Ts, on, rates = [], [], [], [], []
         q, v = q_ref[0].copy(), np.zeros(8)
+        # The base's pose (x, y, yaw) follows its reference through the same kind of loop as the joints.
+        yaw_ref = np.unwrap(np.arctan2(T_ref[:, 1, 0], T_ref[:, 0, 0]))
+        b_ref = np.column_stack([T_ref[:, 0, 3], T_ref[:, 1, 3], yaw_ref])
+        b, bv = b_ref[0].copy(), np.zeros(3)
+        bvmax, bamax = np.asarray(prm.base_velocity_limits), np.asarray(prm.base_acceleration_limits)
+        z_base = float(T_ref[0, 2, 3])
         tau, t = 0.0, 0.0
         wall0 = time.perf_counter()
         stopped = False
@@ -139,7 +149,8 @@ class SimulatedFetch:
             i = max(i, 0)
             w = np.clip((tau - t_ref[i]) / max(t_ref[i + 1] - t_ref[i], 1e-12), 0.0, 1.0)
             target = q_ref[i] + w * (q_ref[i + 1] - q_ref[i])
-            T_wb = T_ref[i] if w < 0.5 else T_ref[i + 1]
+            b_target = b_ref[i] + w * (b_ref[i + 1] - b_ref[i])
+            T_wb = _planar(b, z_base)
             lamp_on = bool(tr.lamp_on[i])
             ts.append(t)
             qs.append(q.copy())
@@ -158,7 +169,13 @@ class SimulatedFetch:
             if self._stop.is_set():
                 stopped = True
                 break
-            settled = tau >= duration and np.max(np.abs(target - q)) < 1e-4 and np.max(np.abs(v)) < 1e-3
+            settled = (
+                tau >= duration
+                and np.max(np.abs(target - q)) < 1e-4
+                and np.max(np.abs(v)) < 1e-3
+                and np.max(np.abs(b_target - b)) < 1e-4
+                and np.max(np.abs(bv)) < 1e-3
+            )
             if settled:
                 break
             # Controller: velocity command from the position error (first-order lag), then acceleration limits.
@@ -166,6 +183,10 @@ class SimulatedFetch:
             v_cmd = np.clip(v_cmd, -vmax, vmax)
             v = v + np.clip(v_cmd - v, -amax * dt, amax * dt)
             q = q + v * dt
+            bv_cmd = (b_target - b) / lag if lag > 0 else (b_target - b) / dt
+            bv_cmd = np.clip(bv_cmd, -bvmax, bvmax)
+            bv = bv + np.clip(bv_cmd - bv, -bamax * dt, bamax * dt)
+            b = b + bv * dt
             tau = min(duration, tau + rate * dt)
             t += dt
             if prm.realtime_factor is not None:
@@ -183,3 +204,9 @@ class SimulatedFetch:
             times_s=np.array(ts), q=Q, Ts_world_base=Ts_arr, lamp_path=path, progress_rate=np.array(rates),
             stopped=stopped, completed_fraction=float(min(tau / duration, 1.0)) if duration > 0 else 1.0,
         )
+
+
+def _planar(b: FloatArray, z_m: float) -> FloatArray:
+    """T_world_base of a base at (x, y, yaw) = b."""
+    c, s = np.cos(b[2]), np.sin(b[2])
+    return np.array([[c, -s, 0.0, b[0]], [s, c, 0.0, b[1]], [0.0, 0.0, 1.0, z_m], [0.0, 0.0, 0.0, 1.0]])

@@ -1,0 +1,326 @@
+"""Drive-along sweeps: the base drives each lane while the arm holds the lamp out over the surface.
+
+A table longer than the arm's reach is covered by one global lane layout (``plan_coverage`` on the whole
+region, lanes along its longest direction) instead of many small parts with a base pose each:
+
+* the base stands beside the table at a fixed stand-off, facing along the lanes, on one side or both
+  (each lane goes to the side that reaches it with the shorter sideways reach);
+* along a lane the arm is still (one IK solution per lane: the lamp at a fixed offset from the base)
+  and the base drives the lamp at the lane's speed (Cartesian timing with the base's acceleration);
+* at a lane's end the base stops and the arm moves the lamp across to the next lane (a jerk-limited
+  joint move, lamp on), and the base drives the next lane back (a differential drive reverses);
+* between the sides the arm tucks and the base drives around the table.
+
+Lanes are unbroken across the table, so there are no seams between parts, and there are at most two
+stand-offs instead of one base pose per arm's reach.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from app.exceptions import InputError, UnreachableError
+from app.planning.coverage import CoveragePlan, Lane
+from app.planning.path import LampWaypoints
+from app.planning.region import Region
+from app.planning.timing import time_waypoints
+from app.robot.ik import IkResult, LampIk
+from app.robot.timing import JointTrajectory, planar_pose, transfer
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SweepParams:
+    """Settings of drive-along sweeps."""
+
+    base_radius_m: float = 0.33
+    """Radius of the base's footprint (Fetch: 0.28 m) plus a margin [m]."""
+    clearance_m: float = 0.04
+    """Gap between the base's footprint and the table's edge [m]."""
+    max_reach_m: float = 0.68
+    """Farthest sideways lamp offset from the base centre a lane may need (the arm reaches ~0.70 m with the
+    lamp pointing down 0.3 m above a 0.72 m table) [m]."""
+    lamp_forward_m: tuple[float, ...] = (0.15, 0.0, 0.3, -0.1)
+    """Forward offsets of the lamp from the base centre to try, in order [m]."""
+    base_accel_m_per_s2: float = 0.5
+    """Base acceleration along a lane [m/s²] (assumed: a moderate value for the Fetch's base)."""
+    base_max_speed_m_per_s: float = 0.5
+    """Fastest base speed along a lane [m/s] (Fetch's base is rated to 1 m/s)."""
+    collision_step_m: float = 0.05
+    """Arm-vs-obstacle checks along a lane every this far [m]."""
+
+    def __post_init__(self) -> None:
+        for name in ("base_radius_m", "max_reach_m", "base_accel_m_per_s2", "base_max_speed_m_per_s", "collision_step_m"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"SweepParams.{name} = {getattr(self, name)}; must be > 0")
+        if self.clearance_m < 0:
+            raise InputError(f"SweepParams.clearance_m = {self.clearance_m}; must be ≥ 0")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SweepSide:
+    """The lanes driven from one side of the table."""
+
+    lanes: tuple[Lane, ...]
+    """This side's lanes in driving order (plane frame)."""
+    heading_sign: float
+    """+1: the base faces +u (lanes on its left at larger v); −1: it faces −u."""
+    base_v_m: float
+    """The base line's v coordinate in the region's plane frame [m]."""
+    lamp_forward_m: float
+    """Forward offset of the lamp from the base centre [m]."""
+    q_lanes: FloatArray
+    """Arm configuration held along each lane, shape (L, 8)."""
+    ik: IkResult
+    trajectory: JointTrajectory
+    """Lanes and the arm's moves between them (lamp on throughout), starting and ending at rest."""
+    waypoints: LampWaypoints
+    """The lamp's lanes with run-ups, as driven (world frame)."""
+    T_world_base_start: FloatArray
+
+
+def _yaw_of(direction: FloatArray) -> float:
+    return math.atan2(float(direction[1]), float(direction[0]))
+
+
+def _table_v_extent(region: Region, boxes: Sequence[object]) -> tuple[float, float]:
+    """(v_lo, v_hi) of the supporting table (the first box, if any) or of the region, in the plane frame."""
+    uv = region.polygon_uv_m
+    v_lo, v_hi = float(np.min(uv[:, 1])), float(np.max(uv[:, 1]))
+    if boxes:
+        b = boxes[0]
+        c, s = np.asarray(b.center_m), np.asarray(b.size_m)  # type: ignore[attr-defined]
+        top = c[2] + s[2] / 2
+        corners = np.array([[c[0] + dx * s[0] / 2, c[1] + dy * s[1] / 2, top] for dx in (-1, 1) for dy in (-1, 1)])
+        v = region.plane.to_plane(corners)[:, 1]
+        if v.min() <= v_lo + 1e-3 and v.max() >= v_hi - 1e-3:  # the box really is under the region
+            v_lo, v_hi = float(v.min()), float(v.max())
+    return v_lo, v_hi
+
+
+def _lane_runs(lanes: Sequence[Lane], run_up_m: float, first_forward: bool) -> list[tuple[Lane, float, float]]:
+    """(lane, u_from, u_to) with run-ups, alternating direction (boustrophedon), in the given order."""
+    out = []
+    for i, lane in enumerate(lanes):
+        fwd = (i % 2 == 0) == first_forward
+        a, b = (lane.u_start_m, lane.u_end_m) if fwd else (lane.u_end_m, lane.u_start_m)
+        sgn = 1.0 if fwd else -1.0
+        out.append((lane, a - sgn * run_up_m, b + sgn * run_up_m))
+    return out
+
+
+def plan_side(
+    region: Region,
+    coverage: CoveragePlan,
+    lanes: Sequence[Lane],
+    *,
+    heading_sign: float,
+    base_v_m: float,
+    ik: LampIk,
+    in_collision_at: Callable[[FloatArray, FloatArray], bool],
+    floor_free: Callable[[float, float], bool] | None,
+    velocity_limit: FloatArray,
+    params: SweepParams,
+    part_index: int,
+) -> SweepSide:
+    """IK, collision checks and timing of one side's lanes.
+
+    Args:
+        ik: The lamp IK (without collision checks: those run along the lane, ``in_collision_at``).
+        in_collision_at: in_collision(q, T_world_base) of the arm against the obstacles.
+
+    Raises:
+        UnreachableError: No lamp offset lets the arm hold every lane collision-free, or the base's
+            path beside the table is not free floor.
+    """
+    plane = region.plane
+    R = plane.T_world_plane[:3, :3]
+    u_dir, v_dir, n = R[:, 0], R[:, 1], R[:, 2]
+    if float(n[2]) < math.cos(math.radians(5.0)):
+        raise UnreachableError(
+            f"drive-along sweeps need a level surface (normal within 5° of vertical); this one is tilted"
+            f" {math.degrees(math.acos(max(-1.0, min(1.0, float(n[2]))))):.0f}°"
+        )
+    heading = heading_sign * u_dir
+    heading = heading - heading[2] * np.array([0.0, 0.0, 1.0])
+    heading /= np.linalg.norm(heading)
+    yaw = _yaw_of(heading)
+    left = np.array([-heading[1], heading[0], 0.0])
+    # Lamp targets in the base frame, one per lane: sideways reach = distance from the base line.
+    axis_b = np.array([0.0, 0.0, -1.0])
+    reasons: list[str] = []
+    for fwd in params.lamp_forward_m:
+        runs = _lane_runs(lanes, coverage.run_up_m, first_forward=heading_sign > 0)
+        targets = []
+        for lane, u_from, u_to in runs:
+            p_w = plane.to_world([[0.5 * (u_from + u_to), lane.v_m, lane.lamp_height_m]])[0]
+            base_w = plane.to_world([[0.5 * (u_from + u_to), base_v_m, 0.0]])[0]
+            lateral = float((p_w - base_w) @ left)
+            targets.append([fwd, lateral, float(p_w[2])])
+        P_b = np.array(targets)
+        if np.max(np.abs(P_b[:, 1])) > params.max_reach_m + 1e-9:
+            raise UnreachableError(
+                f"a lane is {np.max(np.abs(P_b[:, 1])):.2f} m sideways from the base line, beyond the arm's"
+                f" {params.max_reach_m:.2f} m"
+            )
+        res = ik.solve_path(P_b, np.tile(axis_b, (len(P_b), 1)))
+        if not res.success.all():
+            reasons.append(f"lamp {fwd:+.2f} m ahead: {res.summary()}")
+            continue
+        try:
+            return _time_side(
+                region, coverage, runs, res, fwd=fwd, yaw=yaw, heading=heading, left=left, base_v_m=base_v_m,
+                in_collision_at=in_collision_at, floor_free=floor_free, velocity_limit=velocity_limit,
+                params=params, part_index=part_index,
+            )  # fmt: skip
+        except UnreachableError as exc:
+            reasons.append(f"lamp {fwd:+.2f} m ahead: {exc}")
+    raise UnreachableError("no arm posture holds this side's lanes: " + "; ".join(reasons))
+
+
+def _time_side(
+    region: Region,
+    coverage: CoveragePlan,
+    runs: list[tuple[Lane, float, float]],
+    ik_res: IkResult,
+    *,
+    fwd: float,
+    yaw: float,
+    heading: FloatArray,
+    left: FloatArray,
+    base_v_m: float,
+    in_collision_at: Callable[[FloatArray, FloatArray], bool],
+    floor_free: Callable[[float, float], bool] | None,
+    velocity_limit: FloatArray,
+    params: SweepParams,
+    part_index: int,
+) -> SweepSide:
+    from app.job_robot import kinematics
+    from app.robot.kinematics import LAMP_FRAME
+
+    kin = kinematics()
+    plane = region.plane
+    trajs: list[JointTrajectory] = []
+    pts_all: list[FloatArray] = []
+    spd_all: list[float] = []
+    surf_all: list[bool] = []
+    T_start = None
+    u_prev: float | None = None
+    for j, (lane, u_from, u_to) in enumerate(runs):
+        q = ik_res.q[j]
+        T_bl = kin.fk(q, LAMP_FRAME)
+        lamp_b = T_bl[:3, 3]
+        a, b = (lane.u_start_m, lane.u_end_m) if u_to > u_from else (lane.u_end_m, lane.u_start_m)
+        us = [u_from, a, b, u_to]
+        on = [False, True, False]
+        if u_prev is not None and abs(u_prev - u_from) > 1e-6:
+            # This lane starts elsewhere along the table than the last one ended (a non-rectangular
+            # region): the base first drives there on the new lane's line, lamp on (it only adds dose).
+            us, on = [u_prev, *us], [False, *on]
+        P = plane.to_world(np.column_stack([us, np.full(len(us), lane.v_m), np.full(len(us), lane.lamp_height_m)]))
+        v_lane = min(coverage.speed_m_per_s, params.base_max_speed_m_per_s)
+        wp = LampWaypoints(
+            positions_m=P, axes=np.tile(-plane.normal, (len(us), 1)), speed_m_per_s=np.full(len(us) - 1, v_lane),
+            on_surface=np.array(on),
+        )  # fmt: skip
+        u_prev = u_to
+        path = time_waypoints(wp, accel_m_per_s2=params.base_accel_m_per_s2, sample_dt_s=0.01)
+        # Base pose per sample: the lamp is rigidly offset from the base along the lane.
+        c, s = math.cos(yaw), math.sin(yaw)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        base_xy = path.positions_m - (Rz @ lamp_b)[None, :]
+        Ts = np.array([planar_pose(float(x), float(y), yaw) for x, y in base_xy[:, :2]])
+        # The base line really is where the lamp's lateral reach was solved for.
+        line_w = plane.to_world([[0.0, base_v_m, 0.0]])[0]
+        drift = float(np.max(np.abs((base_xy[:, :2] - line_w[:2]) @ left[:2])))
+        if drift > 0.03:
+            raise UnreachableError(f"the base would leave its line beside the table by {drift:.2f} m")
+        step = max(1, int(params.collision_step_m / max(v_lane * 0.01, 1e-4)))
+        for k in range(0, len(Ts), step):
+            if in_collision_at(q, Ts[k]):
+                raise UnreachableError(f"the arm hits an obstacle on lane {j + 1} (lamp {fwd:+.2f} m ahead)")
+        if floor_free is not None:
+            for k in range(0, len(Ts), step):
+                x, y = Ts[k][0, 3], Ts[k][1, 3]
+                for off in (0.0, params.base_radius_m - 0.05, -(params.base_radius_m - 0.05)):
+                    fx, fy = x + off * left[0], y + off * left[1]
+                    if not floor_free(float(fx), float(fy)):
+                        raise UnreachableError(
+                            f"the base's path beside lane {j + 1} is not free floor at ({fx:.2f}, {fy:.2f}) m"
+                        )
+        if T_start is None:
+            T_start = Ts[0]
+        if j > 0:
+            # The arm carries the lamp across to this lane with the base at rest; the lamp stays on.
+            hop = transfer(ik_res.q[j - 1], q, Ts[0], velocity_limit=velocity_limit, part_index=part_index)
+            trajs.append(dataclasses.replace(hop, lamp_on=np.ones(hop.times_s.size, dtype=bool)))
+        n_s = path.times_s.size
+        speed = np.r_[np.linalg.norm(np.diff(path.positions_m, axis=0), axis=1) / np.diff(path.times_s), 0.0]
+        qd = np.zeros((n_s, 8))
+        trajs.append(
+            JointTrajectory(
+                times_s=path.times_s - path.times_s[0], q=np.tile(q, (n_s, 1)), qd=qd, Ts_world_base=Ts,
+                lamp_on=np.ones(n_s, dtype=bool), lamp_speed_m_per_s=speed, part_index=np.full(n_s, part_index),
+            )
+        )  # fmt: skip
+        if pts_all:
+            spd_all.append(float(coverage.waypoints.speed_m_per_s.min()))
+            surf_all.append(False)
+        pts_all.extend(P)
+        spd_all.extend([v_lane] * (len(us) - 1))
+        surf_all.extend(on)
+    assert T_start is not None
+    P_all = np.array(pts_all)
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(P_all, axis=0), axis=1) > 1e-9])
+    waypoints = LampWaypoints(
+        positions_m=P_all[keep], axes=np.tile(-plane.normal, (int(keep.sum()), 1)),
+        speed_m_per_s=np.array(spd_all)[keep[1:]], on_surface=np.array(surf_all)[keep[1:]],
+    )  # fmt: skip
+    return SweepSide(
+        lanes=tuple(r[0] for r in runs), heading_sign=1.0 if float(heading @ plane.T_world_plane[:3, 0]) > 0 else -1.0,
+        base_v_m=base_v_m, lamp_forward_m=fwd, q_lanes=ik_res.q.copy(), ik=ik_res,
+        trajectory=JointTrajectory.concatenate(trajs), waypoints=waypoints, T_world_base_start=T_start,
+    )  # fmt: skip
+
+
+def assign_sides(
+    region: Region, lanes: Sequence[Lane], boxes: Sequence[object], params: SweepParams
+) -> list[tuple[float, float, list[Lane]]]:
+    """[(heading_sign, base_v_m, lanes)] per side, lanes in driving order (nearest the base first).
+
+    One side when it reaches every lane; otherwise each lane goes to the side nearer to it.
+
+    Raises:
+        UnreachableError: Some lane is beyond the arm's reach from both sides.
+    """
+    v_lo, v_hi = _table_v_extent(region, boxes)
+    stand = params.base_radius_m + params.clearance_m
+    v_a, v_b = v_lo - stand, v_hi + stand
+    vs = sorted({round(lane.v_m, 9) for lane in lanes})
+    by_v = {v: [ln for ln in lanes if abs(ln.v_m - v) < 1e-9] for v in vs}
+    reach_a = [v - v_a for v in vs]
+    reach_b = [v_b - v for v in vs]
+    if max(reach_a) <= params.max_reach_m:
+        return [(1.0, v_a, [ln for v in vs for ln in by_v[v]])]
+    if max(reach_b) <= params.max_reach_m:
+        return [(-1.0, v_b, [ln for v in vs[::-1] for ln in by_v[v]])]
+    side_a = [v for v, ra, rb in zip(vs, reach_a, reach_b, strict=True) if ra <= rb]
+    side_b = [v for v in vs if v not in side_a]
+    for v in vs:
+        if min(v - v_a, v_b - v) > params.max_reach_m:
+            raise UnreachableError(
+                f"the lane {v - v_lo:.2f} m in from the table's edge is {min(v - v_a, v_b - v):.2f} m from both"
+                f" sides' base lines, beyond the arm's {params.max_reach_m:.2f} m: the table is too deep to sweep"
+            )
+    out = []
+    if side_a:
+        out.append((1.0, v_a, [ln for v in side_a for ln in by_v[v]]))
+    if side_b:
+        out.append((-1.0, v_b, [ln for v in side_b[::-1] for ln in by_v[v]]))
+    return out
