@@ -273,6 +273,15 @@ def _base_route(
     return [(poses[i], poses[i + 1]) for i in range(len(poses) - 1)]
 
 
+def _drive(q: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[object]) -> object:
+    """The base's drive between two poses around the boxes, arm held at q, lamp off."""
+    from app.robot.timing import base_drive
+
+    legs = _base_route(T_from, T_to, boxes)
+    via = [b[:2, 3] for _, b in legs[:-1]]
+    return base_drive(np.asarray(q, float), T_from, T_to, via_xy_m=np.array(via) if via else None)
+
+
 def shapely_point(p: FloatArray) -> object:
     """A shapely point (x, y)."""
     from shapely.geometry import Point
@@ -299,7 +308,7 @@ def _plan_sweeps(
     from app.robot.base_placement import make_box_collision_checker
     from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
     from app.robot.sweep import SweepParams, assign_sides, plan_side
-    from app.robot.timing import JointTrajectory, TimedPath, base_drive, transfer
+    from app.robot.timing import JointTrajectory, TimedPath, transfer
 
     sp = SweepParams()
     kin = kinematics()
@@ -326,8 +335,7 @@ def _plan_sweeps(
         tr = side.trajectory
         if k > 0:
             trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=kin.velocity_limit, part_index=-1))
-            for a, b in _base_route(T_prev, side.T_world_base_start, boxes):
-                trajs.append(base_drive(np.asarray(TUCK_POSE, float), a, b))
+            trajs.append(_drive(TUCK_POSE, T_prev, side.T_world_base_start, boxes))
             q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
         trajs.append(transfer(q_prev, tr.q[0], side.T_world_base_start, velocity_limit=kin.velocity_limit, part_index=k))
         trajs.append(_hold(tr.q[0], side.T_world_base_start, SETTLE_S, part_index=k))
@@ -369,10 +377,11 @@ def plan_robot(
     from app.robot.base_placement import BasePart, plan_base_parts
     from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
     from app.robot.sim_backend import SimParams
-    from app.robot.timing import JointTrajectory, base_drive, transfer
+    from app.robot.timing import JointTrajectory, transfer
 
     # The arm's controller lags by τ and cuts turn-around corners by about speed·τ: run up for 2τ so the
     # lane ends are still dosed by the lamp on the lane line (seen in execution, not in the plan).
+    sweep_params = params
     params = dataclasses.replace(params, run_up_time_s=max(params.run_up_time_s, 2 * SimParams().controller_lag_s))
     kin = kinematics()
     boxes = obstacle_boxes(scene, region)
@@ -383,7 +392,9 @@ def plan_robot(
 
     if base_pose_xy_yaw is None and sweep:
         try:
-            plan = _plan_sweeps(region, lamp, d_req, params, grid=grid, scene=scene, boxes=boxes, offset=offset)
+            # A sweep's lane ends are the base braking on the lane line and its lane changes happen at rest, so
+            # the controller's lag does not cut them short: no extra run-up (checked on the lagging simulator).
+            plan = _plan_sweeps(region, lamp, d_req, sweep_params, grid=grid, scene=scene, boxes=boxes, offset=offset)
             return [p.coverage for p in plan.parts], plan, [lamp_path_from_trajectory(plan.trajectory)], list(plan.notes)
         except UnreachableError as exc:
             notes.append(f"no drive-along sweep ({exc}): the region is covered part by part")
@@ -427,8 +438,7 @@ def plan_robot(
         tr = dataclasses.replace(timed.trajectory, part_index=np.full(timed.trajectory.times_s.size, k))
         if k > 0 and not np.allclose(part.T_world_base, T_prev):
             trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=kin.velocity_limit, part_index=-1))
-            for a, b in _base_route(T_prev, part.T_world_base, boxes):
-                trajs.append(base_drive(np.asarray(TUCK_POSE, float), a, b))
+            trajs.append(_drive(TUCK_POSE, T_prev, part.T_world_base, boxes))
             q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
         trajs.append(transfer(q_prev, tr.q[0], part.T_world_base, velocity_limit=kin.velocity_limit, part_index=k))
         trajs.append(_hold(tr.q[0], part.T_world_base, SETTLE_S, part_index=k))  # arrive before the lamp goes on

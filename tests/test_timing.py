@@ -9,7 +9,15 @@ from app.exceptions import UnreachableError
 from app.planning.path import LampWaypoints
 from app.robot.ik import LampIk
 from app.robot.kinematics import INITIAL_POSE, FetchKinematics
-from app.robot.timing import ACCELERATION_LIMITS, JointTrajectory, base_drive, planar_pose, time_lamp_path, transfer
+from app.robot.timing import (
+    ACCELERATION_LIMITS,
+    JointTrajectory,
+    TimingParams,
+    base_drive,
+    planar_pose,
+    time_lamp_path,
+    transfer,
+)
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +113,8 @@ def test_transfer_and_base_drive_within_limits(ik):
     drive = base_drive(INITIAL_POSE, np.eye(4), T1)
     np.testing.assert_allclose(drive.Ts_world_base[-1], T1, atol=1e-9)
     step = np.linalg.norm(np.diff(drive.Ts_world_base[:, :2, 3], axis=0), axis=1) / np.diff(drive.times_s)
-    assert step.max() <= 0.3 + 1e-6
+    assert step.max() <= TimingParams().base_speed_m_per_s + 1e-6
+    acc = np.abs(np.diff(step)) / np.diff(drive.times_s)[1:]
+    assert acc.max() <= TimingParams().base_accel_m_per_s2 * 1.05
     joined = JointTrajectory.concatenate([tr, drive])
     assert np.all(np.diff(joined.times_s) > 0)

@@ -103,6 +103,8 @@ class Lane:
     u_end_m: float
     lamp_height_m: float
     """Lamp height above the plane along its normal for this lane [m]."""
+    speed_m_per_s: float
+    """The lamp's speed along this lane's dosing stretch [m/s] (outer lanes may be slower than inner ones)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -111,6 +113,7 @@ class CoveragePlan:
 
     rule: SpeedRule
     speed_m_per_s: float
+    """The fastest lane's speed [m/s] (each lane has its own: ``Lane.speed_m_per_s``)."""
     lane_spacing_m: float
     overshoot_m: float
     run_up_m: float
@@ -237,6 +240,72 @@ def _optimal_layout(
     return best[1], best[2], best[3], best[4]
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Layout:
+    offsets_m: FloatArray
+    """Lane positions across the region, relative to the middle of its width [m]."""
+    speeds_m_per_s: FloatArray
+    """Speed of each lane [m/s]."""
+    overshoot_m: float
+
+
+def _weighted_layout(
+    lamp: Lamp, params: CoverageParams, d_target: float, width_m: float, length_m: float
+) -> _Layout:
+    """Lane positions and per-lane speeds: the uniform layout of ``_optimal_layout``, then a linear program.
+
+    Dose is linear in each lane's time per metre w_j = 1/v_j: Σ_j w_j·g(y − y_j) between lanes and
+    Σ_j w_j·F_o(y − y_j) at the lane ends must be ≥ the target, and Σ_j w_j (x lane length) is the time on
+    the lanes. For evenly spaced lanes with the outermost ones moved in from the edges by a few insets,
+    the LP picks the speeds (typically the outer lanes slower, so they need not stand beyond the edges);
+    the fastest layout, counting the sidesteps, wins. The uniform single-speed layout is one of the
+    candidates, so this never plans slower than it.
+    """
+    from scipy.optimize import linprog
+
+    n, spacing, speed, overshoot = _optimal_layout(lamp, params, d_target, width_m, length_m)
+    uniform = _Layout(
+        offsets_m=(np.arange(n) - (n - 1) / 2) * spacing, speeds_m_per_s=np.full(n, speed), overshoot_m=overshoot
+    )
+    if n < 2:
+        return uniform
+    c, e = _perpendicular_map(lamp, params.height_m, 0.002)
+    g = np.trapezoid(e, c, axis=0)
+    cum = np.concatenate([np.zeros((1, e.shape[1])), np.cumsum(0.5 * (e[1:] + e[:-1]) * np.diff(c)[:, None], axis=0)])
+    run_up = _run_up_m(params, speed)
+    credited = overshoot + run_up - speed * params.run_up_time_s / 2
+    f_o = cum[np.searchsorted(c, min(max(credited, 0.0), c[-1]))]
+    y = np.linspace(0.0, width_m / 2, max(3, int(width_m / 0.004) + 1))  # symmetric layouts: half the width
+    lane_len = length_m + 2 * overshoot + 4 * run_up
+    side_t = _sidestep_time_s(max(spacing, 1e-3), params.turn_speed_m_per_s, params.accel_m_per_s2)
+    best_t = lane_len * n / speed + (n - 1) * side_t
+    best = uniform
+    bounds = (1.0 / params.max_speed_m_per_s, 1.0 / params.min_speed_m_per_s)
+    for m in (n - 1, n):
+        if m < 2:
+            continue
+        s_even = width_m / (m - 1)
+        for inset in np.linspace(-0.1 * s_even, 0.45 * s_even, 6):
+            pos = np.linspace(-width_m / 2 + inset, width_m / 2 - inset, m)
+            k = np.minimum(np.arange(m), m - 1 - np.arange(m))
+            half = (m + 1) // 2
+            A = np.zeros((2 * y.size, half))
+            for j in range(m):
+                A[: y.size, k[j]] += np.interp(y - pos[j], c, g, left=0.0, right=0.0)
+                A[y.size :, k[j]] += np.interp(y - pos[j], c, f_o, left=0.0, right=0.0)
+            cost = np.bincount(k, minlength=half).astype(float)
+            res = linprog(cost, A_ub=-A, b_ub=np.full(2 * y.size, -d_target), bounds=bounds, method="highs")
+            if res.status != 0:
+                continue
+            t = lane_len * float(res.fun) + (m - 1) * _sidestep_time_s(
+                pos[1] - pos[0], params.turn_speed_m_per_s, params.accel_m_per_s2
+            )
+            if t < best_t * 0.999:
+                best_t = t
+                best = _Layout(offsets_m=pos, speeds_m_per_s=1.0 / res.x[k], overshoot_m=overshoot)
+    return best
+
+
 def _lane_intervals(region: Region, v_m: float, half_band_m: float) -> list[tuple[float, float]]:
     """The polygon's u-extents within the band v ± half_band (merged pieces), in increasing u."""
     u0, v0, u1, v1 = region.shape.bounds
@@ -282,9 +351,9 @@ def _lane_height(
 
 
 def build_waypoints(
-    region: Region, lanes: list[Lane], speed_m_per_s: float, run_up_m: float, turn_speed_m_per_s: float
+    region: Region, lanes: list[Lane], run_up_m: float, turn_speed_m_per_s: float
 ) -> LampWaypoints:
-    """Boustrophedon waypoints: each lane with run-up before and after, sidesteps between lanes."""
+    """Boustrophedon waypoints: each lane (at its own speed) with run-up before and after, sidesteps between lanes."""
     pts: list[FloatArray] = []
     speeds: list[float] = []
     surf: list[bool] = []
@@ -302,7 +371,7 @@ def build_waypoints(
         for k, p in enumerate(lane_pts):
             pts.append(p)
             if k < len(lane_pts) - 1:
-                speeds.append(speed_m_per_s)
+                speeds.append(lane.speed_m_per_s)
                 surf.append(run_up_m == 0 or k == 1)
     positions = np.asarray(pts)
     axes = np.tile(-region.plane.normal, (len(positions), 1))
@@ -353,56 +422,86 @@ def plan_coverage(  # noqa: PLR0912 - one rule-by-rule recipe, kept in one place
         notes.append(f"paper rule: D_min = {ps.d_min_j_per_m2:.2f} J/m² at V_max, SF = {ps.scale_factor:.3f}")
         offsets = v0 + spacing / 2 + spacing * np.arange(n)
         offsets += (v1 - offsets[-1] - spacing / 2) / 2 if n > 1 else (v0 + v1) / 2 - offsets[0]
+        lane_speeds = np.full(n, speed)
     else:
-        n, spacing, speed, overshoot = _optimal_layout(
-            lamp, params, required_dose_j_per_m2 * params.safety_margin, width, length
-        )
+        layout = _weighted_layout(lamp, params, required_dose_j_per_m2 * params.safety_margin, width, length)
+        offsets = (v0 + v1) / 2 + layout.offsets_m
+        lane_speeds, overshoot = layout.speeds_m_per_s, layout.overshoot_m
+        n = offsets.size
+        spacing = float(np.min(np.diff(offsets))) if n > 1 else 0.0
+        speed = float(lane_speeds.max())
         run_up = _run_up_m(params, speed)
-        offsets = (v0 + v1) / 2 + (np.arange(n) - (n - 1) / 2) * spacing
     half_band = max(spacing / 2, 1e-3) if n > 1 else width / 2 + 1e-6
     lanes: list[Lane] = []
-    for v_lane in offsets:
+    for v_lane, v_speed in zip(offsets, lane_speeds, strict=True):
         for a, b in _merge(_lane_intervals(region, float(v_lane), half_band), 2 * (overshoot + run_up)):
             h = _lane_height(region, float(v_lane), a, b, params, surface_offset, half_band)
-            lanes.append(Lane(v_m=float(v_lane), u_start_m=a - overshoot, u_end_m=b + overshoot, lamp_height_m=h))
+            lanes.append(
+                Lane(v_m=float(v_lane), u_start_m=a - overshoot, u_end_m=b + overshoot, lamp_height_m=h,
+                     speed_m_per_s=float(v_speed))
+            )  # fmt: skip
     if not lanes:
         raise InputError("the region is empty: no lane crosses it")
+    base_lanes = lanes
+    row_of_lane = np.array([int(np.argmin(np.abs(offsets - ln.v_m))) for ln in base_lanes])
 
-    def build(v: float) -> tuple[LampWaypoints, LampPath]:
-        wp = build_waypoints(region, lanes, v, run_up, min(params.turn_speed_m_per_s, params.max_speed_m_per_s))
-        return wp, time_waypoints(wp, accel_m_per_s2=params.accel_m_per_s2)
+    def build(f_rows: FloatArray) -> tuple[list[Lane], LampWaypoints, LampPath]:
+        """Lanes, waypoints and timed path with each row of lanes' speed scaled by its factor."""
+        scaled = [
+            dataclasses.replace(ln, speed_m_per_s=min(ln.speed_m_per_s * f_rows[row_of_lane[i]], params.max_speed_m_per_s))
+            for i, ln in enumerate(base_lanes)
+        ]
+        slowest = min(ln.speed_m_per_s for ln in scaled)
+        if slowest < params.min_speed_m_per_s:
+            raise InputError(
+                f"the region needs a lamp speed of {slowest:.4f} m/s, below the minimum {params.min_speed_m_per_s} m/s"
+            )
+        wp = build_waypoints(region, scaled, run_up, min(params.turn_speed_m_per_s, params.max_speed_m_per_s))
+        return scaled, wp, time_waypoints(wp, accel_m_per_s2=params.accel_m_per_s2)
 
-    waypoints, path = build(speed)
+    f_rows = np.ones(n)
+    lanes, waypoints, path = build(f_rows)
     if params.speed_rule == "optimal" and surface is not None:
         target = required_dose_j_per_m2 * params.safety_margin
-        for _ in range(max_refinements):
+        mask = surface.region_mask
+        v_cells = region.plane.to_plane(surface.points_m[mask])[:, 1]
+        row_of_cell = np.argmin(np.abs(v_cells[:, None] - offsets[None, :]), axis=1)
+        for it in range(max_refinements):
             acc = DoseAccumulator(lamp, surface, occluder=occluder)
             acc.add_path(path)
-            dmin = float(acc.dose_j_per_m2[surface.region_mask].min())
-            if target * (1 - 1e-3) <= dmin <= target * 1.02 or (dmin > target and speed >= params.max_speed_m_per_s):
+            d = acc.dose_j_per_m2[mask]
+            dmin = float(d.min())
+            fastest = max(ln.speed_m_per_s for ln in lanes)
+            if target * (1 - 1e-3) <= dmin <= target * 1.02 or (dmin > target and fastest >= params.max_speed_m_per_s):
                 break
             if dmin <= 0:
                 notes.append("part of the region gets no light from the planned path (shadowed or out of the cone)")
                 break
-            # Dose scales as 1/speed: aim 0.5 % above the target.
-            new_speed = min(params.max_speed_m_per_s, speed * dmin / (target * 1.005))
-            if dmin < target:
+            row_ratio = np.full(n, np.inf)
+            np.minimum.at(row_ratio, row_of_cell, d / target)
+            row_ratio[~np.isfinite(row_ratio)] = dmin / target  # rows with no cell of their own
+            if row_ratio.max() / row_ratio.min() > 1.03 and it < max_refinements - 1:
+                # Some lanes fall short more than others (raised over an object, or the polygon's shape):
+                # slow those lanes alone, then check again.
+                f_rows = f_rows * np.clip(row_ratio / 1.005, 0.5, 2.0)
                 notes.append(
-                    f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: speed {speed:.3f} → {new_speed:.3f} m/s"
+                    f"predicted minimum {dmin:.1f} J/m² vs {target:.1f}: lane speeds set row by row"
+                    f" ({min(ln.speed_m_per_s for ln in lanes):.3f} … {fastest:.3f} m/s before)"
                 )
-            ratio = new_speed / speed
-            speed = new_speed
-            if speed < params.min_speed_m_per_s:
-                raise InputError(
-                    f"the region needs a lamp speed of {speed:.4f} m/s, below the minimum"
-                    f" {params.min_speed_m_per_s} m/s"
-                )
-            waypoints, path = build(speed)
-            # Every cell of the region is dosed at the lane speed (run-ups lie outside it and only slow
+                lanes, waypoints, path = build(f_rows)
+                continue
+            # Dose scales as 1/speed when every lane scales alike: aim 0.5 % above the target.
+            ratio = dmin / (target * 1.005)
+            if dmin < target:
+                notes.append(f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: every lane {1 / ratio:.3f}x slower")
+            f_rows = f_rows * ratio
+            lanes, waypoints, path = build(f_rows)
+            # Every cell of the region is dosed at its lanes' speed (run-ups lie outside it and only slow
             # down), so its dose scales exactly as 1/speed: a small correction needs no second check.
             # The job's predicted map, computed from the final path, is the verdict's anyway.
             if abs(ratio - 1.0) <= 0.10:
                 break
+        speed = max(ln.speed_m_per_s for ln in lanes)
     return CoveragePlan(
         rule=params.speed_rule,
         speed_m_per_s=speed,

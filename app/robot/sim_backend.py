@@ -31,10 +31,11 @@ class SimParams:
     ends of a 1 m lane get 1.7× the middle's dose (measured 1.66×), speed reached after ~0.35 m."""
     acceleration_limits: FloatArray = dataclasses.field(default_factory=lambda: ACCELERATION_LIMITS.copy())
     """Joint acceleration limits of the actual motion [m/s², rad/s²], shape (8,)."""
-    base_acceleration_limits: tuple[float, float, float] = (0.5, 0.5, 1.0)
-    """Base acceleration limits (x, y, yaw) [m/s², m/s², rad/s²]; the base's pose loop lags like the joints'."""
+    base_acceleration_limits: tuple[float, float, float] = (0.35, 0.35, 0.8)
+    """Base acceleration limits (x, y, yaw) [m/s², m/s², rad/s²] (the Fetch's navigation profile); the base's
+    pose loop lags like the joints'."""
     base_velocity_limits: tuple[float, float, float] = (1.0, 1.0, 1.5)
-    """Base velocity limits (x, y, yaw) [m/s, m/s, rad/s] (the Fetch's base is rated to 1 m/s)."""
+    """Base velocity limits (x, y, yaw) [m/s, m/s, rad/s] (the Fetch's navigation profile)."""
     realtime_factor: float | None = None
     """Wall-clock pacing: 1.0 = real time, 10 = ten times faster, None = as fast as possible (headless)."""
     adaptive_speed: bool = False

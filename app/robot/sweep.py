@@ -48,8 +48,8 @@ class SweepParams:
     lamp pointing down 0.3 m above a 0.72 m table) [m]."""
     lamp_forward_m: tuple[float, ...] = (0.15, 0.0, 0.3, -0.1)
     """Forward offsets of the lamp from the base centre to try, in order [m]."""
-    base_accel_m_per_s2: float = 0.5
-    """Base acceleration along a lane [m/s²] (assumed: a moderate value for the Fetch's base)."""
+    base_accel_m_per_s2: float = 0.35
+    """Base acceleration along a lane [m/s²]: acc_lim_x of the Fetch's navigation profile."""
     base_max_speed_m_per_s: float = 0.5
     """Fastest base speed along a lane [m/s] (Fetch's base is rated to 1 m/s)."""
     collision_step_m: float = 0.05
@@ -224,7 +224,7 @@ def _time_side(
             # region): the base first drives there on the new lane's line, lamp on (it only adds dose).
             us, on = [u_prev, *us], [False, *on]
         P = plane.to_world(np.column_stack([us, np.full(len(us), lane.v_m), np.full(len(us), lane.lamp_height_m)]))
-        v_lane = min(coverage.speed_m_per_s, params.base_max_speed_m_per_s)
+        v_lane = min(lane.speed_m_per_s, params.base_max_speed_m_per_s)
         wp = LampWaypoints(
             positions_m=P, axes=np.tile(-plane.normal, (len(us), 1)), speed_m_per_s=np.full(len(us) - 1, v_lane),
             on_surface=np.array(on),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 
 import numpy as np
 import numpy.typing as npt
@@ -46,10 +47,14 @@ class TimingParams:
     """Fraction of the acceleration limits that plans may use."""
     jerk_factor_per_s: float = 10.0
     """Jerk limit of joint-space transfers = this × the acceleration limit [1/s]."""
-    base_speed_m_per_s: float = 0.3
-    """Base driving speed between parts [m/s]."""
-    base_yaw_rate_rad_per_s: float = 0.5
-    """Base turning rate between parts [rad/s]."""
+    base_speed_m_per_s: float = 0.5
+    """Base driving speed between parts [m/s] (the Fetch's navigation profile allows 1.0)."""
+    base_yaw_rate_rad_per_s: float = 1.0
+    """Base turning rate between parts [rad/s] (navigation profile: 1.5)."""
+    base_accel_m_per_s2: float = 0.35
+    """Base acceleration [m/s²]: acc_lim_x of the Fetch's navigation profile (fetch_navigation move_base.yaml)."""
+    base_yaw_accel_rad_per_s2: float = 0.8
+    """Base angular acceleration [rad/s²]: acc_lim_theta of the same profile."""
     max_joint_jump_rad: float = 0.25
     """Largest joint change between neighbouring dense IK samples before the path counts as needing a
     reconfiguration (which a lane cannot do) [rad, m]."""
@@ -61,7 +66,8 @@ class TimingParams:
         if acc.shape != (len(PLANNER_JOINTS),) or np.any(~(acc > 0)):
             raise InputError(f"acceleration_limits must be 8 values > 0; got {acc}")
         object.__setattr__(self, "acceleration_limits", acc)
-        for name in ("step_m", "sample_dt_s", "corner_radius_m", "base_speed_m_per_s", "base_yaw_rate_rad_per_s", "jerk_factor_per_s"):
+        for name in ("step_m", "sample_dt_s", "corner_radius_m", "base_speed_m_per_s", "base_yaw_rate_rad_per_s",
+                     "base_accel_m_per_s2", "base_yaw_accel_rad_per_s2", "jerk_factor_per_s"):
             if not getattr(self, name) > 0:
                 raise InputError(f"TimingParams.{name} = {getattr(self, name)}; must be > 0")
         for name in ("velocity_scale", "acceleration_scale"):
@@ -497,33 +503,73 @@ def transfer(
     )
 
 
+def _trapezoid_s(distance: float, v_max: float, a_max: float, dt: float) -> FloatArray:
+    """Samples of s(t), 0 → distance, at rest at both ends, |v| ≤ v_max, |a| ≤ a_max, every dt."""
+    if distance <= 1e-12:
+        return np.zeros(1)
+    v_peak = min(v_max, math.sqrt(distance * a_max))
+    t_acc = v_peak / a_max
+    t_flat = max(0.0, (distance - v_peak * t_acc) / v_peak)
+    total = 2 * t_acc + t_flat
+    t = np.append(np.arange(0.0, total, dt), total)
+    s = np.where(
+        t < t_acc,
+        0.5 * a_max * t**2,
+        np.where(
+            t < t_acc + t_flat,
+            0.5 * a_max * t_acc**2 + v_peak * (t - t_acc),
+            distance - 0.5 * a_max * np.maximum(total - t, 0.0) ** 2,
+        ),
+    )
+    return np.clip(s, 0.0, distance)
+
+
 def base_drive(
-    q: npt.ArrayLike, T_world_from: FloatArray, T_world_to: FloatArray, *, params: TimingParams | None = None
+    q: npt.ArrayLike,
+    T_world_from: FloatArray,
+    T_world_to: FloatArray,
+    *,
+    via_xy_m: npt.ArrayLike | None = None,
+    params: TimingParams | None = None,
 ) -> JointTrajectory:
-    """The base drives from one pose to the next (turn, straight, turn), arm still, lamp off."""
+    """The base drives from one pose to the next, arm still, lamp off: a differential drive's turn on the
+    spot, straight leg, turn ... through the ``via_xy_m`` points, then a turn to the final heading. Every turn
+    and leg starts and ends at rest within the base's speed and acceleration limits (trapezoidal profiles)."""
     prm = params or TimingParams()
     x0, y0, yaw0 = _xy_yaw(T_world_from)
     x1, y1, yaw1 = _xy_yaw(T_world_to)
-    dist = float(np.hypot(x1 - x0, y1 - y0))
-    heading = float(np.arctan2(y1 - y0, x1 - x0)) if dist > 1e-6 else yaw0
-    legs = [(x0, y0, yaw0), (x0, y0, heading), (x1, y1, heading), (x1, y1, yaw1)]
-    durations = [abs(_wrap(heading - yaw0)) / prm.base_yaw_rate_rad_per_s, dist / prm.base_speed_m_per_s,
-                 abs(_wrap(yaw1 - heading)) / prm.base_yaw_rate_rad_per_s]
-    total = max(sum(durations), prm.sample_dt_s)
-    n = max(2, int(np.ceil(total / prm.sample_dt_s)) + 1)
-    ts = np.linspace(0.0, total, n)
-    knots = np.concatenate([[0.0], np.cumsum(durations)])
-    poses = np.array(legs)
-    yaw_unwrapped = yaw0 + np.concatenate([[0.0], np.cumsum([_wrap(poses[i + 1, 2] - poses[i, 2]) for i in range(3)])])
-    Ts = np.zeros((n, 4, 4))
-    for k, t in enumerate(ts):
-        x = np.interp(t, knots, poses[:, 0])
-        y = np.interp(t, knots, poses[:, 1])
-        yaw = np.interp(t, knots, yaw_unwrapped)
-        Ts[k] = planar_pose(x, y, yaw, z=float(np.asarray(T_world_from)[2, 3]))
+    z = float(np.asarray(T_world_from)[2, 3])
+    pts = [np.array([x0, y0])]
+    if via_xy_m is not None:
+        pts += [np.asarray(p, float).reshape(2) for p in np.asarray(via_xy_m, float).reshape(-1, 2)]
+    pts.append(np.array([x1, y1]))
+    dt = prm.sample_dt_s
+    poses: list[tuple[float, float, float]] = [(x0, y0, yaw0)]
+
+    def turn_to(yaw_target: float) -> None:
+        x, y, yaw = poses[-1]
+        d = _wrap(yaw_target - yaw)
+        for s in _trapezoid_s(abs(d), prm.base_yaw_rate_rad_per_s, prm.base_yaw_accel_rad_per_s2, dt)[1:]:
+            poses.append((x, y, yaw + math.copysign(s, d)))
+
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        dist = float(np.linalg.norm(b - a))
+        if dist < 1e-6:
+            continue
+        turn_to(float(np.arctan2(b[1] - a[1], b[0] - a[0])))
+        yaw = poses[-1][2]
+        for s in _trapezoid_s(dist, prm.base_speed_m_per_s, prm.base_accel_m_per_s2, dt)[1:]:
+            p = a + (b - a) * (s / dist)
+            poses.append((float(p[0]), float(p[1]), yaw))
+    turn_to(yaw1)
+    if len(poses) == 1:
+        poses.append(poses[0])
+    n = len(poses)
+    Ts = np.array([planar_pose(x, y, yaw, z=z) for x, y, yaw in poses])
+    Ts[-1] = planar_pose(x1, y1, yaw1, z=z)
     qq = np.broadcast_to(np.asarray(q, float).reshape(8), (n, 8)).copy()
-    return JointTrajectory(times_s=ts, q=qq, qd=np.zeros((n, 8)), Ts_world_base=Ts, lamp_on=np.zeros(n, bool),
-                           lamp_speed_m_per_s=np.zeros(n), part_index=np.full(n, -1))
+    return JointTrajectory(times_s=np.arange(n) * dt, q=qq, qd=np.zeros((n, 8)), Ts_world_base=Ts,
+                           lamp_on=np.zeros(n, bool), lamp_speed_m_per_s=np.zeros(n), part_index=np.full(n, -1))
 
 
 def planar_pose(x_m: float, y_m: float, yaw_rad: float, *, z: float = 0.0) -> FloatArray:
@@ -539,3 +585,4 @@ def _xy_yaw(T: FloatArray) -> tuple[float, float, float]:
 
 def _wrap(a: float) -> float:
     return float((a + np.pi) % (2 * np.pi) - np.pi)
+
