@@ -81,6 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --execute: measure the run with a simulated 15-sensor UV bar read over serial",
     )
     p.add_argument("--lamp-decay", action="store_true", help="apply the lamp's measured output decay")
+    p.add_argument(
+        "--parts", action="store_true",
+        help="cover the region part by part from fixed base poses instead of driving the base along the lanes",
+    )  # fmt: skip
     p.add_argument("--adaptive-speed", action="store_true", help="slow down as the lamp fades (with --lamp-decay)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors")
     p.add_argument("--out", type=Path, default=Path("out"), help="report folder")
@@ -162,6 +166,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         cell_m=args.cell,
         base_pose_xy_yaw=_parse_base(args.base),
         use_robot=not args.no_robot,
+        drive_along=not args.parts,
         lamp_decay=args.lamp_decay,
         adaptive_speed=args.adaptive_speed,
     )

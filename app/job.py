@@ -51,6 +51,9 @@ class JobRequest:
     """Base pose chosen by hand (x [m], y [m], yaw [rad]); None lets the planner place the base."""
     use_robot: bool = True
     """Plan and execute on the (simulated) Fetch; False flies the lamp path directly (no arm)."""
+    drive_along: bool = True
+    """With the planner placing the base: sweep long tables with the base driving each lane (one lane layout,
+    one or two sides); False: cover the region part by part, one base pose each."""
     lamp_decay: bool = False
     """Apply the lamp's measured output decay over the job."""
     adaptive_speed: bool = False
@@ -253,6 +256,7 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         use_robot=request.use_robot,
         base_pose_xy_yaw=request.base_pose_xy_yaw,
         cell_m=request.cell_m,
+        sweep=request.drive_along,
     )
     warnings += robot_warnings
     for c in coverage:
@@ -503,7 +507,7 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
 
     coverage, robot, paths, notes = plan_robot(
         sub, plan.lamp, max(deficit, 1e-3), params, grid=grid, scene=scene, use_robot=plan.request.use_robot,
-        base_pose_xy_yaw=plan.request.base_pose_xy_yaw, cell_m=cell,
+        base_pose_xy_yaw=plan.request.base_pose_xy_yaw, cell_m=cell, sweep=plan.request.drive_along,
     )  # fmt: skip
     warnings = [*plan.warnings, *notes]
     occluder = scene.occluder if scene is not None else None

@@ -337,7 +337,8 @@ def _plan_sweeps(
             trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=kin.velocity_limit, part_index=-1))
             trajs.append(_drive(TUCK_POSE, T_prev, side.T_world_base_start, boxes))
             q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
-        trajs.append(transfer(q_prev, tr.q[0], side.T_world_base_start, velocity_limit=kin.velocity_limit, part_index=k))
+        T0 = side.T_world_base_start
+        trajs.append(transfer(q_prev, tr.q[0], T0, velocity_limit=kin.velocity_limit, part_index=k))
         trajs.append(_hold(tr.q[0], side.T_world_base_start, SETTLE_S, part_index=k))
         trajs.append(tr)
         q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]
@@ -395,7 +396,8 @@ def plan_robot(
             # A sweep's lane ends are the base braking on the lane line and its lane changes happen at rest, so
             # the controller's lag does not cut them short: no extra run-up (checked on the lagging simulator).
             plan = _plan_sweeps(region, lamp, d_req, sweep_params, grid=grid, scene=scene, boxes=boxes, offset=offset)
-            return [p.coverage for p in plan.parts], plan, [lamp_path_from_trajectory(plan.trajectory)], list(plan.notes)
+            paths = [lamp_path_from_trajectory(plan.trajectory)]
+            return [p.coverage for p in plan.parts], plan, paths, list(plan.notes)
         except UnreachableError as exc:
             notes.append(f"no drive-along sweep ({exc}): the region is covered part by part")
     if base_pose_xy_yaw is not None:

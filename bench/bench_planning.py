@@ -22,6 +22,37 @@ from app.planning.surface_grid import region_grid
 TABLE = [[0.5, -0.5, 0.72], [1.1, -0.5, 0.72], [1.1, 0.5, 0.72], [0.5, 0.5, 0.72]]
 
 
+def _robot_sweep(region: object, grid: object, lamp: object, d_req: float, t_min: float) -> dict[str, object]:
+    """The table as the robot covers it: drive-along sweep from both sides, timed with the real limits, executed."""
+    from app.job_robot import kinematics, plan_robot
+    from app.robot.sim_backend import SimulatedFetch
+
+    t0 = time.perf_counter()
+    _, robot, _, _ = plan_robot(
+        region, lamp, d_req, CoverageParams(), grid=grid, scene=None, use_robot=True,  # type: ignore[arg-type]
+        base_pose_xy_yaw=None, cell_m=0.005,
+    )  # fmt: skip
+    t_plan = time.perf_counter() - t0
+    assert robot is not None
+    traj = robot.trajectory
+    dt = np.diff(traj.times_s)
+    t_on = float(np.sum(dt[traj.lamp_on[:-1]]))
+    res = SimulatedFetch(kinematics()).execute(traj)  # type: ignore[arg-type]
+    acc = DoseAccumulator(lamp, grid)  # type: ignore[arg-type]
+    acc.add_path(res.lamp_path)  # the actual motion's lamp poses (FK of the lagging joints and base)
+    v = judge(grid, acc.dose_j_per_m2, d_req)  # type: ignore[arg-type]
+    return {
+        "sides": len(robot.parts),
+        "planning_s": round(t_plan, 2),
+        "t_lamp_on_s": round(t_on, 1),
+        "t_total_s": round(float(traj.duration_s), 1),
+        "efficiency_lamp_on": round(t_min / t_on, 3),
+        "efficiency_total": round(t_min / float(traj.duration_s), 3),
+        "executed_min_dose_j_per_m2": round(v.min_dose_j_per_m2, 2),
+        "executed_pass": bool(v.passed),
+    }
+
+
 def main() -> None:
     lamp = load_lamp("seed-flashlight")
     d_req = required_dose_j_per_m2(0.0867, 99.9)
@@ -78,8 +109,10 @@ def main() -> None:
         },
         "efficiency_target": 0.6,
         "efficiency_pass": t_min / plan.duration_s >= 0.6,
-        "note": "Cartesian plan with the lamp acceleration limit (1 m/s²) and turn speed; the arm joint limits"
-        " are in bench_ik.py",
+        "note": "Cartesian plan with the lamp acceleration limit (1 m/s²) and turn speed; 'robot' is the same"
+        " table driven by the Fetch (base along the lanes at its navigation limits, arm joint limits for the"
+        " lane changes, executed on the lagging simulator); bench_ik.py has the demo scene's table",
+        "robot": _robot_sweep(region, grid, lamp, d_req, t_min),
     }
     print(json.dumps(out, indent=2))
 

@@ -32,6 +32,26 @@ def test_lag_is_first_order(planned):
     assert t_cross_act - tr.times_s[k] == pytest.approx(0.3, abs=0.03)
 
 
+def test_base_lags_like_a_first_order_loop(planned):
+    """A base driven at a steady 0.2 m/s trails its reference by v·τ = 60 mm, and stops where it was sent."""
+    from app.robot.timing import JointTrajectory, planar_pose
+
+    kin, tr = planned
+    t = np.arange(0.0, 6.0 + 1e-9, 0.01)
+    x = np.clip(0.2 * (t - 0.5), 0.0, 1.0)  # rest, 5 s at 0.2 m/s, rest
+    n = t.size
+    traj = JointTrajectory(
+        times_s=t, q=np.tile(tr.q[0], (n, 1)), qd=np.zeros((n, 8)),
+        Ts_world_base=np.array([planar_pose(float(xi), 0.0, 0.0) for xi in x]), lamp_on=np.zeros(n, bool),
+        lamp_speed_m_per_s=np.zeros(n), part_index=np.zeros(n, dtype=np.int64),
+    )  # fmt: skip
+    res = SimulatedFetch(kin).execute(traj)
+    x_act = res.Ts_world_base[:, 0, 3]
+    k = int(np.searchsorted(res.times_s, 4.0))
+    assert float(np.interp(res.times_s[k], t, x) - x_act[k]) == pytest.approx(0.2 * 0.3, abs=0.002)
+    assert x_act[-1] == pytest.approx(1.0, abs=1e-3)
+
+
 def test_estop_keeps_partial_motion(planned):
     """stop() mid-lane returns the samples so far (lamp poses included) and says it stopped."""
     kin, tr = planned

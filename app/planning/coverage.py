@@ -386,7 +386,7 @@ def build_waypoints(
     )
 
 
-def plan_coverage(  # noqa: PLR0912 - one rule-by-rule recipe, kept in one place
+def plan_coverage(  # noqa: PLR0912, PLR0915 - one rule-by-rule recipe, kept in one place
     region: Region,
     lamp: Lamp,
     required_dose_j_per_m2: float,
@@ -447,8 +447,9 @@ def plan_coverage(  # noqa: PLR0912 - one rule-by-rule recipe, kept in one place
 
     def build(f_rows: FloatArray) -> tuple[list[Lane], LampWaypoints, LampPath]:
         """Lanes, waypoints and timed path with each row of lanes' speed scaled by its factor."""
+        v_cap = params.max_speed_m_per_s
         scaled = [
-            dataclasses.replace(ln, speed_m_per_s=min(ln.speed_m_per_s * f_rows[row_of_lane[i]], params.max_speed_m_per_s))
+            dataclasses.replace(ln, speed_m_per_s=min(ln.speed_m_per_s * f_rows[row_of_lane[i]], v_cap))
             for i, ln in enumerate(base_lanes)
         ]
         slowest = min(ln.speed_m_per_s for ln in scaled)

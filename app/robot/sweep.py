@@ -56,7 +56,8 @@ class SweepParams:
     """Arm-vs-obstacle checks along a lane every this far [m]."""
 
     def __post_init__(self) -> None:
-        for name in ("base_radius_m", "max_reach_m", "base_accel_m_per_s2", "base_max_speed_m_per_s", "collision_step_m"):
+        positive = ("base_radius_m", "max_reach_m", "base_accel_m_per_s2", "base_max_speed_m_per_s", "collision_step_m")
+        for name in positive:
             if not getattr(self, name) > 0:
                 raise InputError(f"SweepParams.{name} = {getattr(self, name)}; must be > 0")
         if self.clearance_m < 0:
@@ -132,8 +133,17 @@ def plan_side(
     """IK, collision checks and timing of one side's lanes.
 
     Args:
+        region: The whole region (its plane frame's u axis is the lane direction).
+        coverage: The whole region's coverage plan (run-up, speeds).
+        lanes: This side's lanes, nearest to the base first.
+        heading_sign: +1: the base faces +u; −1: it faces −u (the lanes are on its left either way).
+        base_v_m: The base line's v coordinate [m].
         ik: The lamp IK (without collision checks: those run along the lane, ``in_collision_at``).
         in_collision_at: in_collision(q, T_world_base) of the arm against the obstacles.
+        floor_free: floor_free(x, y) of the world model, or None.
+        velocity_limit: Joint velocity limits for the lane changes.
+        params: Sweep settings.
+        part_index: Index of this side in the job's parts.
 
     Raises:
         UnreachableError: No lamp offset lets the arm hold every lane collision-free, or the base's
@@ -141,7 +151,7 @@ def plan_side(
     """
     plane = region.plane
     R = plane.T_world_plane[:3, :3]
-    u_dir, v_dir, n = R[:, 0], R[:, 1], R[:, 2]
+    u_dir, n = R[:, 0], R[:, 2]
     if float(n[2]) < math.cos(math.radians(5.0)):
         raise UnreachableError(
             f"drive-along sweeps need a level surface (normal within 5° of vertical); this one is tilted"
@@ -184,7 +194,7 @@ def plan_side(
     raise UnreachableError("no arm posture holds this side's lanes: " + "; ".join(reasons))
 
 
-def _time_side(
+def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, checks
     region: Region,
     coverage: CoveragePlan,
     runs: list[tuple[Lane, float, float]],
@@ -206,12 +216,12 @@ def _time_side(
 
     kin = kinematics()
     plane = region.plane
-    trajs: list[JointTrajectory] = []
     pts_all: list[FloatArray] = []
     spd_all: list[float] = []
     surf_all: list[bool] = []
     T_start = None
     u_prev: float | None = None
+    strokes: list[tuple[FloatArray, FloatArray, FloatArray]] = []
     for j, (lane, u_from, u_to) in enumerate(runs):
         q = ik_res.q[j]
         T_bl = kin.fk(q, LAMP_FRAME)
@@ -256,19 +266,7 @@ def _time_side(
                         )
         if T_start is None:
             T_start = Ts[0]
-        if j > 0:
-            # The arm carries the lamp across to this lane with the base at rest; the lamp stays on.
-            hop = transfer(ik_res.q[j - 1], q, Ts[0], velocity_limit=velocity_limit, part_index=part_index)
-            trajs.append(dataclasses.replace(hop, lamp_on=np.ones(hop.times_s.size, dtype=bool)))
-        n_s = path.times_s.size
-        speed = np.r_[np.linalg.norm(np.diff(path.positions_m, axis=0), axis=1) / np.diff(path.times_s), 0.0]
-        qd = np.zeros((n_s, 8))
-        trajs.append(
-            JointTrajectory(
-                times_s=path.times_s - path.times_s[0], q=np.tile(q, (n_s, 1)), qd=qd, Ts_world_base=Ts,
-                lamp_on=np.ones(n_s, dtype=bool), lamp_speed_m_per_s=speed, part_index=np.full(n_s, part_index),
-            )
-        )  # fmt: skip
+        strokes.append((path.times_s - path.times_s[0], base_xy[:, :2], q))
         if pts_all:
             spd_all.append(float(coverage.waypoints.speed_m_per_s.min()))
             surf_all.append(False)
@@ -276,6 +274,7 @@ def _time_side(
         spd_all.extend([v_lane] * (len(us) - 1))
         surf_all.extend(on)
     assert T_start is not None
+    trajectory = _blend_side(strokes, yaw, float(T_start[2, 3]), velocity_limit, part_index)
     P_all = np.array(pts_all)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(P_all, axis=0), axis=1) > 1e-9])
     waypoints = LampWaypoints(
@@ -285,7 +284,7 @@ def _time_side(
     return SweepSide(
         lanes=tuple(r[0] for r in runs), heading_sign=1.0 if float(heading @ plane.T_world_plane[:3, 0]) > 0 else -1.0,
         base_v_m=base_v_m, lamp_forward_m=fwd, q_lanes=ik_res.q.copy(), ik=ik_res,
-        trajectory=JointTrajectory.concatenate(trajs), waypoints=waypoints, T_world_base_start=T_start,
+        trajectory=trajectory, waypoints=waypoints, T_world_base_start=T_start,
     )  # fmt: skip
 
 
@@ -324,3 +323,70 @@ def assign_sides(
     if side_b:
         out.append((-1.0, v_b, [ln for v in side_b[::-1] for ln in by_v[v]]))
     return out
+
+
+def _blend_side(
+    strokes: list[tuple[FloatArray, FloatArray, FloatArray]],
+    yaw_rad: float,
+    z_m: float,
+    velocity_limit: FloatArray,
+    part_index: int,
+    dt_s: float = 0.01,
+) -> JointTrajectory:
+    """One side's trajectory: the base's lane strokes, with the arm's lane changes centred on the base's stops.
+
+    Each lane change (a jerk-limited joint move of duration T_h) starts T_h/2 before the base stops at the
+    end of a lane's run-up and ends T_h/2 after it sets off on the next (less when a stroke is short, then
+    the base waits): in the last half of the braking the base covers only a·(T_h/2)²/2 (≈ 3 cm), so the lamp
+    leaves the lane's line just at the far end of the run-up, and no time is spent standing still.
+
+    Args:
+        strokes: Per lane (times from 0 [s], base xy per sample (n, 2) [m], arm configuration (8,)).
+        yaw_rad: The base's heading along the side [rad].
+        z_m: The base frame's height [m].
+        velocity_limit: Joint velocity limits for the lane changes.
+        part_index: Index of this side in the job's parts.
+        dt_s: Sample period [s].
+    """
+    starts: list[float] = []
+    hops: list[tuple[float, JointTrajectory]] = []
+    t = 0.0
+    for j, (ts, _, q) in enumerate(strokes):
+        starts.append(t)
+        d_j = float(ts[-1])
+        if j + 1 < len(strokes):
+            hop = transfer(q, strokes[j + 1][2], np.eye(4), velocity_limit=velocity_limit)
+            t_h = hop.duration_s
+            d_next = float(strokes[j + 1][0][-1])
+            before = min(t_h / 2, d_j / 2)
+            after = min(t_h / 2, d_next / 2)
+            h0 = t + d_j - before
+            hops.append((h0, hop))
+            t = h0 + t_h - after
+        else:
+            t += d_j
+    times = np.arange(0.0, t + dt_s / 2, dt_s)
+    n = times.size
+    xy = np.zeros((n, 2))
+    q_all = np.zeros((n, 8))
+    for j, (ts, bxy, q) in enumerate(strokes):
+        s0 = starts[j]
+        s1 = starts[j + 1] if j + 1 < len(strokes) else np.inf
+        sel = (times >= s0 - 1e-9) & (times < s1 - 1e-9)
+        tl = np.clip(times[sel] - s0, 0.0, ts[-1])
+        xy[sel, 0] = np.interp(tl, ts, bxy[:, 0])
+        xy[sel, 1] = np.interp(tl, ts, bxy[:, 1])
+        q_all[sel] = q
+    for h0, hop in hops:
+        sel = (times >= h0) & (times <= h0 + hop.duration_s)
+        th = times[sel] - h0
+        q_all[sel] = np.column_stack([np.interp(th, hop.times_s, hop.q[:, k]) for k in range(8)])
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    Ts = np.tile(np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, z_m], [0.0, 0.0, 0.0, 1.0]]), (n, 1, 1))
+    Ts[:, 0, 3], Ts[:, 1, 3] = xy[:, 0], xy[:, 1]
+    qd = np.gradient(q_all, times, axis=0) if n > 1 else np.zeros_like(q_all)
+    speed = np.r_[np.linalg.norm(np.diff(xy, axis=0), axis=1) / dt_s, 0.0] if n > 1 else np.zeros(n)
+    return JointTrajectory(
+        times_s=times, q=q_all, qd=qd, Ts_world_base=Ts, lamp_on=np.ones(n, dtype=bool), lamp_speed_m_per_s=speed,
+        part_index=np.full(n, part_index),
+    )  # fmt: skip

@@ -7,6 +7,7 @@ velocity limit is the commanded lamp speed; joint-space transfers (lamp off) go 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
 import math
 
@@ -532,9 +533,12 @@ def base_drive(
     via_xy_m: npt.ArrayLike | None = None,
     params: TimingParams | None = None,
 ) -> JointTrajectory:
-    """The base drives from one pose to the next, arm still, lamp off: a differential drive's turn on the
-    spot, straight leg, turn ... through the ``via_xy_m`` points, then a turn to the final heading. Every turn
-    and leg starts and ends at rest within the base's speed and acceleration limits (trapezoidal profiles)."""
+    """The base drives from one pose to the next, arm still, lamp off.
+
+    A differential drive's turn on the spot, straight leg, turn ... through the ``via_xy_m`` points, then a
+    turn to the final heading. Every turn and leg starts and ends at rest within the base's speed and
+    acceleration limits (trapezoidal profiles).
+    """
     prm = params or TimingParams()
     x0, y0, yaw0 = _xy_yaw(T_world_from)
     x1, y1, yaw1 = _xy_yaw(T_world_to)
@@ -552,7 +556,7 @@ def base_drive(
         for s in _trapezoid_s(abs(d), prm.base_yaw_rate_rad_per_s, prm.base_yaw_accel_rad_per_s2, dt)[1:]:
             poses.append((x, y, yaw + math.copysign(s, d)))
 
-    for a, b in zip(pts[:-1], pts[1:], strict=True):
+    for a, b in itertools.pairwise(pts):
         dist = float(np.linalg.norm(b - a))
         if dist < 1e-6:
             continue
