@@ -166,6 +166,10 @@ def _plan_part(
     from app.robot.timing import time_lamp_path
 
     T = part.T_world_base  # type: ignore[attr-defined]
+    # One speed for all of a part's lanes: on the lagging simulator, per-lane speeds on these short arm-driven
+    # lanes saved nothing (demo table: 235 s vs 234 s) and lost dose at the outer lanes' turn-arounds
+    # (executed minimum 77.0 vs 80.6 J/m² for D_req 79.7).
+    params = dataclasses.replace(params, per_lane_speeds=False)
     sub = make_region(_clean_outline(part.polygon_world_m), lane_direction=part.lane_direction_world)  # type: ignore[attr-defined]
     sub_grid = region_grid(sub, cell_m=max(cell_m, 0.01), surface_offset=offset)  # type: ignore[arg-type]
     ik = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()

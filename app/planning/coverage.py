@@ -58,6 +58,9 @@ class CoverageParams:
     of speed·τ past the lane's dosing stretch (only that part is credited to the lane ends)."""
     turn_speed_m_per_s: float = 0.25
     """Speed limit on the sidestep between lanes [m/s]."""
+    per_lane_speeds: bool = True
+    """Let the layout give each lane its own speed (a linear program; outer lanes typically slower); False
+    keeps one speed for all lanes."""
     min_clearance_m: float = 0.10
     """The lamp stays at least this far above anything under its lane (objects on the table) [m]."""
     paper_max_speed_m_per_s: float = 1.0
@@ -267,7 +270,7 @@ def _weighted_layout(
     uniform = _Layout(
         offsets_m=(np.arange(n) - (n - 1) / 2) * spacing, speeds_m_per_s=np.full(n, speed), overshoot_m=overshoot
     )
-    if n < 2:
+    if n < 2 or not params.per_lane_speeds:
         return uniform
     c, e = _perpendicular_map(lamp, params.height_m, 0.002)
     g = np.trapezoid(e, c, axis=0)
