@@ -46,6 +46,9 @@ class RobotPlan:
     """``app.robot.timing.JointTrajectory`` of the whole job (transfers, lanes, base drives)."""
     reachable_fraction: float
     notes: tuple[str, ...]
+    mode: str = "parts"
+    """How the base moves: "drive_along" (the base drives the lanes, one part per side of the table) or
+    "parts" (one fixed base pose per part)."""
 
     @property
     def base_poses_xy_yaw(self) -> list[tuple[float, float, float]]:
@@ -356,7 +359,9 @@ def _plan_sweeps(
         f"drive-along sweep: {len(cov.lanes)} lanes at {cov.speed_m_per_s:.3f} m/s from {len(sides)} side(s) of the"
         " table; the base drives each lane, the arm holds the lamp and steps it across between lanes"
     ]
-    return RobotPlan(parts=tuple(parts), trajectory=trajectory, reachable_fraction=1.0, notes=tuple(notes))
+    return RobotPlan(
+        parts=tuple(parts), trajectory=trajectory, reachable_fraction=1.0, notes=tuple(notes), mode="drive_along"
+    )
 
 
 def plan_robot(

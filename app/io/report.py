@@ -71,6 +71,8 @@ def build_report(
         "reachable_fraction": 1.0 if robot is None else robot.reachable_fraction,
         "base_poses_xy_yaw": [] if robot is None else [list(p) for p in robot.base_poses_xy_yaw],
         "parts": len(plan.coverage),
+        "base_motion": "none" if robot is None else robot.mode,
+        "lane_speeds_m_per_s": [ln.speed_m_per_s for c in plan.coverage for ln in c.lanes],
         "warnings": list(plan.warnings),
         "predicted": _verdict_block(plan.predicted),
         "planning_time_s": plan.planning_time_s,
