@@ -389,6 +389,25 @@ def build_waypoints(
     )
 
 
+def _check_cells(surface: SurfaceSamples, region: Region, *, stride: int = 4, band_m: float = 0.03) -> SurfaceSamples:
+    """The region cells the planner's dose check looks at: on a plane grid, every cell near the region's edge
+    or off the plane (on an object), and every ``stride``-th column elsewhere (along the lanes the dose is
+    steady), with every row kept (across the lanes it ripples); otherwise all of the region's samples."""
+    mask = surface.region_mask
+    if surface.grid_shape is None or surface.cell_m is None:
+        keep = mask
+    else:
+        from scipy.ndimage import distance_transform_edt
+
+        rows, cols = surface.grid_shape
+        inside = mask.reshape(rows, cols)
+        near_edge = distance_transform_edt(np.pad(inside, 1))[1:-1, 1:-1] * surface.cell_m <= band_m
+        off_plane = np.abs(region.plane.to_plane(surface.points_m)[:, 2].reshape(rows, cols)) > 1e-3
+        column = (np.arange(cols) % stride == 0)[None, :]
+        keep = (inside & (near_edge | off_plane | column)).reshape(-1)
+    return SurfaceSamples(points_m=surface.points_m[keep], normals=surface.normals[keep], area_m2=surface.area_m2[keep])
+
+
 def plan_coverage(  # noqa: PLR0912, PLR0915 - one rule-by-rule recipe, kept in one place
     region: Region,
     lamp: Lamp,
@@ -467,13 +486,13 @@ def plan_coverage(  # noqa: PLR0912, PLR0915 - one rule-by-rule recipe, kept in 
     lanes, waypoints, path = build(f_rows)
     if params.speed_rule == "optimal" and surface is not None:
         target = required_dose_j_per_m2 * params.safety_margin
-        mask = surface.region_mask
-        v_cells = region.plane.to_plane(surface.points_m[mask])[:, 1]
+        cells = _check_cells(surface, region)
+        v_cells = region.plane.to_plane(cells.points_m)[:, 1]
         row_of_cell = np.argmin(np.abs(v_cells[:, None] - offsets[None, :]), axis=1)
         for it in range(max_refinements):
-            acc = DoseAccumulator(lamp, surface, occluder=occluder)
+            acc = DoseAccumulator(lamp, cells, occluder=occluder)
             acc.add_path(path)
-            d = acc.dose_j_per_m2[mask]
+            d = acc.dose_j_per_m2
             dmin = float(d.min())
             fastest = max(ln.speed_m_per_s for ln in lanes)
             if target * (1 - 1e-3) <= dmin <= target * 1.02 or (dmin > target and fastest >= params.max_speed_m_per_s):
