@@ -314,7 +314,7 @@ def _plan_sweeps(
     """
     from app.robot.base_placement import make_box_collision_checker
     from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
-    from app.robot.sweep import SweepParams, assign_sides, plan_side
+    from app.robot.sweep import SideChecks, SweepParams, assign_sides, plan_side
     from app.robot.timing import JointTrajectory, TimedPath, transfer
 
     sp = SweepParams()
@@ -327,10 +327,12 @@ def _plan_sweeps(
     def in_collision_at(q: FloatArray, T_world_base: FloatArray) -> bool:
         return bool(boxes) and make_box_collision_checker(ik, boxes, T_world_base)(q)
 
+    floor_free = floor_free_from(scene)
     sides = [
         plan_side(
-            region, cov, lanes, heading_sign=sign, base_v_m=v_base, ik=ik, in_collision_at=in_collision_at,
-            floor_free=floor_free_from(scene), velocity_limit=kin.velocity_limit, params=sp, part_index=k,
+            region, cov, lanes, heading_sign=sign, base_v_m=v_base, ik=ik,
+            checks=SideChecks(in_collision_at=in_collision_at, floor_free=floor_free,
+                              velocity_limit=kin.velocity_limit, params=sp, part_index=k),
         )
         for k, (sign, v_base, lanes) in enumerate(assign_sides(region, cov.lanes, boxes, sp))
     ]  # fmt: skip

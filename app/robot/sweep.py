@@ -86,6 +86,21 @@ class SweepSide:
     T_world_base_start: FloatArray
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SideChecks:
+    """What a side's lanes are checked and timed against."""
+
+    in_collision_at: Callable[[FloatArray, FloatArray], bool]
+    """in_collision(q, T_world_base) of the arm against the obstacles."""
+    floor_free: Callable[[float, float], bool] | None
+    """floor_free(x, y) of the world model, or None."""
+    velocity_limit: FloatArray
+    """Joint velocity limits for the lane changes."""
+    params: SweepParams
+    part_index: int
+    """Index of this side in the job's parts."""
+
+
 def _yaw_of(direction: FloatArray) -> float:
     return math.atan2(float(direction[1]), float(direction[0]))
 
@@ -124,11 +139,7 @@ def plan_side(
     heading_sign: float,
     base_v_m: float,
     ik: LampIk,
-    in_collision_at: Callable[[FloatArray, FloatArray], bool],
-    floor_free: Callable[[float, float], bool] | None,
-    velocity_limit: FloatArray,
-    params: SweepParams,
-    part_index: int,
+    checks: SideChecks,
 ) -> SweepSide:
     """IK, collision checks and timing of one side's lanes.
 
@@ -138,18 +149,15 @@ def plan_side(
         lanes: This side's lanes, nearest to the base first.
         heading_sign: +1: the base faces +u; −1: it faces −u (the lanes are on its left either way).
         base_v_m: The base line's v coordinate [m].
-        ik: The lamp IK (without collision checks: those run along the lane, ``in_collision_at``).
-        in_collision_at: in_collision(q, T_world_base) of the arm against the obstacles.
-        floor_free: floor_free(x, y) of the world model, or None.
-        velocity_limit: Joint velocity limits for the lane changes.
-        params: Sweep settings.
-        part_index: Index of this side in the job's parts.
+        ik: The lamp IK (without collision checks: those run along the lane, ``checks.in_collision_at``).
+        checks: Obstacles, floor, joint limits, settings.
 
     Raises:
         UnreachableError: No lamp offset lets the arm hold every lane collision-free, or the base's
             path beside the table is not free floor.
     """
     plane = region.plane
+    params = checks.params
     R = plane.T_world_plane[:3, :3]
     u_dir, n = R[:, 0], R[:, 2]
     if float(n[2]) < math.cos(math.radians(5.0)):
@@ -185,10 +193,8 @@ def plan_side(
             continue
         try:
             return _time_side(
-                region, coverage, runs, res, fwd=fwd, yaw=yaw, heading=heading, left=left, base_v_m=base_v_m,
-                in_collision_at=in_collision_at, floor_free=floor_free, velocity_limit=velocity_limit,
-                params=params, part_index=part_index,
-            )  # fmt: skip
+                region, runs, res, fwd=fwd, yaw=yaw, heading=heading, left=left, base_v_m=base_v_m, checks=checks
+            )
         except UnreachableError as exc:
             reasons.append(f"lamp {fwd:+.2f} m ahead: {exc}")
     raise UnreachableError("no arm posture holds this side's lanes: " + "; ".join(reasons))
@@ -196,7 +202,6 @@ def plan_side(
 
 def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, checks
     region: Region,
-    coverage: CoveragePlan,
     runs: list[tuple[Lane, float, float]],
     ik_res: IkResult,
     *,
@@ -205,17 +210,14 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
     heading: FloatArray,
     left: FloatArray,
     base_v_m: float,
-    in_collision_at: Callable[[FloatArray, FloatArray], bool],
-    floor_free: Callable[[float, float], bool] | None,
-    velocity_limit: FloatArray,
-    params: SweepParams,
-    part_index: int,
+    checks: SideChecks,
 ) -> SweepSide:
     from app.job_robot import kinematics
     from app.robot.kinematics import LAMP_FRAME
 
     kin = kinematics()
     plane = region.plane
+    params, in_collision_at, floor_free = checks.params, checks.in_collision_at, checks.floor_free
     pts_all: list[FloatArray] = []
     spd_all: list[float] = []
     surf_all: list[bool] = []
@@ -268,13 +270,13 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
             T_start = Ts[0]
         strokes.append((path.times_s - path.times_s[0], base_xy[:, :2], q))
         if pts_all:
-            spd_all.append(float(coverage.waypoints.speed_m_per_s.min()))
+            spd_all.append(float(min(r[0].speed_m_per_s for r in runs)))
             surf_all.append(False)
         pts_all.extend(P)
         spd_all.extend([v_lane] * (len(us) - 1))
         surf_all.extend(on)
     assert T_start is not None
-    trajectory = _blend_side(strokes, yaw, float(T_start[2, 3]), velocity_limit, part_index)
+    trajectory = _blend_side(strokes, yaw, float(T_start[2, 3]), checks.velocity_limit, checks.part_index)
     P_all = np.array(pts_all)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(P_all, axis=0), axis=1) > 1e-9])
     waypoints = LampWaypoints(
