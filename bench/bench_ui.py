@@ -3,6 +3,11 @@
 Prints one JSON object. The browser part runs the real flow in headless Chromium (skipped when
 /usr/bin/chromium is absent): "Plan path" click → path on the page, and the heat-map update rate
 and frame size that the browser's websocket receives while the robot moves.
+
+Click → path is timed in the page (tests/browser_flow.py): from the click event on the button to the
+end of the first WebGL frame that drew the path's line geometry. The first click of the session and
+PLAN_REPEATS more are timed; "server" is the click until the server handed the drawing to its
+websocket, "page" the rest (websocket out, decoding, scene update, the frames).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from app.ui.heatmap import HeatmapStyle, colormap_rgb, dose_to_rgba
 D_REQ = 79.7
 TARGET_PLAN_S = 1.0
 TARGET_RATE_HZ = 5.0
+PLAN_REPEATS = 4
 
 
 def _dose_field(rows: int, cols: int) -> np.ndarray:
@@ -82,14 +88,25 @@ def _browser() -> dict[str, object]:
                 server, app = start("demo", host="127.0.0.1", port=0, report_root=Path(tmp))
             try:
                 with chromium_page() as (_, page):
-                    m = run_flow(app, page, Path(tmp) / "artifacts", run_wall_s=5.0)
+                    m = run_flow(app, page, Path(tmp) / "artifacts", run_wall_s=5.0, plan_repeats=PLAN_REPEATS)
             finally:
                 app.close()
                 with contextlib.redirect_stdout(sys.stderr):
                     server.stop()
+    lat = m.plan_latencies
+
+    def median(values: list[float]) -> float:
+        return round(float(np.median(values)), 3)
+
     return {
         "plan_click_to_preview_s": round(m.plan_click_to_preview_s, 3),
+        "plan_click_to_preview_median_s": median([x.click_to_preview_s for x in lat]),
+        "plan_click_to_preview_all_s": [round(x.click_to_preview_s, 3) for x in lat],
+        "plan_preview_server_median_s": median([x.server_preview_s for x in lat]),
+        "plan_preview_page_median_s": median([x.page_preview_s for x in lat]),
         "plan_click_to_path_s": round(m.plan_click_to_path_s, 3),
+        "plan_click_to_path_median_s": median([x.click_to_plan_s for x in lat]),
+        "plan_path_server_median_s": median([x.server_plan_s for x in lat]),
         "planning_time_s": round(app.session.plan.planning_time_s, 3),
         "execution_wall_s": round(m.execution_wall_s, 2),
         "heatmap_frames": m.heatmap_frames,
@@ -115,11 +132,15 @@ def main() -> None:
         "name": "ui",
         "heatmap_encoding": encode,
         "browser": browser,
-        "targets": {"plan_click_to_path_s": f"< {TARGET_PLAN_S}", "heatmap_rate_hz": f">= {TARGET_RATE_HZ}"},
+        "targets": {
+            "plan_click_to_preview_s": f"< {TARGET_PLAN_S}",
+            "plan_click_to_path_s": f"< {TARGET_PLAN_S}",
+            "heatmap_rate_hz": f">= {TARGET_RATE_HZ}",
+        },
     }
     if "plan_click_to_path_s" in browser:
         out["pass"] = {
-            "plan_click_to_preview": browser["plan_click_to_preview_s"] < TARGET_PLAN_S,  # type: ignore[operator]
+            "plan_click_to_preview": max(browser["plan_click_to_preview_all_s"]) < TARGET_PLAN_S,  # type: ignore[arg-type]
             "plan_click_to_full_plan": browser["plan_click_to_path_s"] < TARGET_PLAN_S,  # type: ignore[operator]
             "heatmap_rate": browser["heatmap_rate_hz_in_browser"] >= TARGET_RATE_HZ,  # type: ignore[operator]
         }

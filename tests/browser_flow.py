@@ -3,6 +3,10 @@
 Corners are placed by real mouse clicks on the WebGL canvas: the camera is put at a known pose, the
 corner's world point is projected to a pixel with the camera the page reports, and the mouse clicks
 there; viser's client casts the ray and the app picks the cloud point under it.
+
+"Plan path" click → path latency is measured inside the page (``PAGE_PROBE_JS``): from the click event
+the browser dispatched on the button to the end of the first WebGL frame that drew the path node's line
+geometry with the segment count the server sent (the frame read back, so its pixels are rasterised).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import viser
 import viser.transforms as vtf
 from playwright.sync_api import BrowserContext, Page, ViewportSize, sync_playwright
 
-from app.ui.server import UvApp
+from app.ui.server import PATH_NODE, PlanTiming, UvApp
 from app.ui.session import Phase
 from tests.viser_ws import decode_frame
 
@@ -49,14 +53,85 @@ SHOT_CAMERA_POSITION_M = (1.3, -0.6, 1.35)
 SHOT_CAMERA_LOOK_AT_M = (0.65, 0.0, 0.72)
 
 
+PAGE_PROBE_JS = """
+(pathNode) => {
+  if (window.__uvbotLatency) return;
+  const m = window.__viserMutable;  // viser's own hook for end-to-end tests
+  if (!m || !m.scene || !m.canvas) throw new Error("viser's test hook window.__viserMutable is missing");
+  const L = (window.__uvbotLatency = { clicks: [], draws: [] });
+  const now = () => performance.timeOrigin + performance.now();
+  document.addEventListener("click", (e) => {
+    const b = e.target instanceof Element ? e.target.closest("button") : null;
+    if (b && b.textContent.trim() === "Plan path") L.clicks.push(performance.timeOrigin + e.timeStamp);
+  }, true);
+  const gl = m.canvas.getContext("webgl2") || m.canvas.getContext("webgl");
+  const pixel = new Uint8Array(4);
+  const hooked = new WeakSet();
+  const seen = new Set();
+  let pending = [];
+  const scene = m.scene;
+  const before = scene.onBeforeRender;
+  const after = scene.onAfterRender;
+  scene.onBeforeRender = function (...args) {
+    before.apply(this, args);
+    const node = m.nodeRefFromName[pathNode];
+    if (!node) return;
+    node.traverse((o) => {
+      if (hooked.has(o) || !o.isMesh) return;  // LineSegments2 is a mesh of instanced segments
+      hooked.add(o);
+      const drawn = o.onAfterRender;
+      o.onAfterRender = function (renderer, sc, camera, geometry, ...rest) {
+        drawn.call(this, renderer, sc, camera, geometry, ...rest);
+        if (seen.has(geometry.uuid)) return;
+        seen.add(geometry.uuid);
+        const start = geometry.attributes.instanceStart;
+        pending.push(start ? start.count : -1);
+      };
+    });
+  };
+  scene.onAfterRender = function (...args) {
+    after.apply(this, args);
+    if (!pending.length) return;
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);  // returns once this frame is rasterised
+    const t = now();
+    for (const segments of pending) L.draws.push({ t, segments });
+    pending = [];
+  };
+}
+"""
+"""Installed once per page: records the "Plan path" click events and, for every new line geometry of the
+path node, when the first frame that drew it was finished (epoch ms)."""
+
+
+@dataclasses.dataclass(kw_only=True)
+class PlanLatency:
+    """One "Plan path" click, timed from the page's click event [s]."""
+
+    click_to_preview_s: float
+    """To the end of the first frame with the lanes' preview drawn."""
+    click_to_plan_s: float
+    """To the end of the first frame with the full plan's path drawn."""
+    server_preview_s: float
+    """To the server handing the preview to its websocket (the click's trip in, ``preview_path``, drawing)."""
+    server_plan_s: float
+    """To the server handing the full plan to its websocket."""
+
+    @property
+    def page_preview_s(self) -> float:
+        """The page's share of the preview: the websocket out, decoding, the scene update, the frames [s]."""
+        return self.click_to_preview_s - self.server_preview_s
+
+
 @dataclasses.dataclass(kw_only=True)
 class FlowMetrics:
     """What the flow measured in the browser."""
 
     plan_click_to_preview_s: float
-    """From the "Plan path" click to the lanes' preview shown in the page [s]."""
+    """From the "Plan path" click to the lanes' preview drawn in the page's WebGL frame (first click) [s]."""
     plan_click_to_path_s: float
-    """From the "Plan path" click to the plan's summary shown in the page (sent with the path) [s]."""
+    """From the "Plan path" click to the full plan's path drawn in the page (first click) [s]."""
+    plan_latencies: list[PlanLatency]
+    """The first click, then the repeated ones (``plan_repeats``)."""
     execution_wall_s: float
     frames_during_execution: int
     """All websocket frames the page received while the robot moved."""
@@ -124,8 +199,50 @@ def _wait(predicate, timeout_s: float, what: str, page: Page | None = None) -> N
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0) -> FlowMetrics:  # noqa: PLR0915 - one flow, read top to bottom
-    """Open the page, click 4 corners, choose 99.9 %, plan, execute (~run_wall_s), approve; measure on the way."""
+def click_plan(app: UvApp, page: Page) -> PlanLatency:
+    """Click "Plan path" as a person does and time it in the page until the full plan's path is drawn."""
+    page.evaluate(PAGE_PROBE_JS, PATH_NODE)
+    clicks0 = page.evaluate("window.__uvbotLatency.clicks.length")
+    draws0 = page.evaluate("window.__uvbotLatency.draws.length")
+    app.plan_timing = None
+    page.get_by_role("button", name="Plan path").click()
+    _wait(lambda: app.plan_timing is not None and app.plan_timing.plan_sent_at_s is not None, 60.0, "the plan", page)
+    timing = app.plan_timing
+    assert timing is not None and timing.preview_sent_at_s is not None and timing.plan_sent_at_s is not None
+
+    page.wait_for_function(f"window.__uvbotLatency.draws.length >= {draws0 + 2}", polling=100, timeout=30_000)
+
+    def drawn() -> tuple[dict, dict] | None:
+        return _preview_and_plan(page.evaluate(f"window.__uvbotLatency.draws.slice({draws0})"), timing)
+
+    _wait(lambda: drawn() is not None, 30.0, "the plan's path in a rendered frame", page)
+    preview, plan = drawn()  # type: ignore[misc]
+    clicks = page.evaluate(f"window.__uvbotLatency.clicks.slice({clicks0})")
+    assert len(clicks) == 1, f"expected one click event on 'Plan path', the page saw {len(clicks)}"
+    click_s = clicks[0] / 1000.0
+    assert timing.received_at_s >= click_s - 0.01, "page and server clocks disagree"
+    return PlanLatency(
+        click_to_preview_s=preview["t"] / 1000.0 - click_s,
+        click_to_plan_s=plan["t"] / 1000.0 - click_s,
+        server_preview_s=timing.preview_sent_at_s - click_s,
+        server_plan_s=timing.plan_sent_at_s - click_s,
+    )
+
+
+def _preview_and_plan(draws: list[dict], timing: PlanTiming) -> tuple[dict, dict] | None:
+    """The first drawn path geometry with the preview's segment count, then the first later one with the plan's."""
+    for i, d in enumerate(draws):
+        if d["segments"] == timing.preview_segments:
+            plan = next((e for e in draws[i + 1 :] if e["segments"] == timing.plan_segments), None)
+            return None if plan is None else (d, plan)
+    return None
+
+
+def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0, plan_repeats: int = 0) -> FlowMetrics:  # noqa: PLR0915 - one flow, read top to bottom
+    """Open the page, click 4 corners, choose 99.9 %, plan, execute (~run_wall_s), approve; measure on the way.
+
+    ``plan_repeats`` more "Plan path" clicks (each waited out) are timed after the first one.
+    """
     frames: list[tuple[float, bytes | str]] = []
     page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.monotonic(), payload))))
     page.goto(f"http://127.0.0.1:{app.server.get_port()}")
@@ -150,12 +267,8 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     page.get_by_role("button", name="99.9 %", exact=True).click()
     _wait(lambda: app.session.settings.reduction_percent == 99.9, 10.0, "the 99.9 % choice")
 
-    t_click = time.monotonic()
-    page.get_by_role("button", name="Plan path").click()
-    page.get_by_text("Lanes shown").or_(page.get_by_text("estimated time")).first.wait_for(timeout=60_000)
-    plan_click_to_preview_s = time.monotonic() - t_click
+    latencies = [click_plan(app, page) for _ in range(1 + plan_repeats)]
     page.get_by_text("estimated time").wait_for(timeout=60_000)
-    plan_click_to_path_s = time.monotonic() - t_click
 
     app.session.time_scale = app.session.plan.planned_duration_s / run_wall_s
     pushes0 = app.session.live_pushes
@@ -186,8 +299,9 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     page.screenshot(path=str(shot))
     assert app.session.decision is not None
     return FlowMetrics(
-        plan_click_to_preview_s=plan_click_to_preview_s,
-        plan_click_to_path_s=plan_click_to_path_s,
+        plan_click_to_preview_s=latencies[0].click_to_preview_s,
+        plan_click_to_path_s=latencies[0].click_to_plan_s,
+        plan_latencies=latencies,
         execution_wall_s=t1 - t0,
         frames_during_execution=len(during),
         heatmap_frames=len(heat),

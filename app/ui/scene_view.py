@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+import trimesh
 import viser
 import viser.transforms as vtf
+import yourdfpy
 from viser.extras import ViserUrdf
 
 from app.robot.kinematics import DEFAULT_URDF, LAMP_FRAME, FetchKinematics, rotation_to_wxyz
@@ -18,6 +21,14 @@ FloatArray = npt.NDArray[np.float64]
 CONE_SEGMENTS = 32
 CONE_RGB = (120, 80, 255)
 """365 nm reads as violet."""
+ROBOT_ROUGHNESS = 0.7
+AMBIENT_INTENSITY = 0.6
+"""Fills what viser's two directional lights leave dark, in place of the environment map.
+
+The page draws without viser's default environment map: image-based lighting was the dearest shading in
+software WebGL (the robot's links ~35 ms of a ~125 ms frame; ~80 ms without it). The robot's links then
+need a matte material: the URDF's meshes carry colours only, which a glTF loader shades as rough
+metal, black without an environment to reflect."""
 
 
 def cone_mesh(radius_m: float, length_m: float, segments: int = CONE_SEGMENTS) -> tuple[FloatArray, np.ndarray]:
@@ -34,6 +45,22 @@ def cone_mesh(radius_m: float, length_m: float, segments: int = CONE_SEGMENTS) -
     return vertices, faces
 
 
+def matte_urdf(urdf_path: Path) -> yourdfpy.URDF:
+    """The robot description with its meshes, each link's colour as a non-metallic glTF material."""
+    urdf = yourdfpy.URDF.load(
+        urdf_path, build_scene_graph=True, load_meshes=True,
+        filename_handler=partial(yourdfpy.filename_handler_magic, dir=Path(urdf_path).parent),
+    )  # fmt: skip
+    for mesh in urdf.scene.geometry.values():
+        rgba = np.asarray(mesh.visual.face_colors, dtype=np.float64).mean(axis=0) / 255.0
+        mesh.visual = trimesh.visual.TextureVisuals(
+            material=trimesh.visual.material.PBRMaterial(
+                baseColorFactor=rgba, metallicFactor=0.0, roughnessFactor=ROBOT_ROUGHNESS
+            )
+        )
+    return urdf
+
+
 def T_to_wxyz_position(T: FloatArray) -> tuple[FloatArray, FloatArray]:
     """A 4x4 transform → (wxyz (4,), position (3,)) for a viser node."""
     return rotation_to_wxyz(T[:3, :3]), np.asarray(T[:3, 3], dtype=np.float64)
@@ -48,6 +75,7 @@ class SceneView:
         *,
         cloud_points_m: FloatArray,
         cloud_colors: npt.NDArray[np.uint8],
+        point_size_m: float = 0.013,
         voxel_centers_m: FloatArray | None = None,
         voxel_size_m: float | None = None,
         urdf_path: Path = DEFAULT_URDF,
@@ -59,6 +87,7 @@ class SceneView:
             server: The viser server.
             cloud_points_m: Cloud in the world frame, shape (N, 3) [m].
             cloud_colors: Shape (N, 3) uint8.
+            point_size_m: Edge of a point sprite [m].
             voxel_centers_m: Occupied voxel centres, shape (V, 3) [m], or None when the scene has no voxels.
             voxel_size_m: Edge length of a voxel [m].
             urdf_path: The robot description (ours, in assets/fetch_urdf).
@@ -69,8 +98,11 @@ class SceneView:
         scene = server.scene
         scene.set_up_direction("+z")
         scene.configure_default_lights(cast_shadow=False)  # shadow maps double the cost of a frame in software WebGL
+        scene.configure_environment_map(None)
+        scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_INTENSITY)
         self.cloud = scene.add_point_cloud(
-            "/world/cloud", np.asarray(cloud_points_m, np.float32), np.asarray(cloud_colors, np.uint8), point_size=0.013
+            "/world/cloud", np.asarray(cloud_points_m, np.float32), np.asarray(cloud_colors, np.uint8),
+            point_size=float(point_size_m),
         )
         self.voxels: viser.BatchedMeshHandle | None = None
         if voxel_centers_m is not None and voxel_size_m is not None and len(voxel_centers_m):
@@ -91,7 +123,7 @@ class SceneView:
                 visible=False,
             )
         self.base_frame = scene.add_frame("/fetch", show_axes=False)
-        self.urdf = ViserUrdf(server, Path(urdf_path), root_node_name="/fetch")
+        self.urdf = ViserUrdf(server, matte_urdf(Path(urdf_path)), root_node_name="/fetch")
         self._joint_names = self.urdf.get_actuated_joint_names()
         self.lamp_frame = scene.add_frame("/lamp", show_axes=False)
         self.cone: viser.MeshHandle | None = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import tempfile
 import threading
@@ -30,13 +31,45 @@ from app.world.surface_helpers import auto_corners, snap_to_surface
 log = logging.getLogger(__name__)
 
 PATH_RGB = (30, 90, 255)
+"""The lanes (lamp on)."""
+TRANSFER_RGB = (150, 170, 220)
+"""The lamp path's moves with the lamp off."""
+PATH_NODE = "/plan/path"
+TRANSFER_NODE = "/plan/transfer"
 UNREACHABLE_RGB = (230, 20, 20)
 ROBOT_EVERY_N_TICKS = 2
 """The robot is redrawn every other live tick (5 Hz): moving its ~30 links is the page's dearest update (a
 software-rendered page drew 10 fps with robot and heat map every tick, 26 fps with the robot every other one)."""
-DISPLAY_VOXEL_M = 0.015
-"""The cloud is drawn at one point per 1 cm voxel: a quarter of the points, a smooth page in software WebGL."""
+DISPLAY_MIN_VOXEL_M = 0.015
+"""The finest voxel the page draws the cloud at (picking and the physics use the full cloud)."""
+DISPLAY_MAX_POINTS = 20_000
+"""At most this many cloud points in the page. In software WebGL each point costs the page ~3 µs a frame,
+the dearest thing it draws: the demo cloud at 1.5 cm (39 200 points) took ~130 ms a frame, at 2 cm
+(15 000 points) ~55 ms, while the whole scene without the cloud takes ~60 ms."""
+DISPLAY_POINT_SIZE_PER_VOXEL = 0.87
+"""Point sprite edge / voxel edge: the sprites just close the gaps between voxels."""
 LOCALHOST = ("127.0.0.1", "localhost", "::1")
+
+
+@dataclasses.dataclass(kw_only=True)
+class PlanTiming:
+    """When the last "Plan path" click reached the server and when its drawings left it.
+
+    Wall-clock instants (``time.time()`` [s]), comparable with the page's clock on the same machine
+    (``performance.timeOrigin + performance.now()``): the benchmark splits the click → path latency
+    into the server's share and the page's with them.
+    """
+
+    received_at_s: float
+    """The click's callback started."""
+    preview_sent_at_s: float | None = None
+    """The lanes' preview was handed to the websocket (one atomic batch)."""
+    preview_segments: int = 0
+    """Line segments of the preview's lanes node (``PATH_NODE``)."""
+    plan_sent_at_s: float | None = None
+    """The full plan (path, base poses, dose map, summary) was handed to the websocket."""
+    plan_segments: int = 0
+    """Line segments of the plan's lanes node."""
 
 
 class UvApp:
@@ -47,7 +80,7 @@ class UvApp:
         self.server = server
         self.scene = scene
         self.session = Session(scene, report_root=report_root, time_scale=time_scale)
-        cloud = voxel_downsample(scene.cloud, DISPLAY_VOXEL_M)  # what the browser draws; picking uses the full cloud
+        cloud, voxel_m = display_cloud(scene.cloud)  # what the browser draws; picking uses the full cloud
         colors = cloud.colors_rgb if cloud.colors_rgb is not None else np.full(cloud.points_m.shape, 160, np.uint8)
         # The first plan should not wait for the pathogen table, the robot model or the world model.
         threading.Thread(target=job.warm_up, args=(scene,), name="uvbot-warm", daemon=True).start()
@@ -55,6 +88,7 @@ class UvApp:
             server,
             cloud_points_m=cloud.points_m,
             cloud_colors=colors,
+            point_size_m=DISPLAY_POINT_SIZE_PER_VOXEL * voxel_m,
             voxel_centers_m=scene.voxels.voxel_centers_m(),
             voxel_size_m=scene.voxel_resolution_m,
         )
@@ -66,9 +100,10 @@ class UvApp:
         )
         self.sensors = SensorPanel(server, self.session, bar_center_m=bar_center)
         self._path_nodes: list[Any] = []
+        self._lanes_drawn = 0
         self._q = np.asarray(INITIAL_POSE, dtype=np.float64)
         self._lamp_cache: dict[str, Any] = {}
-        self.plan_shown_at: float | None = None
+        self.plan_timing: PlanTiming | None = None
         self._live_ticks = 0
         self._wire()
         self.session.subscribe(self._render)
@@ -122,9 +157,8 @@ class UvApp:
         self.session.update_settings(pathogen=entry.name, k_m2_per_j=entry.k_m2_per_j)
 
     def _plan(self) -> None:
-        t0 = time.perf_counter()
+        self.plan_timing = PlanTiming(received_at_s=time.time())
         self.session.make_plan()
-        self.plan_shown_at = time.perf_counter() - t0
 
     def _pose(self, q: npt.NDArray[np.float64]) -> None:
         if self.session.phase == Phase.EXECUTING:
@@ -210,28 +244,44 @@ class UvApp:
     def _show_preview(self, path: Any) -> None:
         with self.server.atomic():
             self._clear_plan()
-            self._path_nodes.append(self._path_lines(path))
+            self._path_nodes.extend(self._path_lines(path))
             self.panel.show_plan_text("Lanes shown; placing the base and solving the arm's motion …")
+        if self.plan_timing is not None:
+            self.plan_timing.preview_sent_at_s, self.plan_timing.preview_segments = time.time(), self._lanes_drawn
 
-    def _path_lines(self, path: Any) -> Any:
+    def _path_lines(self, path: Any) -> list[Any]:
+        """The lamp path as two single-colour line nodes: the lanes (lamp on) and the moves between them.
+
+        Single-colour lines share the shader the region's outline has already compiled in the page; a
+        per-vertex-coloured line needs its own, and compiling it cost the first plan's frame ~0.2 s in
+        software WebGL.
+        """
         on = path.lamp_on if path.lamp_on is not None else np.ones(path.times_s.shape, bool)
         keep = display_samples(path.positions_m, on)
         pts, on = path.positions_m[keep], on[keep]
         segs = np.stack([pts[:-1], pts[1:]], axis=1)
-        colors = np.where(on[:-1, None, None], PATH_RGB, (150, 170, 220)).astype(np.uint8)
-        return self.server.scene.add_line_segments(
-            "/plan/path", segs, colors=np.broadcast_to(colors, segs.shape).copy(), thickness=3.0,
-            thickness_units="screen",
-        )  # fmt: skip
+        lit = on[:-1]
+        self._lanes_drawn = int(lit.sum())
+        nodes = []
+        for name, mask, rgb in ((PATH_NODE, lit, PATH_RGB), (TRANSFER_NODE, ~lit, TRANSFER_RGB)):
+            if mask.any():
+                nodes.append(
+                    self.server.scene.add_line_segments(
+                        name, segs[mask], colors=rgb, thickness=3.0, thickness_units="screen"
+                    )
+                )
+        return nodes
 
     def _show_plan(self, plan: Any) -> None:
         with self.server.atomic():
             self._clear_plan()
-            self._path_nodes.append(self._path_lines(plan.planned_path))
+            self._path_nodes.extend(self._path_lines(plan.planned_path))
             for k, part in enumerate(plan.robot.parts if plan.robot is not None else ()):
                 self._path_nodes.extend(self._draw_part(k, part))
             self.panel.show_plan_text(plan_summary(plan))
             self._show_dose(plan.predicted.grid, plan.predicted.grid_dose_j_per_m2, plan.required_dose_j_per_m2)
+        if self.plan_timing is not None and self.plan_timing.plan_sent_at_s is None:
+            self.plan_timing.plan_sent_at_s, self.plan_timing.plan_segments = time.time(), self._lanes_drawn
 
     def _draw_part(self, k: int, part: Any) -> list[Any]:
         """A part's base pose (a frame with its number) and, if some lamp poses are unreachable, its lanes in red."""
@@ -266,6 +316,27 @@ class UvApp:
             if state.q is not None and (self._live_ticks % ROBOT_EVERY_N_TICKS == 0 or state.finished):
                 self.view.set_robot(state.q, state.T_world_base)
             self.panel.show_progress(state.progress_fraction)
+
+
+def display_cloud(
+    cloud: Any, *, max_points: int = DISPLAY_MAX_POINTS, min_voxel_m: float = DISPLAY_MIN_VOXEL_M
+) -> tuple[Any, float]:
+    """The cloud the page draws and its voxel edge [m]: one point per voxel, voxels grown in 15 % steps from
+    ``min_voxel_m`` until at most ``max_points`` remain (a big scan is drawn coarser, a small one as before).
+
+    Raises:
+        InputError: ``max_points`` < 1 or ``min_voxel_m`` not > 0.
+    """
+    if max_points < 1:
+        raise InputError(f"the page must draw at least 1 cloud point; got max_points={max_points}")
+    if not (np.isfinite(min_voxel_m) and min_voxel_m > 0):
+        raise InputError(f"display voxel must be > 0 m; got {min_voxel_m}")
+    voxel_m = float(min_voxel_m)
+    while True:
+        down = voxel_downsample(cloud, voxel_m)
+        if len(down.points_m) <= max_points:
+            return down, voxel_m
+        voxel_m *= 1.15
 
 
 def display_samples(positions_m: npt.NDArray[np.float64], lamp_on: npt.NDArray[np.bool_], *, step_m: float = 0.01):
