@@ -208,7 +208,9 @@ def click_plan(app: UvApp, page: Page) -> PlanLatency:
     page.get_by_role("button", name="Plan path").click()
     _wait(lambda: app.plan_timing is not None and app.plan_timing.plan_sent_at_s is not None, 60.0, "the plan", page)
     timing = app.plan_timing
-    assert timing is not None and timing.preview_sent_at_s is not None and timing.plan_sent_at_s is not None
+    assert timing is not None
+    assert timing.preview_sent_at_s is not None
+    assert timing.plan_sent_at_s is not None
 
     page.wait_for_function(f"window.__uvbotLatency.draws.length >= {draws0 + 2}", polling=100, timeout=30_000)
 
@@ -238,7 +240,7 @@ def _preview_and_plan(draws: list[dict], timing: PlanTiming) -> tuple[dict, dict
     return None
 
 
-def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0, plan_repeats: int = 0) -> FlowMetrics:  # noqa: PLR0915 - one flow, read top to bottom
+def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0, plan_repeats: int = 0) -> FlowMetrics:
     """Open the page, click 4 corners, choose 99.9 %, plan, execute (~run_wall_s), approve; measure on the way.
 
     ``plan_repeats`` more "Plan path" clicks (each waited out) are timed after the first one.

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import sys
+import threading
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,7 +15,8 @@ import numpy as np
 import pytest
 from viser import _messages
 
-from app.ui.server import UvApp, start
+from app import job
+from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp, start
 from app.ui.session import Phase
 from app.world import DemoSceneParams
 from tests.viser_ws import WsTab
@@ -148,6 +152,48 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
     report = json.loads((out / "report.json").read_text())
     assert report["supervisor"]["decision"] == "approved"
     assert any(p.suffix == ".png" for p in out.iterdir())
+
+
+def test_plan_sends_lanes_at_once_then_the_plan_at_lower_priority(
+    ui: UvApp, tab: WsTab, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The Plan button sends the lanes' preview, then the plan; lanes and moves are one-colour lines; planner niced.
+
+    The lamp-on lanes fly at the table's height + the working height (0.72 + 0.30 m). The full plan runs in
+    a thread 10 nice levels below the server's (Linux), so a browser on the same machine draws first.
+    """
+    seen: list[tuple[str, int]] = []
+
+    def plan_job(*args, **kwargs):
+        seen.append((threading.current_thread().name, os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+        return real_plan_job(*args, **kwargs)
+
+    real_plan_job = job.plan_job
+    monkeypatch.setattr(job, "plan_job", plan_job)
+    _place_region(ui, tab)
+    n0 = len(tab.of_type("LineSegmentsMessage"))
+    tab.click_button(ui.panel.gui_plan)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+    new = lambda: tab.of_type("LineSegmentsMessage")[n0:]  # noqa: E731
+    assert tab.wait_for(lambda: any(m["name"] == TRANSFER_NODE for m in new()))
+    lanes = [m for m in new() if m["name"] == PATH_NODE]
+    assert len(lanes) == 2  # the preview, then the plan's
+    t = ui.plan_timing
+    assert t is not None
+    assert t.preview_sent_at_s is not None
+    assert t.plan_sent_at_s is not None
+    assert t.received_at_s <= t.preview_sent_at_s <= t.plan_sent_at_s
+    for m, segments in zip(lanes, (t.preview_segments, t.plan_segments), strict=True):
+        pts = m["props"]["points"].reshape(-1, 2, 3)
+        assert len(pts) == segments > 10
+        assert tuple(m["props"]["colors"]) == PATH_RGB
+        assert np.allclose(pts[..., 2], TABLE.table_height_m + ui.session.settings.height_m, atol=0.005)
+    moves = [m for m in new() if m["name"] == TRANSFER_NODE][-1]
+    assert tuple(moves["props"]["colors"]) == TRANSFER_RGB
+    if sys.platform.startswith("linux"):
+        base_nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        assert seen == [(seen[0][0], min(19, base_nice + 10))]
+        assert seen[0][0].startswith("uvbot-plan")
 
 
 def test_stop_ends_the_run_early_and_keeps_the_dose(ui: UvApp, tab: WsTab) -> None:

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 import msgspec
+import numpy as np
 import viser
 import zstandard
 from viser import _messages
@@ -16,11 +17,34 @@ from websockets.typing import Subprotocol
 
 
 def decode_frame(raw: bytes, dctx: zstandard.ZstdDecompressor | None = None) -> list[dict[str, Any]]:
-    """The messages of one server → page websocket frame (16-byte header, zstd msgpack, raw buffers)."""
+    """The messages of one server → page websocket frame (16-byte header, zstd msgpack, raw buffers).
+
+    Arrays travel after the compressed part, each 8-byte aligned, and the messages hold placeholders
+    ``{"__binary_index": i, "dtype": ...}`` for them: these come back as flat numpy arrays (the shape is
+    the message type's to know, e.g. (N, 2, 3) for line segments).
+    """
     inner_len = int.from_bytes(raw[:8], "little")
     comp_len = int.from_bytes(raw[8:16], "little")
     inner = (dctx or zstandard.ZstdDecompressor()).decompress(raw[16 : 16 + comp_len], max_output_size=inner_len)
-    return msgspec.msgpack.decode(inner)["messages"]
+    payload = msgspec.msgpack.decode(inner)
+    offsets, at = [], 16 + comp_len
+    for n in payload.get("binaryBufferLengths", ()):
+        at += (8 - at % 8) % 8
+        offsets.append((at, n))
+        at += n
+
+    def resolve(value: Any) -> Any:
+        if isinstance(value, dict):
+            if "__binary_index" in value and "dtype" in value:
+                start, n = offsets[value["__binary_index"]]
+                dtype = np.dtype(value["dtype"])
+                return np.frombuffer(raw, dtype=dtype, count=n // dtype.itemsize, offset=start)
+            return {k: resolve(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [resolve(v) for v in value]
+        return value
+
+    return resolve(payload["messages"])
 
 
 class WsTab:

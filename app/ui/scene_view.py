@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
-import trimesh
 import viser
 import viser.transforms as vtf
 import yourdfpy
+from trimesh.visual import TextureVisuals
+from trimesh.visual.material import PBRMaterial
 from viser.extras import ViserUrdf
 
 from app.robot.kinematics import DEFAULT_URDF, LAMP_FRAME, FetchKinematics, rotation_to_wxyz
@@ -53,10 +54,8 @@ def matte_urdf(urdf_path: Path) -> yourdfpy.URDF:
     )  # fmt: skip
     for mesh in urdf.scene.geometry.values():
         rgba = np.asarray(mesh.visual.face_colors, dtype=np.float64).mean(axis=0) / 255.0
-        mesh.visual = trimesh.visual.TextureVisuals(
-            material=trimesh.visual.material.PBRMaterial(
-                baseColorFactor=rgba, metallicFactor=0.0, roughnessFactor=ROBOT_ROUGHNESS
-            )
+        mesh.visual = TextureVisuals(
+            material=PBRMaterial(baseColorFactor=rgba, metallicFactor=0.0, roughnessFactor=ROBOT_ROUGHNESS)
         )
     return urdf
 
@@ -101,7 +100,9 @@ class SceneView:
         scene.configure_environment_map(None)
         scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_INTENSITY)
         self.cloud = scene.add_point_cloud(
-            "/world/cloud", np.asarray(cloud_points_m, np.float32), np.asarray(cloud_colors, np.uint8),
+            "/world/cloud",
+            np.asarray(cloud_points_m, np.float32),
+            np.asarray(cloud_colors, np.uint8),
             point_size=float(point_size_m),
         )
         self.voxels: viser.BatchedMeshHandle | None = None

@@ -290,7 +290,7 @@ class UvApp:
             position=part.T_world_base[:3, 3],
         )  # fmt: skip
         self.server.scene.add_label(f"/plan/base{k}/label", f"base {k + 1}")
-        nodes = [frame]
+        nodes: list[Any] = [frame]
         if part.timed.ik.failures():
             w = part.coverage.waypoints.positions_m
             segs = np.stack([w[:-1], w[1:]], axis=1)
@@ -321,8 +321,10 @@ class UvApp:
 def display_cloud(
     cloud: Any, *, max_points: int = DISPLAY_MAX_POINTS, min_voxel_m: float = DISPLAY_MIN_VOXEL_M
 ) -> tuple[Any, float]:
-    """The cloud the page draws and its voxel edge [m]: one point per voxel, voxels grown in 15 % steps from
-    ``min_voxel_m`` until at most ``max_points`` remain (a big scan is drawn coarser, a small one as before).
+    """The cloud the page draws and its voxel edge [m].
+
+    One point per voxel, voxels grown in 15 % steps from ``min_voxel_m`` until at most ``max_points``
+    remain: a big scan is drawn coarser, a small one at ``min_voxel_m``.
 
     Raises:
         InputError: ``max_points`` < 1 or ``min_voxel_m`` not > 0.
