@@ -17,7 +17,7 @@ from viser import _messages
 
 from app import job
 from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp, start
-from app.ui.session import Phase
+from app.ui.session import Phase, PreviewAhead
 from app.world import DemoSceneParams
 from tests.viser_ws import WsTab
 
@@ -194,6 +194,56 @@ def test_plan_sends_lanes_at_once_then_the_plan_at_lower_priority(
         base_nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
         assert seen == [(seen[0][0], min(19, base_nice + 10))]
         assert seen[0][0].startswith("uvbot-plan")
+
+
+def test_preview_is_computed_before_the_click(ui: UvApp, tab: WsTab, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Placing the corners has the lanes' preview computed in the background; the click only shows it.
+
+    What the click shows is the core's preview for exactly that request (same lane samples).
+    """
+    calls: list[str] = []
+
+    def preview_path(*args, **kwargs):
+        calls.append(threading.current_thread().name)
+        return real_preview_path(*args, **kwargs)
+
+    real_preview_path = job.preview_path
+    monkeypatch.setattr(job, "preview_path", preview_path)
+    _place_region(ui, tab)
+    assert tab.wait_for(lambda: "uvbot-preview" in calls)
+    shown: list = []
+    ui.session.subscribe(lambda topic: shown.append(ui.session.preview) if topic.value == "preview" else None)
+    tab.click_button(ui.panel.gui_plan)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+    assert set(calls) == {"uvbot-preview"}  # nothing computed in the click's callback
+    expected = real_preview_path(ui.scene, ui.session.request())
+    assert np.array_equal(shown[0].positions_m, expected.positions_m)
+
+
+def test_preview_ahead_keeps_only_the_latest_request() -> None:
+    """A ready preview is taken; another request's is not; a failed one is not kept."""
+
+    def corners(x: float) -> np.ndarray:
+        return np.array([[x, 0.0, 0.7], [x + 0.3, 0.0, 0.7], [x + 0.3, 0.2, 0.7], [x, 0.2, 0.7]])
+
+    def request(x: float) -> job.JobRequest:
+        return job.JobRequest(corners_world_m=corners(x), reduction_percent=99.9, k_m2_per_j=0.0867)
+
+    def compute(r: job.JobRequest) -> float:
+        if r.corners_world_m[0, 0] < 0:
+            raise ValueError("bad corners")
+        return float(r.corners_world_m[0, 0])
+
+    ahead = PreviewAhead(compute)
+    try:
+        ahead.want(request(0.5))
+        assert ahead.take(request(0.5)) == 0.5  # waits for the queued request
+        assert ahead.take(request(0.6), timeout_s=0.1) is None
+        ahead.want(request(-1.0))
+        assert ahead.take(request(-1.0), timeout_s=1.0) is None
+        assert ahead.take(request(0.5), timeout_s=0.1) == 0.5  # the failure did not replace the good one
+    finally:
+        ahead.close()
 
 
 def test_stop_ends_the_run_early_and_keeps_the_dose(ui: UvApp, tab: WsTab) -> None:

@@ -38,6 +38,78 @@ two WebGL frames) the planner at equal priority stretched that by ~0.2 s on 2 co
 gets the CPU first and the planner has it back as soon as the page is idle."""
 
 
+def _request_key(request: job.JobRequest) -> tuple:
+    """A hashable value equal for equal requests (arrays by shape and bytes)."""
+    return tuple(
+        (f.name, (v.shape, v.tobytes()) if isinstance(v, np.ndarray) else v)
+        for f in dataclasses.fields(request)
+        for v in (getattr(request, f.name),)
+    )
+
+
+class PreviewAhead:
+    """The lanes' preview of the latest request, computed in a background thread before "Plan path" is clicked.
+
+    The corners and the menu are set before the click; the preview depends on nothing else, so the click
+    finds it ready (or waits for the one in flight) instead of spending ~0.1 s on it. Only the latest
+    request is kept; a failed preview is not kept (the click then computes it and reports the error).
+    """
+
+    def __init__(self, compute: Callable[[job.JobRequest], Any]) -> None:
+        """Start the worker; ``compute(request)`` makes a preview."""
+        self._compute = compute
+        self._cond = threading.Condition()
+        self._wanted: tuple[tuple, job.JobRequest] | None = None
+        self._busy: tuple | None = None
+        self._done: tuple[tuple, Any] | None = None
+        self._closed = False
+        threading.Thread(target=self._loop, name="uvbot-preview", daemon=True).start()
+
+    def want(self, request: job.JobRequest) -> None:
+        """Compute the preview of this request next (a request already done or in flight is not redone)."""
+        key = _request_key(request)
+        with self._cond:
+            if key in (self._busy, self._done[0] if self._done else None):
+                return
+            self._wanted = (key, request)
+            self._cond.notify_all()
+
+    def take(self, request: job.JobRequest, timeout_s: float = 5.0) -> Any:
+        """The preview of this request if it is ready, queued or in flight (waited for), else None."""
+        key = _request_key(request)
+
+        def pending() -> bool:
+            return self._busy == key or (self._wanted is not None and self._wanted[0] == key)
+
+        with self._cond:
+            self._cond.wait_for(lambda: not pending(), timeout=timeout_s)
+            return self._done[1] if self._done is not None and self._done[0] == key else None
+
+    def close(self) -> None:
+        """Stop the worker."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._closed or self._wanted is not None)
+                if self._closed or self._wanted is None:
+                    return
+                (key, request), self._wanted = self._wanted, None
+                self._busy = key
+            try:
+                done: tuple[tuple, Any] | None = (key, self._compute(request))
+            except Exception:  # the click computes it again and reports the error
+                done = None
+            with self._cond:
+                self._busy = None
+                if done is not None:
+                    self._done = done
+                self._cond.notify_all()
+
+
 def _lower_thread_priority() -> None:
     if not sys.platform.startswith("linux"):
         return  # elsewhere PRIO_PROCESS with a thread id would not mean this thread
@@ -147,6 +219,7 @@ class Session:
         """(start, end) of the last execution on the monotonic clock [s] (end = nan while it runs)."""
         self.live_pushes = 0
         self._planner = ThreadPoolExecutor(1, thread_name_prefix="uvbot-plan", initializer=_lower_thread_priority)
+        self._previews = PreviewAhead(lambda request: job.preview_path(scene, request))
         self._stop_ticker = threading.Event()
         self._ticker = threading.Thread(target=self._tick_loop, name="uvbot-live", daemon=True)
         self._ticker.start()
@@ -170,6 +243,7 @@ class Session:
         self._stop_ticker.set()
         self._ticker.join(timeout=2.0)
         self._planner.shutdown(wait=False)
+        self._previews.close()
 
     # ---- corners and settings -----------------------------------------------------------------
     def set_corners(self, corners_world_m: npt.ArrayLike) -> None:
@@ -180,6 +254,7 @@ class Session:
             self.corners = [p.copy() for p in c]
             self._forget_plan()
         self._publish(Topic.CORNERS, Topic.PHASE)
+        self._look_ahead()
 
     def add_corner(self, p_world_m: npt.ArrayLike) -> None:
         """Append a corner (3,) [m]."""
@@ -188,6 +263,7 @@ class Session:
             self.corners.append(np.asarray(p_world_m, dtype=np.float64).reshape(3).copy())
             self._forget_plan()
         self._publish(Topic.CORNERS, Topic.PHASE)
+        self._look_ahead()
 
     def move_corner(self, index: int, p_world_m: npt.ArrayLike) -> None:
         """Move corner ``index`` to a new position (3,) [m]."""
@@ -198,6 +274,7 @@ class Session:
             self.corners[index] = np.asarray(p_world_m, dtype=np.float64).reshape(3).copy()
             self._forget_plan()
         self._publish(Topic.CORNERS, Topic.PHASE)
+        self._look_ahead()
 
     def remove_corner(self, index: int | None = None) -> None:
         """Remove corner ``index`` (the last one when None)."""
@@ -211,6 +288,7 @@ class Session:
             self.corners.pop(i)
             self._forget_plan()
         self._publish(Topic.CORNERS, Topic.PHASE)
+        self._look_ahead()
 
     def update_settings(self, **changes: Any) -> None:
         """Change menu values (fields of JobSettings); a plan made with the old values is dropped."""
@@ -223,6 +301,7 @@ class Session:
             if self.phase == Phase.PLANNED:
                 self._forget_plan()
         self._publish(Topic.SETTINGS, Topic.PHASE)
+        self._look_ahead()
 
     def set_base_pose(self, T_world_base: npt.ArrayLike | None) -> None:
         """Fix the base pose the plan must use (4, 4), or None to let the planner choose."""
@@ -231,10 +310,22 @@ class Session:
             self.base_pose = None if T_world_base is None else np.asarray(T_world_base, dtype=np.float64).copy()
             self._forget_plan()
         self._publish(Topic.PHASE)
+        self._look_ahead()
 
     def _require_editable(self) -> None:
         if self.phase == Phase.EXECUTING:
             raise InputError("the robot is executing: stop it before changing the job")
+
+    def _look_ahead(self) -> None:
+        """Have the preview of the current corners and settings computed before the click."""
+        with self._lock:
+            if len(self.corners) < 3 or self.phase == Phase.EXECUTING:
+                return
+            try:
+                request = self.request()
+            except Exception:  # the click reports a bad request
+                return
+        self._previews.want(request)
 
     def _forget_plan(self) -> None:
         if self.phase in (Phase.PLANNED, Phase.DONE, Phase.APPROVED, Phase.REJECTED):
@@ -265,7 +356,8 @@ class Session:
         with self._lock:
             self._require_editable()
             request = self.request()
-            self.preview = job.preview_path(self.scene, request)
+            ahead = self._previews.take(request)
+            self.preview = ahead if ahead is not None else job.preview_path(self.scene, request)
         self._publish(Topic.PREVIEW)
         with self._lock:
             self._require_editable()
