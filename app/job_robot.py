@@ -354,13 +354,19 @@ def _plan_sweeps(
         timed = TimedPath(trajectory=tr, ik=side.ik, sample_segment=np.arange(len(side.lanes)), speed_changes=(),
                           max_path_deviation_m=0.0)
         side_cov = dataclasses.replace(cov, lanes=side.lanes, waypoints=side.waypoints,
-                                       path=lamp_path_from_trajectory(tr))
+                                       speed_m_per_s=max(ln.speed_m_per_s for ln in side.lanes),
+                                       path=lamp_path_from_trajectory(tr))  # fmt: skip
         parts.append(RobotPart(T_world_base=side.T_world_base_start, region=region, coverage=side_cov, timed=timed))
     trajectory = JointTrajectory.concatenate(trajs)  # type: ignore[arg-type]
     notes = [
-        f"drive-along sweep: {len(cov.lanes)} lanes at {cov.speed_m_per_s:.3f} m/s from {len(sides)} side(s) of the"
+        f"drive-along sweep: {len(cov.lanes)} lanes at ≤ {cov.speed_m_per_s:.3f} m/s from {len(sides)} side(s) of the"
         " table; the base drives each lane, the arm holds the lamp and steps it across between lanes"
     ]
+    if cov.speed_m_per_s > sp.base_max_speed_m_per_s:
+        notes.append(
+            f"the base drives the lanes at ≤ {sp.base_max_speed_m_per_s} m/s, slower than the planned"
+            f" {cov.speed_m_per_s:.3f} m/s: only more dose"
+        )
     return RobotPlan(
         parts=tuple(parts), trajectory=trajectory, reachable_fraction=1.0, notes=tuple(notes), mode="drive_along"
     )

@@ -284,7 +284,12 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
         speed_m_per_s=np.array(spd_all)[keep[1:]], on_surface=np.array(surf_all)[keep[1:]],
     )  # fmt: skip
     return SweepSide(
-        lanes=tuple(r[0] for r in runs), heading_sign=1.0 if float(heading @ plane.T_world_plane[:3, 0]) > 0 else -1.0,
+        # The lanes as driven: the base's speed cap applies.
+        lanes=tuple(
+            dataclasses.replace(r[0], speed_m_per_s=min(r[0].speed_m_per_s, params.base_max_speed_m_per_s))
+            for r in runs
+        ),
+        heading_sign=1.0 if float(heading @ plane.T_world_plane[:3, 0]) > 0 else -1.0,
         base_v_m=base_v_m, lamp_forward_m=fwd, q_lanes=ik_res.q.copy(), ik=ik_res,
         trajectory=trajectory, waypoints=waypoints, T_world_base_start=T_start,
     )  # fmt: skip
