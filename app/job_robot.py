@@ -280,6 +280,34 @@ def _base_route(
     return [(poses[i], poses[i + 1]) for i in range(len(poses) - 1)]
 
 
+def _join_motions(motions: list[object], boxes: list[object]) -> object:
+    """The whole job's joint trajectory from the parts' (or sides') lamp-on motions, in order.
+
+    From the initial pose the arm moves to each motion's first configuration and settles (SETTLE_S) before
+    the lamp goes on; between motions that start from another base pose it tucks and the base drives there
+    around the boxes.
+    """
+    from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+    from app.robot.timing import JointTrajectory, transfer
+
+    vlim = kinematics().velocity_limit
+    trajs: list[object] = []
+    q_prev = np.asarray(INITIAL_POSE, dtype=np.float64)
+    T_prev = motions[0].Ts_world_base[0]  # type: ignore[attr-defined]
+    for k, tr in enumerate(motions):
+        T0 = tr.Ts_world_base[0]  # type: ignore[attr-defined]
+        if k > 0 and not np.allclose(T0, T_prev):
+            trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, part_index=-1))
+            trajs.append(_drive(TUCK_POSE, T_prev, T0, boxes))
+            q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
+        q0 = tr.q[0]  # type: ignore[attr-defined]
+        trajs.append(transfer(q_prev, q0, T0, velocity_limit=vlim, part_index=k))
+        trajs.append(_hold(q0, T0, SETTLE_S, part_index=k))  # arrive before the lamp goes on
+        trajs.append(tr)
+        q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]  # type: ignore[attr-defined]
+    return JointTrajectory.concatenate(trajs)  # type: ignore[arg-type]
+
+
 def _drive(q: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[object]) -> object:
     """The base's drive between two poses around the boxes, arm held at q, lamp off."""
     from app.robot.timing import base_drive
@@ -313,9 +341,8 @@ def _plan_sweeps(
         UnreachableError: The region cannot be swept (too deep, tilted, blocked); the caller falls back to parts.
     """
     from app.robot.base_placement import make_box_collision_checker
-    from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
     from app.robot.sweep import SideChecks, SweepParams, assign_sides, plan_side
-    from app.robot.timing import JointTrajectory, TimedPath, transfer
+    from app.robot.timing import TimedPath
 
     sp = SweepParams()
     kin = kinematics()
@@ -336,28 +363,16 @@ def _plan_sweeps(
         )
         for k, (sign, v_base, lanes) in enumerate(assign_sides(region, cov.lanes, boxes, sp))
     ]  # fmt: skip
-    trajs: list[object] = []
     parts: list[RobotPart] = []
-    q_prev = np.asarray(INITIAL_POSE, dtype=np.float64)
-    T_prev = sides[0].T_world_base_start
-    for k, side in enumerate(sides):
+    for side in sides:
         tr = side.trajectory
-        if k > 0:
-            trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=kin.velocity_limit, part_index=-1))
-            trajs.append(_drive(TUCK_POSE, T_prev, side.T_world_base_start, boxes))
-            q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
-        T0 = side.T_world_base_start
-        trajs.append(transfer(q_prev, tr.q[0], T0, velocity_limit=kin.velocity_limit, part_index=k))
-        trajs.append(_hold(tr.q[0], side.T_world_base_start, SETTLE_S, part_index=k))
-        trajs.append(tr)
-        q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]
         timed = TimedPath(trajectory=tr, ik=side.ik, sample_segment=np.arange(len(side.lanes)), speed_changes=(),
-                          max_path_deviation_m=0.0)
+                          max_path_deviation_m=0.0)  # fmt: skip
         side_cov = dataclasses.replace(cov, lanes=side.lanes, waypoints=side.waypoints,
                                        speed_m_per_s=max(ln.speed_m_per_s for ln in side.lanes),
                                        path=lamp_path_from_trajectory(tr))  # fmt: skip
         parts.append(RobotPart(T_world_base=side.T_world_base_start, region=region, coverage=side_cov, timed=timed))
-    trajectory = JointTrajectory.concatenate(trajs)  # type: ignore[arg-type]
+    trajectory = _join_motions([s.trajectory for s in sides], boxes)
     notes = [
         f"drive-along sweep: {len(cov.lanes)} lanes at ≤ {cov.speed_m_per_s:.3f} m/s from {len(sides)} side(s) of the"
         " table; the base drives each lane, the arm holds the lamp and steps it across between lanes"
@@ -393,21 +408,19 @@ def plan_robot(
         return [cov], None, [cov.path], []
 
     from app.robot.base_placement import BasePart, plan_base_parts
-    from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
     from app.robot.sim_backend import SimParams
-    from app.robot.timing import JointTrajectory, transfer
 
     # The arm's controller lags by τ and cuts turn-around corners by about speed·τ: run up for 2τ so the
     # lane ends are still dosed by the lamp on the lane line (seen in execution, not in the plan).
     sweep_params = params
     params = dataclasses.replace(params, run_up_time_s=max(params.run_up_time_s, 2 * SimParams().controller_lag_s))
-    kin = kinematics()
     boxes = obstacle_boxes(scene, region)
     notes: list[str] = []
 
     def check_part(part: BasePart) -> tuple[Region, CoveragePlan, object, list[str]]:
         return _plan_part(part, lamp, d_req, params, boxes=boxes, offset=offset, cell_m=cell_m)
 
+    sweep_failure: str | None = None
     if base_pose_xy_yaw is None and sweep:
         try:
             # A sweep's lane ends are the base braking on the lane line and its lane changes happen at rest, so
@@ -416,7 +429,8 @@ def plan_robot(
             paths = [lamp_path_from_trajectory(plan.trajectory)]
             return [p.coverage for p in plan.parts], plan, paths, list(plan.notes)
         except UnreachableError as exc:
-            notes.append(f"no drive-along sweep ({exc}): the region is covered part by part")
+            sweep_failure = f"no drive-along sweep: {exc}"
+            notes.append(f"{sweep_failure}; the region is covered part by part")
     if base_pose_xy_yaw is not None:
         T = _planar_T(*base_pose_xy_yaw)
         part = BasePart(
@@ -435,36 +449,31 @@ def plan_robot(
             ) from None
     else:
         probe = plan_coverage(region, lamp, d_req, params)  # lanes run past each part by overshoot + run-up
-        parts = plan_base_parts(
-            region.polygon_world_m,
-            region.plane.normal,
-            params.height_m,
-            lamp.footprint_radius_m(params.height_m),
-            ik=lamp_ik(),
-            obstacles=boxes,
-            floor_free=floor_free_from(scene),
-            run_up_m=params.run_up_m,
-            lane_extension_m=probe.overshoot_m + probe.run_up_m,
-            check_part=check_part,
-        )
+        try:
+            parts = plan_base_parts(
+                region.polygon_world_m,
+                region.plane.normal,
+                params.height_m,
+                lamp.footprint_radius_m(params.height_m),
+                ik=lamp_ik(),
+                obstacles=boxes,
+                floor_free=floor_free_from(scene),
+                run_up_m=params.run_up_m,
+                lane_extension_m=probe.overshoot_m + probe.run_up_m,
+                check_part=check_part,
+            )
+        except UnreachableError as exc:
+            if sweep_failure is None:
+                raise
+            raise UnreachableError(f"{sweep_failure}; and part by part: {exc}") from None
     robot_parts: list[RobotPart] = []
-    trajs: list[object] = []
-    q_prev = np.asarray(INITIAL_POSE, dtype=np.float64)
-    T_prev = parts[0].T_world_base
+    motions = []
     for k, part in enumerate(parts):
         sub, cov, timed, part_notes = part.verified  # type: ignore[misc]
         notes += [f"part {k + 1}: {n}" for n in part_notes]
-        tr = dataclasses.replace(timed.trajectory, part_index=np.full(timed.trajectory.times_s.size, k))
-        if k > 0 and not np.allclose(part.T_world_base, T_prev):
-            trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=kin.velocity_limit, part_index=-1))
-            trajs.append(_drive(TUCK_POSE, T_prev, part.T_world_base, boxes))
-            q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
-        trajs.append(transfer(q_prev, tr.q[0], part.T_world_base, velocity_limit=kin.velocity_limit, part_index=k))
-        trajs.append(_hold(tr.q[0], part.T_world_base, SETTLE_S, part_index=k))  # arrive before the lamp goes on
-        trajs.append(tr)
-        q_prev, T_prev = tr.q[-1], part.T_world_base
+        motions.append(dataclasses.replace(timed.trajectory, part_index=np.full(timed.trajectory.times_s.size, k)))
         robot_parts.append(RobotPart(T_world_base=part.T_world_base, region=sub, coverage=cov, timed=timed))
-    trajectory = JointTrajectory.concatenate(trajs)  # type: ignore[arg-type]
+    trajectory = _join_motions(motions, boxes)
     reach = float(np.mean([p.timed.ik.reachable_fraction for p in robot_parts]))  # type: ignore[attr-defined]
     plan = RobotPlan(parts=tuple(robot_parts), trajectory=trajectory, reachable_fraction=reach, notes=tuple(notes))
     return [p.coverage for p in robot_parts], plan, [lamp_path_from_trajectory(trajectory)], notes
