@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import sys
 import threading
 import warnings
 from collections.abc import Iterator
@@ -154,22 +152,12 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
     assert any(p.suffix == ".png" for p in out.iterdir())
 
 
-def test_plan_sends_lanes_at_once_then_the_plan_at_lower_priority(
-    ui: UvApp, tab: WsTab, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The Plan button sends the lanes' preview, then the plan; lanes and moves are one-colour lines; planner niced.
+def test_plan_sends_the_lanes_then_the_plan_as_one_colour_lines(ui: UvApp, tab: WsTab) -> None:
+    """The Plan button sends the lanes' preview, then the plan; lanes and lamp-off moves are one-colour lines.
 
-    The lamp-on lanes fly at the table's height + the working height (0.72 + 0.30 m). The full plan runs in
-    a thread 10 nice levels below the server's (Linux), so a browser on the same machine draws first.
+    The lamp-on lanes fly at the table's height + the working height (0.72 + 0.30 m); the app's timing
+    record counts the segments it sent.
     """
-    seen: list[tuple[str, int]] = []
-
-    def plan_job(*args, **kwargs):
-        seen.append((threading.current_thread().name, os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
-        return real_plan_job(*args, **kwargs)
-
-    real_plan_job = job.plan_job
-    monkeypatch.setattr(job, "plan_job", plan_job)
     _place_region(ui, tab)
     n0 = len(tab.of_type("LineSegmentsMessage"))
     tab.click_button(ui.panel.gui_plan)
@@ -190,10 +178,6 @@ def test_plan_sends_lanes_at_once_then_the_plan_at_lower_priority(
         assert np.allclose(pts[..., 2], TABLE.table_height_m + ui.session.settings.height_m, atol=0.005)
     moves = [m for m in new() if m["name"] == TRANSFER_NODE][-1]
     assert tuple(moves["props"]["colors"]) == TRANSFER_RGB
-    if sys.platform.startswith("linux"):
-        base_nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-        assert seen == [(seen[0][0], min(19, base_nice + 10))]
-        assert seen[0][0].startswith("uvbot-plan")
 
 
 def test_preview_is_computed_before_the_click(ui: UvApp, tab: WsTab, monkeypatch: pytest.MonkeyPatch) -> None:

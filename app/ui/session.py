@@ -10,12 +10,9 @@ from __future__ import annotations
 import dataclasses
 import enum
 import logging
-import os
-import sys
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -29,13 +26,6 @@ from app.io.report import build_report, write_report_folder
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
-
-PLANNER_NICE = 10
-"""The full plan runs in its own thread at this lower CPU priority (Linux threads; elsewhere unchanged).
-
-The browser usually shares the machine: while it draws the lanes' preview (decoding, the scene update,
-two WebGL frames) the planner at equal priority stretched that by ~0.2 s on 2 cores. At nice 10 the page
-gets the CPU first and the planner has it back as soon as the page is idle."""
 
 
 def _request_key(request: job.JobRequest) -> tuple:
@@ -108,15 +98,6 @@ class PreviewAhead:
                 if done is not None:
                     self._done = done
                 self._cond.notify_all()
-
-
-def _lower_thread_priority() -> None:
-    if not sys.platform.startswith("linux"):
-        return  # elsewhere PRIO_PROCESS with a thread id would not mean this thread
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PLANNER_NICE)
-    except OSError as exc:
-        log.warning("could not lower the planner thread's priority: %s", exc)
 
 
 class Phase(str, enum.Enum):
@@ -218,7 +199,6 @@ class Session:
         self.executed_between_s: tuple[float, float] | None = None
         """(start, end) of the last execution on the monotonic clock [s] (end = nan while it runs)."""
         self.live_pushes = 0
-        self._planner = ThreadPoolExecutor(1, thread_name_prefix="uvbot-plan", initializer=_lower_thread_priority)
         self._previews = PreviewAhead(lambda request: job.preview_path(scene, request))
         self._stop_ticker = threading.Event()
         self._ticker = threading.Thread(target=self._tick_loop, name="uvbot-live", daemon=True)
@@ -242,7 +222,6 @@ class Session:
         self.stop()
         self._stop_ticker.set()
         self._ticker.join(timeout=2.0)
-        self._planner.shutdown(wait=False)
         self._previews.close()
 
     # ---- corners and settings -----------------------------------------------------------------
@@ -362,7 +341,7 @@ class Session:
         with self._lock:
             self._require_editable()
             try:
-                plan = self._planner.submit(job.plan_job, self.scene, request).result()
+                plan = job.plan_job(self.scene, request)
             finally:
                 self.preview = None
             self.plan, self.result, self.decision, self.execution = plan, None, None, None
