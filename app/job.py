@@ -535,6 +535,8 @@ def warm_up(scene: Scene | None = None) -> None:
     That is the pathogen table, the robot model and IK, the compiled beam kernel and, for a scene,
     its world model.
     """
+    import app.robot.sweep
+    import app.robot.timing  # noqa: F401 - TOPP-RA and ruckig load on import
     from app.dose.pathogens import pathogen_library
     from app.job_robot import kinematics, lamp_ik
 
@@ -545,6 +547,15 @@ def warm_up(scene: Scene | None = None) -> None:
     lamp.perpendicular_irradiance_w_per_m2(np.zeros(1), np.full(1, 0.3))
     if scene is not None:
         _ = scene.occluder
+    # One small lamp-only plan: the layout's linear program, the accumulator and the verdict run once (no
+    # IK: the robot model is shared and a user's plan may start meanwhile).
+    corners = np.array([[0.5, -0.1, 0.7], [0.7, -0.1, 0.7], [0.7, 0.1, 0.7], [0.5, 0.1, 0.7]])
+    plan_job(None, JobRequest(corners_world_m=corners, k_m2_per_j=0.1, reduction_percent=90.0, use_robot=False))
+    # A grid as large as a table's: the accumulator's parallel kernel and its thread pool start here.
+    table = make_region(np.array([[0.4, -0.6, 0.7], [1.1, -0.6, 0.7], [1.1, 0.6, 0.7], [0.4, 0.6, 0.7]]))
+    acc = DoseAccumulator(lamp, region_grid(table, cell_m=0.005))
+    acc.add_path(LampPath(times_s=np.array([0.0, 0.1]), positions_m=np.array([[0.7, 0.0, 1.0], [0.71, 0.0, 1.0]]),
+                          axes=np.array([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0]])))  # fmt: skip
 
 
 def preview_path(scene: Scene | None, request: JobRequest) -> LampPath:
