@@ -58,6 +58,9 @@ class JobRequest:
     """Apply the lamp's measured output decay over the job."""
     adaptive_speed: bool = False
     """Slow the motion as the lamp fades so the dose stays ≥ D_req."""
+    lag_compensation: bool = True
+    """Command each pose the controller's lag τ ahead (feed-forward), so the actual motion follows the plan;
+    False commands the plan as is (the seed paper's robot, whose lane ends the lag overdosed)."""
     real_surface_dose: bool = True
     """Also accumulate dose on the real surface points (cloud) with occlusion, when a scene exists."""
 

@@ -340,6 +340,29 @@ def _plan_sweeps(
     Raises:
         UnreachableError: The region cannot be swept (too deep, tilted, blocked); the caller falls back to parts.
     """
+    failures = []
+    for direction in (None, region.plane.T_world_plane[:3, 1]):
+        # Lanes along the region's longest direction first, then across it (a patch in a long table's middle).
+        reg = region if direction is None else make_region(region.corners_world_m, lane_direction=direction)
+        try:
+            return _plan_sweeps_along(reg, lamp, d_req, params, grid=grid, scene=scene, boxes=boxes, offset=offset)
+        except UnreachableError as exc:
+            failures.append(str(exc))
+    raise UnreachableError(" / across: ".join(failures))
+
+
+def _plan_sweeps_along(
+    region: Region,
+    lamp: Lamp,
+    d_req: float,
+    params: CoverageParams,
+    *,
+    grid: SurfaceSamples,
+    scene: Scene | None,
+    boxes: list[object],
+    offset: object,
+) -> RobotPlan:
+    """``_plan_sweeps`` with lanes along the region's u axis."""
     from app.robot.base_placement import make_box_collision_checker
     from app.robot.sweep import SideChecks, SweepParams, assign_sides, plan_side
     from app.robot.timing import TimedPath
@@ -494,6 +517,7 @@ def execute_robot(
     """
     from app.job import ExecState
     from app.robot.sim_backend import SimParams, SimulatedFetch
+    from app.robot.timing import lead
 
     robot = plan.robot  # type: ignore[attr-defined]
     if robot is None:
@@ -534,7 +558,10 @@ def execute_robot(
         if len(buf) >= batch + 1:
             flush()
 
-    result = sim.execute(traj, on_joint_state=on_joint_state)
+    # The controller lags by τ: command each pose τ ahead (feed-forward) so that the actual motion is the
+    # planned one, turn-arounds included; the dose still comes from the motion the simulator produces.
+    command = lead(traj, sim.params.controller_lag_s) if req.lag_compensation else traj
+    result = sim.execute(command, on_joint_state=on_joint_state)
     flush()
     notes = []
     if result.stopped:

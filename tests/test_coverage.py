@@ -119,3 +119,15 @@ def test_bad_params() -> None:
         CoverageParams(height_m=5.0)
     with pytest.raises(ValueError, match="speed rule"):
         CoverageParams(speed_rule="fast")  # type: ignore[arg-type]
+
+
+def test_cartesian_timing_of_a_tiny_stroke() -> None:
+    """A 10 µm stroke between two corners takes 2·√(L/a) (rest to rest), not forever."""
+    from app.planning.path import LampWaypoints
+
+    P = np.array([[0.0, 0.0, 1.0], [0.2, 0.0, 1.0], [0.2 - 1e-5, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    wp = LampWaypoints(positions_m=P, axes=np.tile([0.0, 0.0, -1.0], (4, 1)), speed_m_per_s=np.full(3, 0.2),
+                       on_surface=np.ones(3, bool))  # fmt: skip
+    path = time_waypoints(wp, accel_m_per_s2=0.5)
+    one_way = 0.2 / 0.2 + 0.2 / 0.5  # cruise + the accelerating and braking halves' extra time
+    assert path.duration_s == pytest.approx(2 * one_way + 2 * np.sqrt(1e-5 / 0.5), abs=0.03)

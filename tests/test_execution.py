@@ -123,6 +123,7 @@ def paper_run():
             speed_rule="paper",
             base_pose_xy_yaw=(0.0, 0.0, 0.0),
             cell_m=0.005,
+            lag_compensation=False,  # the paper's robot: its controller's lag shows at the lane ends
         ),
     )
     res = execute_job(plan, time_scale=math.inf).wait()

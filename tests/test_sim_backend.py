@@ -52,6 +52,19 @@ def test_base_lags_like_a_first_order_loop(planned):
     assert x_act[-1] == pytest.approx(1.0, abs=1e-3)
 
 
+def test_commanding_tau_ahead_cancels_the_lag(planned):
+    """With each pose commanded τ ahead (app.robot.timing.lead), the lagging lamp crosses mid-lane when the
+    plan does (within 20 ms) instead of τ = 0.3 s late."""
+    from app.robot.timing import lead
+
+    kin, tr = planned
+    res = SimulatedFetch(kin).execute(lead(tr, SimParams().controller_lag_s))
+    y_act = res.lamp_path.positions_m[:, 1]
+    p_plan, _ = kin.lamp_poses(tr.q)
+    k = int(np.argmin(np.abs(p_plan[:, 1])))
+    assert np.interp(0.0, y_act, res.times_s) - tr.times_s[k] == pytest.approx(0.0, abs=0.02)
+
+
 def test_estop_keeps_partial_motion(planned):
     """stop() mid-lane returns the samples so far (lamp poses included) and says it stopped."""
     kin, tr = planned

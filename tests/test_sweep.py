@@ -115,3 +115,14 @@ def test_demo_table_executed_sweep_passes(demo_sweep) -> None:
     v = res.executed.grid_verdict
     assert v.passed, v
     assert v.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
+
+
+def test_small_patch_lane_ends_are_dosed(demo_sweep) -> None:
+    """A 30 x 20 cm patch between the mug and the box, swept across the table: the lane ends, where the arm
+    changes lanes while the base brakes and sets off, still get ≥ D_req in the executed (lagging) motion."""
+    scene, _ = demo_sweep
+    corners = np.array([[x, y, 0.72] for x, y in ((0.55, -0.10), (0.85, -0.10), (0.85, 0.10), (0.55, 0.10))])
+    plan = plan_job(scene, JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola"))
+    assert plan.robot.mode == "drive_along"
+    res = execute_job(plan, time_scale=math.inf, scene=scene).wait()
+    assert res.executed.grid_verdict.min_dose_j_per_m2 >= plan.required_dose_j_per_m2

@@ -155,8 +155,9 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
 def test_plan_sends_the_lanes_then_the_plan_as_one_colour_lines(ui: UvApp, tab: WsTab) -> None:
     """The Plan button sends the lanes' preview, then the plan; lanes and lamp-off moves are one-colour lines.
 
-    The lamp-on lanes fly at the table's height + the working height (0.72 + 0.30 m); the app's timing
-    record counts the segments it sent.
+    The lamp-on lanes fly at the table's height + the working height (0.72 + 0.30 m, within 1 cm: the arm's
+    lane changes are joint moves, along which the lamp rises or dips by a few mm); the app's timing record
+    counts the segments it sent.
     """
     _place_region(ui, tab)
     n0 = len(tab.of_type("LineSegmentsMessage"))
@@ -175,7 +176,7 @@ def test_plan_sends_the_lanes_then_the_plan_as_one_colour_lines(ui: UvApp, tab: 
         pts = m["props"]["points"].reshape(-1, 2, 3)
         assert len(pts) == segments > 10
         assert tuple(m["props"]["colors"]) == PATH_RGB
-        assert np.allclose(pts[..., 2], TABLE.table_height_m + ui.session.settings.height_m, atol=0.005)
+        assert np.allclose(pts[..., 2], TABLE.table_height_m + ui.session.settings.height_m, atol=0.01)
     moves = [m for m in new() if m["name"] == TRANSFER_NODE][-1]
     assert tuple(moves["props"]["colors"]) == TRANSFER_RGB
 

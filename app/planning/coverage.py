@@ -390,9 +390,12 @@ def build_waypoints(
 
 
 def _check_cells(surface: SurfaceSamples, region: Region, *, stride: int = 4, band_m: float = 0.03) -> SurfaceSamples:
-    """The region cells the planner's dose check looks at: on a plane grid, every cell near the region's edge
-    or off the plane (on an object), and every ``stride``-th column elsewhere (along the lanes the dose is
-    steady), with every row kept (across the lanes it ripples); otherwise all of the region's samples."""
+    """The region cells the planner's dose check looks at.
+
+    On a plane grid: every cell near the region's edge or off the plane (on an object), and elsewhere every
+    ``stride``-th cell along the lanes (there the dose is steady) but every cell across them (there it
+    ripples). Otherwise all of the region's samples.
+    """
     mask = surface.region_mask
     if surface.grid_shape is None or surface.cell_m is None:
         keep = mask
@@ -403,8 +406,16 @@ def _check_cells(surface: SurfaceSamples, region: Region, *, stride: int = 4, ba
         inside = mask.reshape(rows, cols)
         near_edge = distance_transform_edt(np.pad(inside, 1))[1:-1, 1:-1] * surface.cell_m <= band_m
         off_plane = np.abs(region.plane.to_plane(surface.points_m)[:, 2].reshape(rows, cols)) > 1e-3
-        column = (np.arange(cols) % stride == 0)[None, :]
-        keep = (inside & (near_edge | off_plane | column)).reshape(-1)
+        lanes_u = region.plane.T_world_plane[:3, 0]
+        grid_u = np.eye(3)[0] if surface.T_world_grid is None else surface.T_world_grid[:3, 0]
+        along = abs(float(lanes_u @ grid_u))
+        if along > 0.999:  # lanes along the grid's columns: thin out the columns
+            thin = (np.arange(cols) % stride == 0)[None, :]
+        elif along < 0.001:  # lanes along the grid's rows
+            thin = (np.arange(rows) % stride == 0)[:, None]
+        else:
+            thin = np.ones((rows, cols), dtype=bool)
+        keep = (inside & (near_edge | off_plane | thin)).reshape(-1)
     return SurfaceSamples(points_m=surface.points_m[keep], normals=surface.normals[keep], area_m2=surface.area_m2[keep])
 
 

@@ -67,10 +67,12 @@ def time_waypoints(
             v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + two_a_ds))
         for i in range(n - 2, -1, -1):
             v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + two_a_ds))
-        dt = 2.0 * step / np.maximum(v[1:] + v[:-1], 1e-12)
+        v_sum = v[1:] + v[:-1]
+        # A step that starts and ends at rest (a stroke only one step long): half accelerating, half braking.
+        dt = np.where(v_sum > 1e-9, 2.0 * step / np.maximum(v_sum, 1e-12), 2.0 * np.sqrt(step / accel_m_per_s2))
         t = t_end + np.concatenate([[0.0], np.cumsum(dt)])
         t_samples = np.arange(t[0], t[-1], sample_dt_s)
-        t_samples = np.append(t_samples, t[-1])
+        t_samples = np.append(t_samples[t_samples < t[-1]], t[-1])  # arange may round onto or past its stop
         # Within each arc-length step the acceleration is constant: s = s_i + v_i·τ + a_i·τ²/2.
         i = np.clip(np.searchsorted(t, t_samples, side="right") - 1, 0, n - 2)
         a_i = (v[1:] ** 2 - v[:-1] ** 2) / (2.0 * step)

@@ -231,7 +231,7 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
         a, b = (lane.u_start_m, lane.u_end_m) if u_to > u_from else (lane.u_end_m, lane.u_start_m)
         us = [u_from, a, b, u_to]
         on = [False, True, False]
-        if u_prev is not None and abs(u_prev - u_from) > 1e-6:
+        if u_prev is not None and abs(u_prev - u_from) > 1e-3:
             # This lane starts elsewhere along the table than the last one ended (a non-rectangular
             # region): the base first drives there on the new lane's line, lamp on (it only adds dose).
             us, on = [u_prev, *us], [False, *on]
@@ -332,6 +332,17 @@ def assign_sides(
     return out
 
 
+HOP_BEFORE_STOP = 0.5
+"""Fraction of a lane change that runs while the base still brakes at the end of a lane's run-up."""
+HOP_INTO_NEXT = 0.15
+"""Fraction of a lane change that runs after the base has set off on the next lane.
+
+Measured on the lagging simulator (demo table and a 30 x 20 cm patch, ebola 99.9 %): 0.5 / 0.5 saved the
+most time but let the lamp reach the next lane's line late, so the patch's lane ends got 73 J/m² for
+D_req 79.7; 0.5 / 0.15 keeps every cell ≥ D_req (84.2 and 87.5 J/m²); without any overlap the table's
+lamp-on time is 72.6 s instead of 68.2 s."""
+
+
 def _blend_side(
     strokes: list[tuple[FloatArray, FloatArray, FloatArray]],
     yaw_rad: float,
@@ -340,12 +351,12 @@ def _blend_side(
     part_index: int,
     dt_s: float = 0.01,
 ) -> JointTrajectory:
-    """One side's trajectory: the base's lane strokes, with the arm's lane changes centred on the base's stops.
+    """One side's trajectory: the base's lane strokes, with the arm's lane changes overlapping the base's stops.
 
-    Each lane change (a jerk-limited joint move of duration T_h) starts T_h/2 before the base stops at the
-    end of a lane's run-up and ends T_h/2 after it sets off on the next (less when a stroke is short, then
-    the base waits): in the last half of the braking the base covers only a·(T_h/2)²/2 (≈ 3 cm), so the lamp
-    leaves the lane's line just at the far end of the run-up, and no time is spent standing still.
+    Each lane change (a jerk-limited joint move of duration T_h) starts ``HOP_BEFORE_STOP``·T_h before the
+    base stops at the end of a lane's run-up (in the last half of the braking the base covers only
+    a·(T_h/2)²/2 ≈ 3 cm, so the lamp leaves the lane's line at the far end of the run-up) and ends
+    ``HOP_INTO_NEXT``·T_h after it sets off on the next (the base waits for the rest).
 
     Args:
         strokes: Per lane (times from 0 [s], base xy per sample (n, 2) [m], arm configuration (8,)).
@@ -365,8 +376,8 @@ def _blend_side(
             hop = transfer(q, strokes[j + 1][2], np.eye(4), velocity_limit=velocity_limit)
             t_h = hop.duration_s
             d_next = float(strokes[j + 1][0][-1])
-            before = min(t_h / 2, d_j / 2)
-            after = min(t_h / 2, d_next / 2)
+            before = min(HOP_BEFORE_STOP * t_h, d_j / 2)
+            after = min(HOP_INTO_NEXT * t_h, d_next / 2)
             h0 = t + d_j - before
             hops.append((h0, hop))
             t = h0 + t_h - after

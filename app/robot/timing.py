@@ -590,3 +590,28 @@ def _xy_yaw(T: FloatArray) -> tuple[float, float, float]:
 def _wrap(a: float) -> float:
     return float((a + np.pi) % (2 * np.pi) - np.pi)
 
+
+
+def lead(trajectory: JointTrajectory, lead_s: float) -> JointTrajectory:
+    """The command that makes a controller lagging by ``lead_s`` follow ``trajectory``.
+
+    Joints and base pose are taken ``lead_s`` ahead (held at the end); times and lamp switching are
+    unchanged. A first-order position loop with time constant τ follows a ramp exactly τ late, so commanding
+    the pose τ ahead puts the lamp where the plan has it instead of cutting turn-arounds short.
+    """
+    if lead_s < 0:
+        raise InputError(f"lead must be ≥ 0 s; got {lead_s}")
+    tr = trajectory
+    if lead_s == 0 or tr.times_s.size < 2:
+        return tr
+    t = tr.times_s
+    t_ahead = np.minimum(t + lead_s, t[-1])
+
+    def ahead(a: FloatArray) -> FloatArray:
+        return np.column_stack([np.interp(t_ahead, t, a[:, k]) for k in range(a.shape[1])])
+
+    yaw = np.unwrap(np.arctan2(tr.Ts_world_base[:, 1, 0], tr.Ts_world_base[:, 0, 0]))
+    xyz = ahead(np.column_stack([tr.Ts_world_base[:, 0, 3], tr.Ts_world_base[:, 1, 3], yaw]))
+    z = float(tr.Ts_world_base[0, 2, 3])
+    Ts = np.array([planar_pose(float(x), float(y), float(c), z=z) for x, y, c in xyz])
+    return dataclasses.replace(tr, q=ahead(tr.q), qd=ahead(tr.qd), Ts_world_base=Ts)

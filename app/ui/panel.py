@@ -170,9 +170,12 @@ def wire(handle: Any, title: str, action: Callable[[], object]) -> None:
 def plan_summary(plan: Any) -> str:
     """Markdown for a plan: speed, lanes, path, time estimate, predicted verdict and warnings."""
     v = plan.predicted.verdict
+    speeds = [ln.speed_m_per_s for c in plan.coverage for ln in c.lanes] or [plan.speed_m_per_s]
+    drive_along = plan.robot is not None and plan.robot.mode == "drive_along"
+    how = f"base drives the lanes from {len(plan.coverage)} side(s)" if drive_along else f"{len(plan.coverage)} part(s)"
     lines = [
-        f"**Plan** · D_req {plan.required_dose_j_per_m2:.1f} J/m² · speed {plan.speed_m_per_s * 1000:.0f} mm/s"
-        f" · lanes {plan.lane_spacing_m * 100:.1f} cm apart · {len(plan.coverage)} part(s)",
+        f"**Plan** · D_req {plan.required_dose_j_per_m2:.1f} J/m² · speed {min(speeds) * 1000:.0f}–"
+        f"{max(speeds) * 1000:.0f} mm/s · lanes {plan.lane_spacing_m * 100:.1f} cm apart · {how}",
         f"path {plan.path_length_m:.2f} m · estimated time **{_duration(plan.planned_duration_s)}**"
         f" · planned in {plan.planning_time_s:.2f} s",
         f"predicted: coverage {100 * v.coverage_fraction:.1f} % · min {v.min_dose_j_per_m2:.1f} J/m²",
