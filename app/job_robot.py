@@ -340,29 +340,6 @@ def _plan_sweeps(
     Raises:
         UnreachableError: The region cannot be swept (too deep, tilted, blocked); the caller falls back to parts.
     """
-    failures = []
-    for direction in (None, region.plane.T_world_plane[:3, 1]):
-        # Lanes along the region's longest direction first, then across it (a patch in a long table's middle).
-        reg = region if direction is None else make_region(region.corners_world_m, lane_direction=direction)
-        try:
-            return _plan_sweeps_along(reg, lamp, d_req, params, grid=grid, scene=scene, boxes=boxes, offset=offset)
-        except UnreachableError as exc:
-            failures.append(str(exc))
-    raise UnreachableError(" / across: ".join(failures))
-
-
-def _plan_sweeps_along(
-    region: Region,
-    lamp: Lamp,
-    d_req: float,
-    params: CoverageParams,
-    *,
-    grid: SurfaceSamples,
-    scene: Scene | None,
-    boxes: list[object],
-    offset: object,
-) -> RobotPlan:
-    """``_plan_sweeps`` with lanes along the region's u axis."""
     from app.robot.base_placement import make_box_collision_checker
     from app.robot.sweep import SideChecks, SweepParams, assign_sides, plan_side
     from app.robot.timing import TimedPath
@@ -371,21 +348,32 @@ def _plan_sweeps_along(
     kin = kinematics()
     params = dataclasses.replace(params, max_speed_m_per_s=min(params.max_speed_m_per_s, sp.base_max_speed_m_per_s),
                                  accel_m_per_s2=min(params.accel_m_per_s2, sp.base_accel_m_per_s2))
-    cov = plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset)  # type: ignore[arg-type]
     ik = lamp_ik()
 
     def in_collision_at(q: FloatArray, T_world_base: FloatArray) -> bool:
         return bool(boxes) and make_box_collision_checker(ik, boxes, T_world_base)(q)
 
     floor_free = floor_free_from(scene)
-    sides = [
-        plan_side(
-            region, cov, lanes, heading_sign=sign, base_v_m=v_base, ik=ik,
-            checks=SideChecks(in_collision_at=in_collision_at, floor_free=floor_free,
-                              velocity_limit=kin.velocity_limit, params=sp, part_index=k),
-        )
-        for k, (sign, v_base, lanes) in enumerate(assign_sides(region, cov.lanes, boxes, sp))
-    ]  # fmt: skip
+    failures = []
+    for direction in (None, region.plane.T_world_plane[:3, 1]):
+        # Lanes along the region's longest direction first, then across it (a patch in a long table's middle).
+        if direction is not None:
+            region = make_region(region.corners_world_m, lane_direction=direction)
+        try:
+            cov = plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset)  # type: ignore[arg-type]
+            sides = [
+                plan_side(
+                    region, cov, lanes, heading_sign=sign, base_v_m=v_base, ik=ik,
+                    checks=SideChecks(in_collision_at=in_collision_at, floor_free=floor_free,
+                                      velocity_limit=kin.velocity_limit, params=sp, part_index=k),
+                )
+                for k, (sign, v_base, lanes) in enumerate(assign_sides(region, cov.lanes, boxes, sp))
+            ]  # fmt: skip
+            break
+        except UnreachableError as exc:
+            failures.append(str(exc))
+    else:
+        raise UnreachableError(" / across: ".join(failures))
     parts: list[RobotPart] = []
     for side in sides:
         tr = side.trajectory
