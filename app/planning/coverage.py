@@ -210,7 +210,12 @@ def _optimal_layout(
     n_lo = max(1, int(np.floor(width_m / (2 * radius))))
     n_hi = max(n_lo, min(int(np.ceil(width_m / 0.01)) + 1, n_lo + 40))
     a = params.accel_m_per_s2
+    best_n_total: dict[int, float] = {}
     for n in range(n_lo, n_hi + 1):
+        if best is not None and n >= best[1] + 4 and all(
+            best_n_total.get(m, np.inf) > 1.1 * best[0] for m in range(n - 3, n)
+        ):
+            break  # three more lanes in a row were all ≥ 10 % slower: more lanes only take longer
         if n == 1:
             spacings = np.array([0.0])
         else:
@@ -233,6 +238,7 @@ def _optimal_layout(
                     continue
                 lane_t = (length_m + 2 * o) / v + 4 * _run_up_m(params, v) / v
                 total = n * lane_t + (n - 1) * _sidestep_time_s(max(s, 1e-3), params.turn_speed_m_per_s, a)
+                best_n_total[n] = min(best_n_total.get(n, np.inf), total)
                 if best is None or total < best[0]:
                     best = (total, n, s, v, float(o))
     if best is None:
