@@ -334,8 +334,11 @@ def _plan_sweeps(
     scene: Scene | None,
     boxes: list[object],
     offset: object,
-) -> RobotPlan:
+) -> tuple[RobotPlan, LampPath]:
     """The whole region as one lane layout, driven along by the base from one or both sides of the table.
+
+    Returns:
+        The robot plan and the planned lamp path of the whole job (forward kinematics of its trajectory).
 
     Raises:
         UnreachableError: The region cannot be swept (too deep, tilted, blocked); the caller falls back to parts.
@@ -374,16 +377,20 @@ def _plan_sweeps(
             failures.append(str(exc))
     else:
         raise UnreachableError(" / across: ".join(failures))
+    trajectory = _join_motions([s.trajectory for s in sides], boxes)
+    lamp_path = lamp_path_from_trajectory(trajectory)  # forward kinematics once, for the whole job
     parts: list[RobotPart] = []
-    for side in sides:
+    for k, side in enumerate(sides):
         tr = side.trajectory
         timed = TimedPath(trajectory=tr, ik=side.ik, sample_segment=np.arange(len(side.lanes)), speed_changes=(),
                           max_path_deviation_m=0.0)  # fmt: skip
+        on = (trajectory.part_index == k) & trajectory.lamp_on  # type: ignore[attr-defined]
+        side_path = LampPath(times_s=lamp_path.times_s[on], positions_m=lamp_path.positions_m[on],
+                             axes=lamp_path.axes[on])  # fmt: skip
         side_cov = dataclasses.replace(cov, lanes=side.lanes, waypoints=side.waypoints,
                                        speed_m_per_s=max(ln.speed_m_per_s for ln in side.lanes),
-                                       path=lamp_path_from_trajectory(tr))  # fmt: skip
+                                       path=side_path)  # fmt: skip
         parts.append(RobotPart(T_world_base=side.T_world_base_start, region=region, coverage=side_cov, timed=timed))
-    trajectory = _join_motions([s.trajectory for s in sides], boxes)
     notes = [
         f"drive-along sweep: {len(cov.lanes)} lanes at ≤ {cov.speed_m_per_s:.3f} m/s from {len(sides)} side(s) of the"
         " table; the base drives each lane, the arm holds the lamp and steps it across between lanes"
@@ -393,9 +400,10 @@ def _plan_sweeps(
             f"the base drives the lanes at ≤ {sp.base_max_speed_m_per_s} m/s, slower than the planned"
             f" {cov.speed_m_per_s:.3f} m/s: only more dose"
         )
-    return RobotPlan(
+    plan = RobotPlan(
         parts=tuple(parts), trajectory=trajectory, reachable_fraction=1.0, notes=tuple(notes), mode="drive_along"
     )
+    return plan, lamp_path
 
 
 def plan_robot(
@@ -436,9 +444,10 @@ def plan_robot(
         try:
             # A sweep's lane ends are the base braking on the lane line and its lane changes happen at rest, so
             # the controller's lag does not cut them short: no extra run-up (checked on the lagging simulator).
-            plan = _plan_sweeps(region, lamp, d_req, sweep_params, grid=grid, scene=scene, boxes=boxes, offset=offset)
-            paths = [lamp_path_from_trajectory(plan.trajectory)]
-            return [p.coverage for p in plan.parts], plan, paths, list(plan.notes)
+            plan, path = _plan_sweeps(
+                region, lamp, d_req, sweep_params, grid=grid, scene=scene, boxes=boxes, offset=offset
+            )
+            return [p.coverage for p in plan.parts], plan, [path], list(plan.notes)
         except UnreachableError as exc:
             sweep_failure = f"no drive-along sweep: {exc}"
             notes.append(f"{sweep_failure}; the region is covered part by part")

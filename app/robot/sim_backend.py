@@ -15,7 +15,7 @@ from app.exceptions import InputError
 from app.planning.path import LampPath
 from app.robot.backend import JointStateCallback
 from app.robot.kinematics import FetchKinematics
-from app.robot.timing import ACCELERATION_LIMITS, JointTrajectory
+from app.robot.timing import ACCELERATION_LIMITS, JointTrajectory, planar_pose
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -151,7 +151,7 @@ class SimulatedFetch:
             w = np.clip((tau - t_ref[i]) / max(t_ref[i + 1] - t_ref[i], 1e-12), 0.0, 1.0)
             target = q_ref[i] + w * (q_ref[i + 1] - q_ref[i])
             b_target = b_ref[i] + w * (b_ref[i + 1] - b_ref[i])
-            T_wb = _planar(b, z_base)
+            T_wb = planar_pose(float(b[0]), float(b[1]), float(b[2]), z=z_base)
             lamp_on = bool(tr.lamp_on[i])
             ts.append(t)
             qs.append(q.copy())
@@ -206,8 +206,3 @@ class SimulatedFetch:
             stopped=stopped, completed_fraction=float(min(tau / duration, 1.0)) if duration > 0 else 1.0,
         )
 
-
-def _planar(b: FloatArray, z_m: float) -> FloatArray:
-    """T_world_base of a base at (x, y, yaw) = b."""
-    c, s = np.cos(b[2]), np.sin(b[2])
-    return np.array([[c, -s, 0.0, b[0]], [s, c, 0.0, b[1]], [0.0, 0.0, 1.0, z_m], [0.0, 0.0, 0.0, 1.0]])

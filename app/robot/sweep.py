@@ -76,9 +76,8 @@ class SweepSide:
     """The base line's v coordinate in the region's plane frame [m]."""
     lamp_forward_m: float
     """Forward offset of the lamp from the base centre [m]."""
-    q_lanes: FloatArray
-    """Arm configuration held along each lane, shape (L, 8)."""
     ik: IkResult
+    """IK of the lanes: ``ik.q[j]`` is the arm configuration held along lane j."""
     trajectory: JointTrajectory
     """Lanes and the arm's moves between them (lamp on throughout), starting and ending at rest."""
     waypoints: LampWaypoints
@@ -244,9 +243,7 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
         u_prev = u_to
         path = time_waypoints(wp, accel_m_per_s2=params.base_accel_m_per_s2, sample_dt_s=0.01)
         # Base pose per sample: the lamp is rigidly offset from the base along the lane.
-        c, s = math.cos(yaw), math.sin(yaw)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        base_xy = path.positions_m - (Rz @ lamp_b)[None, :]
+        base_xy = path.positions_m - (planar_pose(0.0, 0.0, yaw)[:3, :3] @ lamp_b)[None, :]
         Ts = np.array([planar_pose(float(x), float(y), yaw) for x, y in base_xy[:, :2]])
         # The base line really is where the lamp's lateral reach was solved for.
         line_w = plane.to_world([[0.0, base_v_m, 0.0]])[0]
@@ -290,7 +287,7 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
             for r in runs
         ),
         heading_sign=1.0 if float(heading @ plane.T_world_plane[:3, 0]) > 0 else -1.0,
-        base_v_m=base_v_m, lamp_forward_m=fwd, q_lanes=ik_res.q.copy(), ik=ik_res,
+        base_v_m=base_v_m, lamp_forward_m=fwd, ik=ik_res,
         trajectory=trajectory, waypoints=waypoints, T_world_base_start=T_start,
     )  # fmt: skip
 
