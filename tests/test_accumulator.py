@@ -1,5 +1,7 @@
 """The dose accumulator against analytic truth: line integral, energy conservation, inverse square, tilt."""
 
+import functools
+
 import numpy as np
 import pytest
 from scipy.integrate import simpson
@@ -7,6 +9,7 @@ from scipy.interpolate import PchipInterpolator
 
 from app.dose.accumulator import DoseAccumulator
 from app.dose.irradiance import irradiance_w_per_m2
+from app.dose.lamp import Lamp, RadialProfile
 from app.dose.surface import SurfaceSamples
 from app.dose.verdict import judge
 from app.io.lamp_files import load_lamp
@@ -16,12 +19,6 @@ from app.planning.surface_grid import region_grid
 from tests.conftest import SHARED
 
 LAMP = load_lamp("seed-flashlight")
-
-
-def _measured_e():
-    d = np.loadtxt(SHARED / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
-    f = PchipInterpolator(d[:, 0], d[:, 1] * 10)
-    return lambda r: float(f(r)) if r <= d[-1, 0] else 0.0
 
 
 def _straight_pass(v: float, x0: float, x1: float, y: float, z: float, dt: float = 0.01) -> LampPath:
@@ -38,38 +35,35 @@ def _table_grid(cell: float = 0.005):
     return region_grid(make_region([[0, 0, 0.72], [1.0, 0, 0.72], [1.0, 0.6, 0.72], [0, 0.6, 0.72]]), cell_m=cell)
 
 
-def test_line_integral(shared_dir) -> None:
-    """A lamp moving straight at constant v gives D(y) = (1/v)∫E(√(x²+y²))dx within 0.5 %."""
-    e = _measured_e()
-    grid = _table_grid()
-    v = 0.2
-    acc = DoseAccumulator(LAMP, grid)
-    acc.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 1.02))
-    dose = acc.dose_j_per_m2.reshape(grid.grid_shape)
-    pts = grid.points_m.reshape(*grid.grid_shape, 3)
-    col = 100
-    for row in (60, 62, 66, 70, 75, 80, 85, 90):
-        y = pts[row, col, 1] - 0.3
-        xs = np.sqrt(max(0.16**2 - y * y, 0.0))
-        x = np.linspace(-xs, xs, 200_001)
-        truth = simpson([e(np.hypot(s, y)) for s in x[::10]], x=x[::10]) / v if xs > 0 else 0.0
-        assert dose[row, col] == pytest.approx(truth, rel=5e-3, abs=1e-6), f"row {row}, y = {y:.4f} m"
+@functools.cache
+def _line_integral_j_per_m(y: float) -> float:
+    """∫E(√(x² + y²))dx of the measured profile (PCHIP, zero beyond its last radius 0.16 m) [J/m per s]."""
+    d = np.loadtxt(SHARED / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
+    xs = np.sqrt(max(d[-1, 0] ** 2 - y * y, 0.0))
+    if xs == 0:
+        return 0.0
+    x = np.linspace(-xs, xs, 20_001)
+    return float(simpson(PchipInterpolator(d[:, 0], d[:, 1] * 10)(np.hypot(x, y)), x=x))
 
 
-def test_fast_motion_does_not_alias(shared_dir) -> None:
-    """Samples 10 cm apart (fast motion, slow sensor) still integrate the line exactly (sub-stepping).
+@pytest.mark.parametrize(("v", "dt"), [(0.2, 0.01), (0.5, 0.01), (0.2, 0.5)])
+def test_line_integral(shared_dir, v: float, dt: float) -> None:
+    """A lamp moving straight at constant v gives D(y) = (1/v)∫E(√(x²+y²))dx within 0.2 % (issue: 0.5 %).
 
-    The measured profile stops abruptly at 16 cm (3.2 W/m² → 0), which a 2 mm sub-step resolves to
-    ≤ 3.2 W/m² x 1 mm / v per crossing: hence the absolute tolerance of 0.05 J/m².
+    Every cross-track row of the footprint, out to its rim (where the profile steps from 3.2 W/m² to
+    zero and the dose falls to ~1 J/m²), at 80 columns; samples at 100 Hz (2 and 5 mm apart) and 10 cm
+    apart (fast motion, slow sensor: sub-stepped).
     """
     grid = _table_grid()
-    v = 0.2
-    coarse = DoseAccumulator(LAMP, grid)
-    coarse.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 1.02, dt=0.5))
-    fine = DoseAccumulator(LAMP, grid)
-    fine.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 1.02, dt=0.005))
-    inside = grid.points_m[:, 0] > 0.25
-    np.testing.assert_allclose(coarse.dose_j_per_m2[inside], fine.dose_j_per_m2[inside], rtol=3e-3, atol=0.05)
+    acc = DoseAccumulator(LAMP, grid)
+    acc.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 1.02, dt=dt))
+    dose = acc.dose_j_per_m2.reshape(grid.grid_shape)
+    pts = grid.points_m.reshape(*grid.grid_shape, 3)
+    for row in range(60, 92):
+        y = pts[row, 0, 1] - 0.3
+        truth = _line_integral_j_per_m(round(y, 6)) / v
+        np.testing.assert_allclose(dose[row, 60:140], truth, rtol=2e-3, err_msg=f"row {row}, y = {y:.4f} m")
+    assert np.all(dose[92:, 60:140] == 0.0)  # beyond the rim (y > 0.16 m) nothing
 
 
 def test_energy_conservation() -> None:
@@ -145,3 +139,28 @@ def test_verdict_statistics() -> None:
     assert v.failing_area_m2 == pytest.approx(0.25)
     assert v.uniformity == pytest.approx(3.0)
     assert not v.passed
+
+
+def test_line_integral_between_two_profiles(shared_dir) -> None:
+    """A lamp given at two heights is blended between them, rims included.
+
+    The measured profile at 0.30 m and its similarity image at 0.40 m, lamp at 0.35 m:
+    D(y) = s·L(s·y)/v with s = 0.30/0.35 and L the line integral at 0.30 m.
+    """
+    p0 = LAMP.profiles[0]
+    far = RadialProfile(
+        height_m=0.40,
+        radius_m=p0.radius_m * 0.40 / 0.30,
+        irradiance_w_per_m2=p0.irradiance_w_per_m2 * (0.30 / 0.40) ** 2,
+    )
+    lamp = Lamp(name="two-heights", profiles=(p0, far), wavelength_nm=LAMP.wavelength_nm)
+    grid = _table_grid()
+    v, s = 0.3, 0.30 / 0.35
+    acc = DoseAccumulator(lamp, grid)
+    acc.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 0.72 + 0.35))
+    dose = acc.dose_j_per_m2.reshape(grid.grid_shape)
+    pts = grid.points_m.reshape(*grid.grid_shape, 3)
+    for row in range(60, 97):
+        y = pts[row, 0, 1] - 0.3
+        truth = s * _line_integral_j_per_m(round(s * y, 6)) / v
+        np.testing.assert_allclose(dose[row, 60:140], truth, rtol=2e-3, err_msg=f"row {row}, y = {y:.4f} m")

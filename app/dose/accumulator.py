@@ -30,7 +30,11 @@ class DoseAccumulator:
 
     Between two samples the lamp moves along a straight segment (axis interpolated); the interval is
     cut into sub-steps so the footprint moves at most ``max_step_m`` per sub-step, and each sub-step is
-    integrated with the midpoint rule. Fast motion therefore cannot alias.
+    integrated with the midpoint rule. Fast motion therefore cannot alias. Where the footprint's rim (the
+    step to zero beyond the last measured radius) crosses a point within a sub-step, the kernel cuts the
+    sub-step at the crossing, so the smooth part of the profile alone sets the step: 4 mm keeps the line
+    integral within 0.05 % (tests/test_accumulator.py). Shadow edges are steps too, but are not cut:
+    with an occluder the step is 2 mm.
     """
 
     def __init__(
@@ -40,7 +44,7 @@ class DoseAccumulator:
         *,
         occluder: Occluder | None = None,
         apply_decay: bool = False,
-        max_step_m: float = 0.002,
+        max_step_m: float | None = None,
         initial_dose_j_per_m2: FloatArray | None = None,
     ) -> None:
         """Create an empty accumulator.
@@ -51,9 +55,12 @@ class DoseAccumulator:
             occluder: World model ray caster; shadowed points get nothing from a lamp pose.
             apply_decay: Scale the output by the lamp's measured decay, ``lamp.power_factor(t)``, with
                 t the sample time [s] since switch-on.
-            max_step_m: Largest footprint displacement per integration sub-step [m].
+            max_step_m: Largest footprint displacement per integration sub-step [m]; None: 4 mm, 2 mm
+                with an occluder.
             initial_dose_j_per_m2: Dose already delivered (e.g. by an earlier run), shape (N,); zero by default.
         """
+        if max_step_m is None:
+            max_step_m = 0.004 if occluder is None else 0.002
         if not max_step_m > 0:
             raise InputError(f"max_step_m must be > 0 m; got {max_step_m}")
         self.lamp = lamp
@@ -155,27 +162,32 @@ class DoseAccumulator:
         pos = p0[seg] + frac[:, None] * (p1[seg] - p0[seg])
         ax = a0[seg] + frac[:, None] * (a1[seg] - a0[seg])
         ax /= np.linalg.norm(ax, axis=1, keepdims=True)
+        step = (p1 - p0)[seg] / n_sub[seg, None]
+        axis_step = (a1 - a0)[seg] / n_sub[seg, None]
         w = dt[seg] / n_sub[seg]
         if self.apply_decay:
             w = w * self.lamp.power_factor(t0[seg] + frac * dt[seg])
         for start in range(0, seg.size, _CHUNK):
             sl = slice(start, start + _CHUNK)
-            self._add_chunk(pos[sl], ax[sl], w[sl])
+            self._add_chunk(pos[sl], ax[sl], step[sl], axis_step[sl], w[sl])
 
-    def _add_chunk(self, pos: FloatArray, ax: FloatArray, w_s: FloatArray) -> None:
+    def _add_chunk(
+        self, pos: FloatArray, ax: FloatArray, step: FloatArray, axis_step: FloatArray, w_s: FloatArray
+    ) -> None:
         """Add the dose of a few neighbouring sub-steps; only points inside their light cones are evaluated."""
         centre = pos.mean(axis=0)
         mean_axis = ax.mean(axis=0)
         mean_axis /= np.linalg.norm(mean_axis)
-        spread_m = float(np.max(np.linalg.norm(pos - centre, axis=1)))
-        spread_rad = float(np.max(np.arccos(np.clip(ax @ mean_axis, -1.0, 1.0))))
-        tan_cone = float(np.tan(min(np.arctan(self._tan_cone) + spread_rad, 1.55)))
+        # Spread of the poses over the whole sub-steps (their middles ± half a step).
+        spread_m = float(np.max(np.linalg.norm(pos - centre, axis=1) + 0.5 * np.linalg.norm(step, axis=1)))
+        turn_rad = np.arccos(np.clip(ax @ mean_axis, -1.0, 1.0)) + 0.5 * np.linalg.norm(axis_step, axis=1)
+        tan_cone = float(np.tan(min(np.arctan(self._tan_cone) + float(np.max(turn_rad)), 1.55)))
         points = self._points
         cand = cone_candidates(centre, mean_axis, tan_cone, spread_m, points)
         if cand.size == 0:
             return
-        pos = np.ascontiguousarray(pos)
-        ax = np.ascontiguousarray(ax)
-        visible = _ALL_VISIBLE if self.occluder is None else self.occluder.visible(pos, points[cand])
+        args = (np.ascontiguousarray(pos), np.ascontiguousarray(ax), np.ascontiguousarray(step),
+                np.ascontiguousarray(axis_step), w_s)  # fmt: skip
+        visible = _ALL_VISIBLE if self.occluder is None else self.occluder.visible(args[0], points[cand])
         with self._lock:
-            accumulate(*self.lamp.beam_tables, pos, ax, w_s, points, self._normals, cand, visible, self._dose)
+            accumulate(*self.lamp.beam_tables, *args, points, self._normals, cand, visible, self._dose)

@@ -19,12 +19,14 @@ FloatArray = npt.NDArray[np.float64]
 
 
 @numba.njit(cache=True, inline="always")
-def _profile(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, i: int, r: float, h: float) -> float:
-    """Profile i scaled to axial distance h: E0(r·h0/h)·(h0/h)², linear look-up in the tabulated PCHIP."""
-    scale = h0[i] / h
-    x = r * scale * inv_dr[i]
-    n = luts.shape[1] - 2
-    if x >= n:
+def _scaled(luts: FloatArray, i: int, inv_dr_i: float, h0_i: float, last: float, r: float, inv_h: float) -> float:
+    """Profile i scaled to axial distance h = 1/inv_h: E0(r·h0/h)·(h0/h)², linear look-up in the tabulated PCHIP.
+
+    ``last`` is the table index of the last measured radius; beyond it the profile is zero.
+    """
+    scale = h0_i * inv_h
+    x = r * scale * inv_dr_i
+    if x > last:
         return 0.0
     j = int(x)
     f = x - j
@@ -32,20 +34,32 @@ def _profile(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, i: int, r: fl
 
 
 @numba.njit(cache=True, inline="always")
+def _profile(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, i: int, r: float, inv_h: float) -> float:
+    """:func:`_scaled` for profile i of the tables (the table's last value is at index L - 3)."""
+    return _scaled(luts, i, inv_dr[i], h0[i], luts.shape[1] - 3, r, inv_h)
+
+
+@numba.njit(cache=True, inline="always")
 def perpendicular_at(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, r: float, h: float) -> float:
     """Irradiance on a plane perpendicular to the axis at radius r, axial distance h [W/m²]."""
     if h <= 0.0:
         return 0.0
+    return _perpendicular(luts, inv_dr, h0, r, h, 1.0 / h)
+
+
+@numba.njit(cache=True, inline="always")
+def _perpendicular(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, r: float, h: float, inv_h: float) -> float:
+    """:func:`perpendicular_at` for h > 0 given with its inverse (the inner loops have it already)."""
     p = h0.shape[0]
     if p == 1 or h <= h0[0]:
-        return _profile(luts, inv_dr, h0, 0, r, h)
+        return _profile(luts, inv_dr, h0, 0, r, inv_h)
     if h >= h0[p - 1]:
-        return _profile(luts, inv_dr, h0, p - 1, r, h)
+        return _profile(luts, inv_dr, h0, p - 1, r, inv_h)
     hi = 1
     while h0[hi] < h:
         hi += 1
     w = (h - h0[hi - 1]) / (h0[hi] - h0[hi - 1])
-    return (1.0 - w) * _profile(luts, inv_dr, h0, hi - 1, r, h) + w * _profile(luts, inv_dr, h0, hi, r, h)
+    return (1.0 - w) * _profile(luts, inv_dr, h0, hi - 1, r, inv_h) + w * _profile(luts, inv_dr, h0, hi, r, inv_h)
 
 
 @numba.njit(cache=True, inline="always")
@@ -95,14 +109,39 @@ def irradiance_xyz(
     h = dx * ax + dy * ay + dz * az
     if h <= 0.0:
         return 0.0
+    inv_h = 1.0 / h
     r = math.sqrt(max(dx * dx + dy * dy + dz * dz - h * h, 0.0))
-    e = perpendicular_at(luts, inv_dr, h0, r, h)
-    if e == 0.0 or not use_normal:
-        return e
-    cos_n = -(dx * nx + dy * ny + dz * nz)
-    if cos_n <= 0.0:
-        return 0.0
-    return e * cos_n / h
+    cos_n = -(dx * nx + dy * ny + dz * nz) if use_normal else h
+    return _incident(luts, inv_dr, h0, h0.shape[0] == 1, inv_dr[0], h0[0], luts.shape[1] - 3, r, h, inv_h, cos_n)
+
+
+@numba.njit(cache=True, inline="always")
+def _incident(
+    luts: FloatArray,
+    inv_dr: FloatArray,
+    h0: FloatArray,
+    single: bool,
+    inv_dr_0: float,
+    h0_0: float,
+    last: float,
+    r: float,
+    h: float,
+    inv_h: float,
+    cos_n: float,
+) -> float:
+    """E = E⊥(r, h)·cos_n/h for a ray at radius r, axial distance h > 0, with cos_n = −d·n (|d| cos θ_n).
+
+    ``single`` (one profile) with its ``inv_dr_0``, ``h0_0`` and the table's ``last`` index (L - 3) are
+    passed in so that the loops can hoist them: the single-profile look-up then runs twice as fast.
+    """
+    out = 0.0  # (one return: as fast as the loop written out)
+    if cos_n > 0.0:
+        if single:
+            e = _scaled(luts, 0, inv_dr_0, h0_0, last, r, inv_h)
+        else:
+            e = _perpendicular(luts, inv_dr, h0, r, h, inv_h)
+        out = e * cos_n * inv_h
+    return out
 
 
 @numba.njit(cache=True)
@@ -167,6 +206,93 @@ def irradiance_matrix(
     return out
 
 
+@numba.njit(cache=True, inline="always")
+def _off_axis_tan(
+    p: FloatArray, a: FloatArray, dp: FloatArray, da: FloatArray, s: float, x: float, y: float, z: float
+) -> float:
+    """ρ = r/h of (x, y, z) seen from the pose at fraction s of a sub-step (p + s·dp, axis ∝ a + s·da)."""
+    dx = x - p[0] - s * dp[0]
+    dy = y - p[1] - s * dp[1]
+    dz = z - p[2] - s * dp[2]
+    bx, by, bz = a[0] + s * da[0], a[1] + s * da[1], a[2] + s * da[2]
+    h = (dx * bx + dy * by + dz * bz) / math.sqrt(bx * bx + by * by + bz * bz)
+    if h <= 0.0:
+        return 1e30
+    return math.sqrt(max(dx * dx + dy * dy + dz * dz - h * h, 0.0)) / h
+
+
+@numba.njit(cache=True, inline="always")
+def _crossing(lo: float, hi: float, r_lo: float, r_hi: float, edge: float) -> float:
+    """Where ρ, linear from r_lo at s = lo to r_hi at s = hi, crosses ``edge``; 1.0 (outside) when it doesn't."""
+    if (r_lo - edge) * (r_hi - edge) >= 0.0:
+        return 1.0
+    return lo + (hi - lo) * (edge - r_lo) / (r_hi - r_lo)
+
+
+@numba.njit(cache=True)
+def _across_rim(
+    luts: FloatArray,
+    inv_dr: FloatArray,
+    h0: FloatArray,
+    edges: FloatArray,
+    cuts: FloatArray,
+    p: FloatArray,
+    a: FloatArray,
+    dp: FloatArray,
+    da: FloatArray,
+    rho: float,
+    x: float,
+    y: float,
+    z: float,
+    nx: float,
+    ny: float,
+    nz: float,
+) -> float:
+    """Mean irradiance over a sub-step in which a footprint's rim (the step to zero) crosses the point.
+
+    The sub-step s ∈ [−½, ½] is cut where ρ (linear on each half, through its value ``rho`` at s = 0)
+    crosses a profile's rim ρ = ``edges[i]``, and each piece takes the midpoint rule, so the step in
+    irradiance costs no accuracy. ``cuts`` is scratch space of 2P + 2 values.
+    """
+    rho_a = _off_axis_tan(p, a, dp, da, -0.5, x, y, z)
+    rho_b = _off_axis_tan(p, a, dp, da, 0.5, x, y, z)
+    cuts[0] = -0.5
+    n_cut = 1
+    for i in range(edges.shape[0]):
+        for c in (_crossing(-0.5, 0.0, rho_a, rho, edges[i]), _crossing(0.0, 0.5, rho, rho_b, edges[i])):
+            if c < 0.5:
+                j = n_cut  # insertion sort: a handful of cuts at most
+                while cuts[j - 1] > c:
+                    cuts[j] = cuts[j - 1]
+                    j -= 1
+                cuts[j] = c
+                n_cut += 1
+    cuts[n_cut] = 0.5
+    e = 0.0
+    for j in range(n_cut):
+        piece = cuts[j + 1] - cuts[j]
+        if piece > 0.0:
+            s = 0.5 * (cuts[j] + cuts[j + 1])
+            bx, by, bz = a[0] + s * da[0], a[1] + s * da[1], a[2] + s * da[2]
+            inv = 1.0 / math.sqrt(bx * bx + by * by + bz * bz)
+            e += piece * irradiance_xyz(
+                luts, inv_dr, h0, p[0] + s * dp[0], p[1] + s * dp[1], p[2] + s * dp[2],
+                bx * inv, by * inv, bz * inv, x, y, z, nx, ny, nz, True,
+            )  # fmt: skip
+    return e
+
+
+@numba.njit(cache=True, inline="always")
+def _near_rim(rho: float, reach: float, edges: FloatArray, single: bool) -> bool:
+    """Whether ρ is within ``reach`` of a profile's rim (for one profile: known already)."""
+    if single:
+        return True
+    for i in range(edges.shape[0]):
+        if abs(rho - edges[i]) < reach:
+            return True
+    return False
+
+
 @numba.njit(cache=True, fastmath=True)
 def _accumulate_range(
     luts: FloatArray,
@@ -174,6 +300,9 @@ def _accumulate_range(
     h0: FloatArray,
     positions: FloatArray,
     axes: FloatArray,
+    steps: FloatArray,
+    axis_steps: FloatArray,
+    step_bounds: FloatArray,
     weights_s: FloatArray,
     points: FloatArray,
     normals: FloatArray,
@@ -184,6 +313,13 @@ def _accumulate_range(
     hi: int,
 ) -> None:
     use_vis = visible.shape[0] > 0
+    n_prof = h0.shape[0]
+    edges = np.empty(n_prof)  # ρ = r/h where each profile ends (its last radius over its height)
+    for i in range(n_prof):
+        edges[i] = (luts.shape[1] - 3) / (inv_dr[i] * h0[i])
+    edge_min, edge_max = edges.min(), edges.max()
+    cuts = np.empty(2 * n_prof + 2)
+    single, inv_dr_0, h0_0, last = n_prof == 1, inv_dr[0], h0[0], luts.shape[1] - 3
     for kk in range(lo, hi):
         k = candidates[kk]
         x, y, z = points[k, 0], points[k, 1], points[k, 2]
@@ -192,21 +328,49 @@ def _accumulate_range(
         for m in range(positions.shape[0]):
             if use_vis and not visible[m, kk]:
                 continue
-            p, a = positions[m], axes[m]
-            e = irradiance_xyz(luts, inv_dr, h0, p[0], p[1], p[2], a[0], a[1], a[2], x, y, z, nx, ny, nz, True)
-            s += weights_s[m] * e
+            dx = x - positions[m, 0]
+            dy = y - positions[m, 1]
+            dz = z - positions[m, 2]
+            h = dx * axes[m, 0] + dy * axes[m, 1] + dz * axes[m, 2]
+            if h <= 0.0:
+                continue
+            inv_h = 1.0 / h
+            r = math.sqrt(max(dx * dx + dy * dy + dz * dz - h * h, 0.0))
+            rho = r * inv_h
+            # How far ρ can move in half the sub-step: |Δρ| ≤ (e/h)(1 + ρ) + (1 + ρ²)θ for a move e and a
+            # turn θ of the axis, with a factor 1.2 to spare (second-order terms).
+            reach = 1.2 * (step_bounds[m, 0] * (1.0 + rho) * inv_h + (1.0 + rho * rho) * step_bounds[m, 1])
+            if rho > edge_max + reach:
+                continue  # outside every footprint over the whole sub-step
+            if not (rho >= edge_min - reach and _near_rim(rho, reach, edges, single)):
+                # _incident written out: its call here runs 1.5x slower (numba's inlining), measured.
+                cos_n = -(dx * nx + dy * ny + dz * nz)
+                if cos_n > 0.0:
+                    if single:
+                        e = _scaled(luts, 0, inv_dr_0, h0_0, last, r, inv_h)
+                    else:
+                        e = _perpendicular(luts, inv_dr, h0, r, h, inv_h)
+                    s += weights_s[m] * e * cos_n * inv_h
+                continue
+            s += weights_s[m] * _across_rim(
+                luts, inv_dr, h0, edges, cuts, positions[m], axes[m], steps[m], axis_steps[m], rho, x, y, z, nx, ny, nz
+            )
         dose[k] += s
 
 
 @numba.njit(cache=True, parallel=True)
-def _accumulate_parallel(luts, inv_dr, h0, positions, axes, weights_s, points, normals, candidates, visible, dose):
+def _accumulate_parallel(
+    luts, inv_dr, h0, positions, axes, steps, axis_steps, step_bounds, weights_s, points, normals, candidates,
+    visible, dose,
+):  # fmt: skip
     n = candidates.shape[0]
     n_chunks = 64
     for c in numba.prange(n_chunks):
         lo, hi = c * n // n_chunks, (c + 1) * n // n_chunks
         _accumulate_range(
-            luts, inv_dr, h0, positions, axes, weights_s, points, normals, candidates, visible, dose, lo, hi
-        )
+            luts, inv_dr, h0, positions, axes, steps, axis_steps, step_bounds, weights_s, points, normals,
+            candidates, visible, dose, lo, hi,
+        )  # fmt: skip
 
 
 def accumulate(
@@ -215,6 +379,8 @@ def accumulate(
     h0: FloatArray,
     positions: FloatArray,
     axes: FloatArray,
+    steps: FloatArray,
+    axis_steps: FloatArray,
     weights_s: FloatArray,
     points: FloatArray,
     normals: FloatArray,
@@ -222,12 +388,19 @@ def accumulate(
     visible: npt.NDArray[np.bool_],
     dose: FloatArray,
 ) -> None:
-    """dose[c] += Σ_m w_m·E_m(points[c]) for each candidate c; ``visible`` (M, K) masks shadowed pairs.
+    """dose[c] += Σ_m w_m·∫E dt over sub-step m, for each candidate c; ``visible`` (M, K) masks shadowed pairs.
 
+    Sub-step m is the pose at its middle (``positions``, unit ``axes``) and its whole change (``steps``,
+    ``axis_steps``: end minus start); it is integrated with the midpoint rule, except for a point that the
+    footprint's rim crosses within the sub-step, where the sub-step is cut at the crossing first.
     ``visible`` with zero rows means everything is visible. Candidates are distinct, so the threads
     never write the same cell.
     """
-    args = (luts, inv_dr, h0, positions, axes, weights_s, points, normals, candidates, visible, dose)
+    step_bounds = np.empty((positions.shape[0], 2))
+    step_bounds[:, 0] = 0.5 * np.linalg.norm(steps, axis=1)
+    step_bounds[:, 1] = 0.5 * np.linalg.norm(axis_steps, axis=1)
+    args = (luts, inv_dr, h0, positions, axes, steps, axis_steps, step_bounds, weights_s, points, normals, candidates,
+            visible, dose)  # fmt: skip
     if positions.shape[0] * candidates.shape[0] < SERIAL_BELOW:
         _accumulate_range(*args, 0, candidates.shape[0])
     else:

@@ -93,8 +93,8 @@ class Lamp:
             object.__setattr__(self, "decay_factor", f)
         # PCHIP (monotone between the measured points, no overshoot) tabulated once on a fine uniform
         # radius grid: the compiled beam kernel looks it up linearly, which differs from the spline by
-        # < 1e-6 of the peak (dr = r_max / 8192), far below the meter's ±4 %. Two zeros pad the end:
-        # the profile is zero beyond its last radius.
+        # < 1e-6 of the peak (dr = r_max / 8192), far below the meter's ±4 %. The profile is zero
+        # beyond its last radius (a step there, which the accumulator integrates exactly); zeros pad the end.
         luts = np.zeros((len(profiles), _LUT_SIZE + 2))
         inv_dr = np.empty(len(profiles))
         for i, prof in enumerate(profiles):
