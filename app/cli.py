@@ -223,7 +223,7 @@ def _summary(r: dict, out: Path) -> str:
     if "sensors" in r:
         s = r["sensors"]
         lines.append(f"UV sensors     {s['verdict']} (measured/model ratio {s['ratio_min']} … {s['ratio_max']})")
-    lines += [f"note: {n}" for n in r.get("verdict_notes", [])]
+    lines += [f"note: {n}" for n in [*r.get("notes", []), *r.get("verdict_notes", [])]]
     lines += [f"warning: {w}" for w in r["warnings"]]
     lines.append(f"report         {out / 'report.json'}")
     return "\n".join(lines)

@@ -113,7 +113,10 @@ class JobPlan:
     """The whole job's planned lamp path, world frame."""
     predicted: DoseMaps
     warnings: tuple[str, ...]
+    """What the supervisor should heed (e.g. a rate constant measured far from the lamp's wavelength)."""
     planning_time_s: float
+    notes: tuple[str, ...] = ()
+    """How the planner made the plan (sweep sides, lanes slowed row by row, fallbacks), for information."""
     prior: DoseMaps | None = None
     """For a touch-up: the dose the earlier run delivered, which this plan adds to."""
 
@@ -249,7 +252,7 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     occluder = scene.occluder if scene is not None else None
     from app.job_robot import plan_robot  # the robot side: base poses, parts, IK, timing
 
-    coverage, robot, paths, robot_warnings = plan_robot(
+    coverage, robot, paths, robot_notes = plan_robot(
         region,
         lamp,
         d_req,
@@ -261,9 +264,9 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         cell_m=request.cell_m,
         sweep=request.drive_along,
     )
-    warnings += robot_warnings
+    notes = list(robot_notes)
     for c in coverage:
-        warnings += [n for n in c.speed_notes if "paper rule" not in n]
+        notes += [n for n in c.speed_notes if "paper rule" not in n]
     predicted, _, _ = _dose_maps(
         lamp, grid, surface3d, d_req, occluder=occluder, apply_decay=request.lamp_decay, paths=paths
     )
@@ -279,6 +282,7 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         planned_path=LampPath.concatenate(paths),
         predicted=predicted,
         warnings=tuple(dict.fromkeys(warnings)),
+        notes=tuple(dict.fromkeys(notes)),
         planning_time_s=time.perf_counter() - t0,
     )
 
@@ -512,21 +516,21 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
         sub, plan.lamp, max(deficit, 1e-3), params, grid=grid, scene=scene, use_robot=plan.request.use_robot,
         base_pose_xy_yaw=plan.request.base_pose_xy_yaw, cell_m=cell, sweep=plan.request.drive_along,
     )  # fmt: skip
-    warnings = [*plan.warnings, *notes]
+    notes = [*plan.notes, *notes]
     occluder = scene.occluder if scene is not None else None
     predicted, _, _ = _dose_maps(
         plan.lamp, prior.grid, prior.surface, d_req, occluder=occluder, apply_decay=plan.request.lamp_decay,
         paths=paths, prior=prior,
     )  # fmt: skip
-    warnings.append(f"touch-up: {sub.area_m2 * 1e4:.0f} cm² around {len(under)} under-dosed cells,"
-                    f" {deficit:.1f} J/m² more at the worst cell")  # fmt: skip
+    notes.append(f"touch-up: {sub.area_m2 * 1e4:.0f} cm² around {len(under)} under-dosed cells,"
+                 f" {deficit:.1f} J/m² more at the worst cell")  # fmt: skip
     return dataclasses.replace(
         plan,
         coverage=tuple(coverage),
         robot=robot,
         planned_path=LampPath.concatenate(paths),
         predicted=predicted,
-        warnings=tuple(dict.fromkeys(warnings)),
+        notes=tuple(dict.fromkeys(notes)),
         planning_time_s=time.perf_counter() - t0,
         prior=prior,
     )

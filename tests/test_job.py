@@ -45,6 +45,9 @@ def test_half_run_fails_and_touch_up_completes_it(plan_and_half_run) -> None:
     assert np.all(touch.predicted.grid_dose_j_per_m2 >= run.executed.grid_dose_j_per_m2 - 1e-9)
     # Only the under-dosed part is flown again: the touch-up is shorter than the whole plan.
     assert touch.planned_duration_s < plan.planned_duration_s
+    # What the planner did is a note, not a warning (the supervisor's warnings are for things to heed).
+    assert any(n.startswith("touch-up:") for n in touch.notes)
+    assert not any("touch-up" in w for w in touch.warnings)
 
 
 def test_touch_up_with_nothing_to_do(plan_and_half_run) -> None:

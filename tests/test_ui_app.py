@@ -164,7 +164,7 @@ def test_plan_sends_the_lanes_then_the_plan_as_one_colour_lines(ui: UvApp, tab: 
     tab.click_button(ui.panel.gui_plan)
     assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
     new = lambda: tab.of_type("LineSegmentsMessage")[n0:]  # noqa: E731
-    assert tab.wait_for(lambda: any(m["name"] == TRANSFER_NODE for m in new()))
+    assert tab.wait_for(lambda: any(m["name"] == TRANSFER_NODE for m in new()), timeout_s=60.0)
     lanes = [m for m in new() if m["name"] == PATH_NODE]
     assert len(lanes) == 2  # the preview, then the plan's
     t = ui.plan_timing

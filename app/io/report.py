@@ -74,6 +74,7 @@ def build_report(
         "base_motion": "none" if robot is None else robot.mode,
         "lane_speeds_m_per_s": [ln.speed_m_per_s for c in plan.coverage for ln in c.lanes],
         "warnings": list(plan.warnings),
+        "notes": list(plan.notes),
         "predicted": _verdict_block(plan.predicted),
         "planning_time_s": plan.planning_time_s,
     }

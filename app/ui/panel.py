@@ -188,6 +188,7 @@ def plan_summary(plan: Any) -> str:
                 why = ", ".join(f"{len(ix)} × {reason}" for reason, ix in failed.items())
                 lines.append(f"<span style='color:#d01010'>part {k + 1}: unreachable lamp poses ({why})</span>")
     lines += [f"⚠ <small>{w}</small>" for w in plan.warnings]
+    lines += [f"<small style='color:#666'>· {n}</small>" for n in plan.notes]
     return "  \n".join(lines)
 
 
