@@ -111,7 +111,7 @@ def test_kinect_table_is_found_planned_and_dosed(shared_dir: Path) -> None:
     assert np.mean(surface.normals[table] @ patch.normal > 0.9) > 0.95  # they face up, towards the camera
     lamp = load_lamp("seed-flashlight")
     plan = plan_coverage(region, lamp, 30.0, CoverageParams())
-    open_acc = DoseAccumulator(lamp, surface, max_step_m=0.002)  # the step the occluded one takes
+    open_acc = DoseAccumulator(lamp, surface)
     open_acc.add_path(plan.path)
     occ_acc = DoseAccumulator(lamp, surface, occluder=VoxelOccluder(VoxelModel.from_points(cloud.points_m)))
     occ_acc.add_path(plan.path)

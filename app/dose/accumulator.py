@@ -33,8 +33,10 @@ class DoseAccumulator:
     integrated with the midpoint rule. Fast motion therefore cannot alias. Where the footprint's rim (the
     step to zero beyond the last measured radius) crosses a point within a sub-step, the kernel cuts the
     sub-step at the crossing, so the smooth part of the profile alone sets the step: 4 mm keeps the line
-    integral within 0.05 % (tests/test_accumulator.py). Shadow edges are steps too, but are not cut:
-    with an occluder the step is 2 mm.
+    integral within 0.05 % (tests/test_accumulator.py). Shadow edges are steps too and are not cut: a
+    sub-step misplaces one by at most half a step of the lamp's path, which moves the shadow's edge on the
+    surface by (Δ/2)·z_o/(h − z_o) for an occluder z_o above a surface h below the lamp; the voxel model
+    (1 cm voxels) already places it only to (5 mm)·h/(h − z_o), 2.5·h/z_o times more at Δ = 4 mm.
     """
 
     def __init__(
@@ -44,7 +46,7 @@ class DoseAccumulator:
         *,
         occluder: Occluder | None = None,
         apply_decay: bool = False,
-        max_step_m: float | None = None,
+        max_step_m: float = 0.004,
         initial_dose_j_per_m2: FloatArray | None = None,
     ) -> None:
         """Create an empty accumulator.
@@ -55,12 +57,9 @@ class DoseAccumulator:
             occluder: World model ray caster; shadowed points get nothing from a lamp pose.
             apply_decay: Scale the output by the lamp's measured decay, ``lamp.power_factor(t)``, with
                 t the sample time [s] since switch-on.
-            max_step_m: Largest footprint displacement per integration sub-step [m]; None: 4 mm, 2 mm
-                with an occluder.
+            max_step_m: Largest footprint displacement per integration sub-step [m].
             initial_dose_j_per_m2: Dose already delivered (e.g. by an earlier run), shape (N,); zero by default.
         """
-        if max_step_m is None:
-            max_step_m = 0.004 if occluder is None else 0.002
         if not max_step_m > 0:
             raise InputError(f"max_step_m must be > 0 m; got {max_step_m}")
         self.lamp = lamp
