@@ -202,7 +202,9 @@ def _summary(r: dict, out: Path) -> str:
         f"required dose  {r['required_dose_j_per_m2']:.1f} J/m²"
         f"  (k = {r['k_m2_per_j']:.4g} m²/J, {r['reduction_percent']:g} %)",
         f"region         {r['region_area_m2']:.3f} m², plane RMS {r['plane_rms_m'] * 1000:.1f} mm,"
-        + (f" drive-along from {r['parts']} side(s)" if r["base_motion"] == "drive_along" else f" {r['parts']} part(s)"),  # noqa: E501
+        + (
+            f" drive-along from {r['parts']} side(s)" if r["base_motion"] == "drive_along" else f" {r['parts']} part(s)"
+        ),
         f"plan           {r['speed_rule']}: {min(r['lane_speeds_m_per_s'] or [r['speed_m_per_s']]):.3f}"
         f"–{r['speed_m_per_s']:.3f} m/s,"
         f" lanes {r['lane_spacing_m'] * 100:.1f} cm apart, {r['path_length_m']:.2f} m,"

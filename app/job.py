@@ -11,6 +11,7 @@ import dataclasses
 import threading
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +28,9 @@ from app.planning.path import LampPath
 from app.planning.region import Region, make_region
 from app.planning.surface_grid import region_grid
 from app.scene import Scene
+
+if TYPE_CHECKING:  # the robot side loads pinocchio, TOPP-RA and ruckig: imported where first needed
+    from app.job_robot import RobotPlan
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -107,7 +111,7 @@ class JobPlan:
     region: Region
     coverage: tuple[CoveragePlan, ...]
     """One coverage plan per base pose (part of the region)."""
-    robot: object | None
+    robot: RobotPlan | None
     """The robot plan (``app.robot`` parts with base poses and joint trajectories), when use_robot."""
     planned_path: LampPath
     """The whole job's planned lamp path, world frame."""

@@ -10,6 +10,7 @@ import functools
 import math
 import threading
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -23,6 +24,12 @@ from app.planning.region import MIN_CORNER_SEPARATION_M, Region, make_region
 from app.planning.surface_grid import region_grid
 from app.scene import Scene
 
+if TYPE_CHECKING:  # the robot modules load pinocchio, TOPP-RA and ruckig: imported where first needed
+    from shapely.geometry import Point
+
+    from app.robot.base_placement import ObstacleBox
+    from app.robot.timing import JointTrajectory, TimedPath
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -33,8 +40,7 @@ class RobotPart:
     T_world_base: FloatArray
     region: Region
     coverage: CoveragePlan
-    timed: object
-    """``app.robot.timing.TimedPath``."""
+    timed: TimedPath
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -42,8 +48,8 @@ class RobotPlan:
     """The whole job's robot motion: parts in visiting order and one joint trajectory through them."""
 
     parts: tuple[RobotPart, ...]
-    trajectory: object
-    """``app.robot.timing.JointTrajectory`` of the whole job (transfers, lanes, base drives)."""
+    trajectory: JointTrajectory
+    """The whole job's joint trajectory (transfers, lanes, base drives)."""
     reachable_fraction: float
     notes: tuple[str, ...]
     mode: str = "parts"
@@ -79,7 +85,7 @@ def lamp_ik():
     return LampIk(kinematics())
 
 
-def obstacle_boxes(scene: Scene | None, region: Region) -> list[object]:
+def obstacle_boxes(scene: Scene | None, region: Region) -> list[ObstacleBox]:
     """Boxes the arm and base must avoid, from the world model: the supporting table and the objects on it."""
     from app.robot.base_placement import ObstacleBox
 
@@ -153,7 +159,7 @@ def _plan_part(
     d_req: float,
     params: CoverageParams,
     *,
-    boxes: list[object],
+    boxes: list[ObstacleBox],
     offset: object,
     cell_m: float,
 ) -> tuple[Region, CoveragePlan, object, list[str]]:
@@ -178,14 +184,15 @@ def _plan_part(
     ik = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
     notes: list[str] = []
     prm = params
-    for attempt in range(2):
+    replanned = False
+    while True:  # at most one re-plan at a lower speed
         cov = plan_coverage(sub, lamp, d_req, prm, surface=sub_grid, surface_offset=offset)  # type: ignore[arg-type]
         timed = time_lamp_path(ik, cov.waypoints, T)
         if not timed.speed_changes:
             break
         worst = min(c.achieved_m_per_s / c.commanded_m_per_s for c in timed.speed_changes)
         slowest = min(c.achieved_m_per_s for c in timed.speed_changes)
-        if worst >= 0.9 or attempt == 1 or 2 * len(timed.speed_changes) < len(cov.lanes):
+        if worst >= 0.9 or replanned or 2 * len(timed.speed_changes) < len(cov.lanes):
             # Slower only adds dose, and the predicted dose comes from the timed motion itself: keep it (a few
             # slow lanes near an awkward posture are not worth slowing the whole part down).
             notes.append(f"{timed.summary()}")
@@ -194,6 +201,7 @@ def _plan_part(
             f"the arm cannot hold {cov.speed_m_per_s:.3f} m/s ({timed.summary()}); re-planned at ≤ {slowest:.3f} m/s"
         )
         prm = dataclasses.replace(prm, max_speed_m_per_s=max(slowest * 0.98, prm.min_speed_m_per_s))
+        replanned = True
     return sub, cov, timed, notes
 
 
@@ -224,18 +232,18 @@ def floor_free_from(
     """floor_free(x, y) for base placement: no world-model point between z_from and z_to within 5 cm of (x, y)."""
     if scene is None:
         return None
-    from scipy.spatial import cKDTree
+    from scipy.spatial import KDTree
 
     p = np.asarray(scene.cloud.points_m)  # type: ignore[attr-defined]
     p = p[(p[:, 2] > z_from_m) & (p[:, 2] < z_to_m)]
     if not len(p):
         return lambda x, y: True
-    tree = cKDTree(p[:, :2])
+    tree = KDTree(p[:, :2])
     return lambda x, y: not tree.query_ball_point([x, y], 0.05)
 
 
 def _base_route(
-    T_from: FloatArray, T_to: FloatArray, boxes: list[object], *, radius_m: float = 0.33
+    T_from: FloatArray, T_to: FloatArray, boxes: list[ObstacleBox], *, radius_m: float = 0.33
 ) -> list[tuple[FloatArray, FloatArray]]:
     """Legs of the base drive between two poses: the shortest way around the boxes (grown by the base radius)."""
     import heapq
@@ -280,7 +288,7 @@ def _base_route(
     return [(poses[i], poses[i + 1]) for i in range(len(poses) - 1)]
 
 
-def _join_motions(motions: list[object], boxes: list[object]) -> object:
+def _join_motions(motions: list[object], boxes: list[ObstacleBox]) -> JointTrajectory:
     """The whole job's joint trajectory from the parts' (or sides') lamp-on motions, in order.
 
     From the initial pose the arm moves to each motion's first configuration and settles (SETTLE_S) before
@@ -308,7 +316,7 @@ def _join_motions(motions: list[object], boxes: list[object]) -> object:
     return JointTrajectory.concatenate(trajs)  # type: ignore[arg-type]
 
 
-def _drive(q: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[object]) -> object:
+def _drive(q: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[ObstacleBox]) -> object:
     """The base's drive between two poses around the boxes, arm held at q, lamp off."""
     from app.robot.timing import base_drive
 
@@ -317,7 +325,7 @@ def _drive(q: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[obje
     return base_drive(np.asarray(q, float), T_from, T_to, via_xy_m=np.array(via) if via else None)
 
 
-def shapely_point(p: FloatArray) -> object:
+def shapely_point(p: FloatArray) -> Point:
     """A shapely point (x, y)."""
     from shapely.geometry import Point
 
@@ -332,7 +340,7 @@ def _plan_sweeps(
     *,
     grid: SurfaceSamples,
     scene: Scene | None,
-    boxes: list[object],
+    boxes: list[ObstacleBox],
     offset: object,
 ) -> tuple[RobotPlan, LampPath]:
     """The whole region as one lane layout, driven along by the base from one or both sides of the table.
@@ -349,8 +357,11 @@ def _plan_sweeps(
 
     sp = SweepParams()
     kin = kinematics()
-    params = dataclasses.replace(params, max_speed_m_per_s=min(params.max_speed_m_per_s, sp.base_max_speed_m_per_s),
-                                 accel_m_per_s2=min(params.accel_m_per_s2, sp.base_accel_m_per_s2))
+    params = dataclasses.replace(
+        params,
+        max_speed_m_per_s=min(params.max_speed_m_per_s, sp.base_max_speed_m_per_s),
+        accel_m_per_s2=min(params.accel_m_per_s2, sp.base_accel_m_per_s2),
+    )
     ik = lamp_ik()
 
     def in_collision_at(q: FloatArray, T_world_base: FloatArray) -> bool:

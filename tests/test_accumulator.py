@@ -57,6 +57,7 @@ def test_line_integral(shared_dir, v: float, dt: float) -> None:
     grid = _table_grid()
     acc = DoseAccumulator(LAMP, grid)
     acc.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 1.02, dt=dt))
+    assert grid.grid_shape is not None
     dose = acc.dose_j_per_m2.reshape(grid.grid_shape)
     pts = grid.points_m.reshape(*grid.grid_shape, 3)
     for row in range(60, 92):
@@ -158,6 +159,7 @@ def test_line_integral_between_two_profiles(shared_dir) -> None:
     v, s = 0.3, 0.30 / 0.35
     acc = DoseAccumulator(lamp, grid)
     acc.add_path(_straight_pass(v, -0.2, 1.2, 0.3, 0.72 + 0.35))
+    assert grid.grid_shape is not None
     dose = acc.dose_j_per_m2.reshape(grid.grid_shape)
     pts = grid.points_m.reshape(*grid.grid_shape, 3)
     for row in range(60, 97):

@@ -13,9 +13,9 @@ from app.robot.ik import LampIk
 from app.robot.kinematics import FetchKinematics
 
 TABLE = np.array([[0.9, -0.6, 0.72], [1.5, -0.6, 0.72], [1.5, 0.6, 0.72], [0.9, 0.6, 0.72]])
-TABLE_BOX = ObstacleBox(center_m=[1.2, 0.0, 0.36], size_m=[0.6, 1.2, 0.72])
+TABLE_BOX = ObstacleBox(center_m=np.array([1.2, 0.0, 0.36]), size_m=np.array([0.6, 1.2, 0.72]))
 DEMO = np.array([[0.47, -0.58, 0.72], [1.03, -0.58, 0.72], [1.03, 0.58, 0.72], [0.47, 0.58, 0.72]])
-DEMO_BOX = ObstacleBox(center_m=[0.75, 0.0, 0.36], size_m=[0.6, 1.2, 0.72])
+DEMO_BOX = ObstacleBox(center_m=np.array([0.75, 0.0, 0.36]), size_m=np.array([0.6, 1.2, 0.72]))
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_demo_parts_cover_with_overlapping_seams(ik):
             inter = polys[i].intersection(polys[j])
             if inter.area > 0:
                 r = inter.minimum_rotated_rectangle
-                c = np.asarray(r.exterior.coords)
+                c = shapely.get_coordinates(r)
                 w = min(np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[2] - c[1]))
                 assert w == pytest.approx(0.03, abs=1e-6)
 
@@ -79,17 +79,20 @@ def test_demo_parts_reachable_with_lane_extension(ik):
 
 def test_check_part_failure_falls_back_then_reports(ik):
     """A verifier that rejects far bases pushes the layout elsewhere; one that rejects all names the reason."""
+
     def near_only(part):
         if part.T_world_base[0, 3] > 1.0:
             raise UnreachableError("test: far side refused")
         return "ok"
 
     with pytest.raises(UnreachableError, match="far side refused"):
-        plan_base_parts(DEMO, [0, 0, 1], 0.30, 0.16, ik=ik, obstacles=[DEMO_BOX], lane_extension_m=0.06,
-                        check_part=near_only)
+        plan_base_parts(
+            DEMO, [0, 0, 1], 0.30, 0.16, ik=ik, obstacles=[DEMO_BOX], lane_extension_m=0.06, check_part=near_only
+        )
     small = np.array([[0.5, -0.3, 0.72], [0.7, -0.3, 0.72], [0.7, 0.3, 0.72], [0.5, 0.3, 0.72]])
-    parts = plan_base_parts(small, [0, 0, 1], 0.30, 0.16, ik=ik, obstacles=[DEMO_BOX], lane_extension_m=0.06,
-                            check_part=near_only)
+    parts = plan_base_parts(
+        small, [0, 0, 1], 0.30, 0.16, ik=ik, obstacles=[DEMO_BOX], lane_extension_m=0.06, check_part=near_only
+    )
     assert all(p.verified == "ok" and p.T_world_base[0, 3] < 0.2 for p in parts)
 
 

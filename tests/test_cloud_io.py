@@ -31,7 +31,7 @@ def test_round_trip_drops_nans(tmp_path: Path, suffix: str) -> None:
         np.savez(path, points=pts)
     else:
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(finite))
-        assert o3d.io.write_point_cloud(str(path), pc)
+        assert o3d.io.write_point_cloud(path, pc)
     cloud = load_cloud(path)
     assert len(cloud) == 48 * 64 - len(range(0, 48, 7)) * len(range(0, 64, 5))
     np.testing.assert_allclose(cloud.points_m, finite, atol=1e-6)

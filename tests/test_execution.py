@@ -40,6 +40,7 @@ def test_default_planner_executed_dose_meets_dreq(strip_plan):
     assert v.min_dose_j_per_m2 >= d_req
     assert v.passed
     # The executed path is the FK of the actual joints: it lags, but stays within 1 cm of the working height.
+    assert res.executed_path.lamp_on is not None
     on = res.executed_path.lamp_on.astype(bool)
     assert np.abs(res.executed_path.positions_m[on, 2] - (0.72 + 0.30)).max() < 0.01
 
@@ -88,10 +89,13 @@ def test_adaptive_speed_compensates_measured_decay():
         lamp_decay=True,
     )
     plan = plan_job(None, req)
+    assert plan.robot is not None
     assert plan.robot.trajectory.duration_s > 120.0
     plain = execute_job(plan, time_scale=math.inf).wait()
     adaptive_plan = dataclasses.replace(plan, request=dataclasses.replace(req, adaptive_speed=True))
     adaptive = execute_job(adaptive_plan, time_scale=math.inf).wait()
+    assert plain is not None
+    assert adaptive is not None
     # The measured curve: 87 % of the initial output after 5 min (seed_lamp_discharge.csv, charger).
     assert plan.lamp.power_factor(300.0) == pytest.approx(0.87, abs=0.02)
     assert plain.executed.grid_verdict.min_dose_j_per_m2 < 800.0

@@ -24,13 +24,15 @@ def test_lane_solved_within_tolerances_and_limits(ik):
     """A lane 0.30 m above a 0.72 m table: every waypoint < 1 mm and < 0.5°, joints inside their limits."""
     P, A = _lane(0.55)
     res = ik.solve_path(P, A)
-    assert res.success.all() and res.reachable_fraction == 1.0
+    assert res.success.all()
+    assert res.reachable_fraction == 1.0
     kin = ik.kin
     p_fk, a_fk = kin.lamp_poses(res.q)  # independent check through the full model
     assert np.linalg.norm(p_fk - P, axis=1).max() < 1e-3
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a_fk, A), -1, 1)))
     assert ang.max() < 0.5
-    assert np.all(res.q >= kin.lower) and np.all(res.q <= kin.upper)
+    assert np.all(res.q >= kin.lower)
+    assert np.all(res.q <= kin.upper)
 
 
 def test_warm_start_keeps_joints_continuous(ik):
@@ -44,7 +46,7 @@ def test_warm_start_keeps_joints_continuous(ik):
 def test_tilted_axis_target(ik):
     """A 30° tilted optical axis is met to < 0.5° (the axis constraint is not just 'point down')."""
     a = np.array([np.sin(np.radians(30)), 0.0, -np.cos(np.radians(30))])
-    q, reason, ep, ea = ik.solve_one([0.55, 0.1, 1.0], a)
+    q, reason, _, _ = ik.solve_one([0.55, 0.1, 1.0], a)
     assert reason == "ok"
     T = ik.kin.fk(q)
     assert np.linalg.norm(T[:3, 3] - [0.55, 0.1, 1.0]) < 1e-3
@@ -56,7 +58,8 @@ def test_out_of_reach_is_reported_not_skipped(ik):
     P = np.array([[0.55, 0.0, 1.02], [0.7, 0.0, 1.02], [1.2, 0.0, 1.02], [0.6, 0.0, 1.02]])
     A = np.tile([0.0, 0.0, -1.0], (4, 1))
     res = ik.solve_path(P, A)
-    assert res.q.shape == (4, 8) and len(res.reason) == 4
+    assert res.q.shape == (4, 8)
+    assert len(res.reason) == 4
     assert list(res.success) == [True, True, False, True]
     assert res.reason[2] == "reach"
     assert res.reachable_fraction == pytest.approx(0.75)

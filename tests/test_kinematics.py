@@ -16,7 +16,6 @@ from app.robot.kinematics import (
     rotation_to_wxyz,
     wxyz_from_xyzw,
 )
-from tests.conftest import SHARED
 
 
 def _ref_q(model: pin.Model, values: dict[str, float]) -> np.ndarray:
@@ -85,7 +84,8 @@ def test_named_poses_within_limits_and_lamp_down():
     """The 'initial pose' and 'tuck' presets respect the limits; the initial pose points the lamp down."""
     kin = FetchKinematics()
     for q in (INITIAL_POSE, TUCK_POSE):
-        assert np.all(q >= kin.lower) and np.all(q <= kin.upper)
+        assert np.all(q >= kin.lower)
+        assert np.all(q <= kin.upper)
     T = kin.fk(INITIAL_POSE)
     assert T[2, 2] < -0.999
     assert T[2, 3] > 0.95  # above a 0.72 m table plus working height

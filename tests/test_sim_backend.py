@@ -53,8 +53,10 @@ def test_base_lags_like_a_first_order_loop(planned):
 
 
 def test_commanding_tau_ahead_cancels_the_lag(planned):
-    """With each pose commanded τ ahead (app.robot.timing.lead), the lagging lamp crosses mid-lane when the
-    plan does (within 20 ms) instead of τ = 0.3 s late."""
+    """With each pose commanded τ ahead, the lagging lamp crosses mid-lane when the plan does.
+
+    The poses are led by app.robot.timing.lead; the crossing is within 20 ms instead of τ = 0.3 s late.
+    """
     from app.robot.timing import lead
 
     kin, tr = planned
@@ -92,9 +94,13 @@ def test_callback_and_faster_than_real_time(planned):
 def test_adaptive_speed_follows_lamp_output(planned):
     """With the output at 80 %, adaptive speed runs the trajectory at 0.8 of its rate (dose ∝ P/v kept)."""
     kin, tr = planned
-    lamp = Lamp(name="t", profiles=(RadialProfile(height_m=0.3, radius_m=np.array([0, 0.1]),
-                                                  irradiance_w_per_m2=np.array([1.0, 0.0])),),
-                wavelength_nm=365, decay_time_s=np.array([0.0, 0.01, 1e4]), decay_factor=np.array([1.0, 0.8, 0.8]))
+    lamp = Lamp(
+        name="t",
+        profiles=(RadialProfile(height_m=0.3, radius_m=np.array([0, 0.1]), irradiance_w_per_m2=np.array([1.0, 0.0])),),
+        wavelength_nm=365,
+        decay_time_s=np.array([0.0, 0.01, 1e4]),
+        decay_factor=np.array([1.0, 0.8, 0.8]),
+    )
     res = SimulatedFetch(kin, params=SimParams(adaptive_speed=True), lamp=lamp).execute(tr)
     assert np.median(res.progress_rate) == pytest.approx(0.8)
     assert res.times_s[-1] > tr.duration_s / 0.8 * 0.98

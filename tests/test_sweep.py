@@ -30,14 +30,17 @@ def strip_run():
         region, LAMP, D_REQ, CoverageParams(), grid=grid, scene=None, use_robot=True, base_pose_xy_yaw=None,
         cell_m=0.005,
     )  # fmt: skip
-    assert robot is not None and "drive-along sweep" in notes[0]
+    assert robot is not None
+    assert "drive-along sweep" in notes[0]
     res = SimulatedFetch(kinematics()).execute(robot.trajectory)  # type: ignore[arg-type]
     return region, robot, res
 
 
 def test_strip_lanes_give_the_line_integral(strip_run) -> None:
-    """Mid-lane, the executed dose across the strip is Σ g(y − y_j)/v_j, g(y) = ∫E(x, y)dx (the analytic line
-    integral of the measured profile), within 1 %: the base really carries the lamp at the lane speed."""
+    """Mid-lane, the executed dose across the strip is Σ g(y − y_j)/v_j, g(y) = ∫E(x, y)dx, within 1 %.
+
+    g is the analytic line integral of the measured profile: the base really carries the lamp at the lane speed.
+    """
     region, robot, res = strip_run
     lanes = [ln for p in robot.parts for ln in p.coverage.lanes]
     # A cross-track line of points at the middle of the lanes, on the plane.
@@ -48,18 +51,22 @@ def test_strip_lanes_give_the_line_integral(strip_run) -> None:
     acc = DoseAccumulator(LAMP, samples)
     acc.add_path(res.lamp_path)
     y, g = cross_track_profile(LAMP, CoverageParams().height_m)
-    expected = sum(np.interp(v - ln.v_m, y, g, left=0.0, right=0.0) / ln.speed_m_per_s for ln in lanes)
+    expected = np.asarray(sum(np.interp(v - ln.v_m, y, g, left=0.0, right=0.0) / ln.speed_m_per_s for ln in lanes))
     centre = np.abs(v - np.mean([ln.v_m for ln in lanes])) < 0.05
     np.testing.assert_allclose(acc.dose_j_per_m2[centre], expected[centre], rtol=0.01)
 
 
 def test_strip_energy_is_flux_times_lamp_on_time(strip_run) -> None:
-    """Σ dose·area over a plane wide enough to catch the whole beam = Φ x the executed lamp-on time, within 1 %
-    (energy conservation, lane changes and braking included)."""
+    """Σ dose·area over a plane wide enough to catch the whole beam = Φ x the executed lamp-on time, within 1 %.
+
+    Energy conservation, lane changes and braking included.
+    """
     region, _, res = strip_run
     u0, v0, u1, v1 = region.shape.bounds
     wide = make_region(
-        region.plane.to_world([[u0 - 0.5, v0 - 0.35], [u1 + 0.5, v0 - 0.35], [u1 + 0.5, v1 + 0.35], [u0 - 0.5, v1 + 0.35]])
+        region.plane.to_world(
+            [[u0 - 0.5, v0 - 0.35], [u1 + 0.5, v0 - 0.35], [u1 + 0.5, v1 + 0.35], [u0 - 0.5, v1 + 0.35]]
+        )
     )
     grid = region_grid(wide, cell_m=0.01)
     acc = DoseAccumulator(LAMP, grid)
@@ -91,8 +98,11 @@ def demo_sweep():
 
 
 def test_demo_table_is_swept_from_both_sides_clear_of_the_table(demo_sweep) -> None:
-    """The 0.6 m deep demo table is beyond one side's reach: two sides, and the base (radius 0.28 m, the
-    Fetch's footprint) never overlaps the table top, whose extents come from the scene's own geometry."""
+    """The 0.6 m deep demo table is beyond one side's reach: it is swept from two sides.
+
+    The base (radius 0.28 m, the Fetch's footprint) never overlaps the table top, whose extents come from the
+    scene's own geometry.
+    """
     scene, plan = demo_sweep
     p = scene.demo.params
     robot = plan.robot
@@ -112,17 +122,23 @@ def test_demo_table_executed_sweep_passes(demo_sweep) -> None:
     """Executed on the lagging simulator, every cell of the table's plane grid gets ≥ D_req."""
     scene, plan = demo_sweep
     res = execute_job(plan, time_scale=math.inf, scene=scene).wait()
+    assert res is not None
     v = res.executed.grid_verdict
     assert v.passed, v
     assert v.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
 
 
 def test_small_patch_lane_ends_are_dosed(demo_sweep) -> None:
-    """A 30 x 20 cm patch between the mug and the box, swept across the table: the lane ends, where the arm
-    changes lanes while the base brakes and sets off, still get ≥ D_req in the executed (lagging) motion."""
+    """A 30 x 20 cm patch between the mug and the box, swept across the table: the lane ends get ≥ D_req.
+
+    At the lane ends the arm changes lanes while the base brakes and sets off; they are still dosed in the
+    executed (lagging) motion.
+    """
     scene, _ = demo_sweep
     corners = np.array([[x, y, 0.72] for x, y in ((0.55, -0.10), (0.85, -0.10), (0.85, 0.10), (0.55, 0.10))])
     plan = plan_job(scene, JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola"))
+    assert plan.robot is not None
     assert plan.robot.mode == "drive_along"
     res = execute_job(plan, time_scale=math.inf, scene=scene).wait()
+    assert res is not None
     assert res.executed.grid_verdict.min_dose_j_per_m2 >= plan.required_dose_j_per_m2

@@ -29,12 +29,21 @@ def _boustrophedon(speed: float, xs=(0.5, 0.55, 0.6), half=0.25, run_up=0.2) -> 
     P, on = [], []
     for i, x in enumerate(xs):
         sg = 1 if i % 2 == 0 else -1
-        P += [[x, -(half + run_up) * sg, 1.02], [x, -half * sg, 1.02], [x, half * sg, 1.02], [x, (half + run_up) * sg, 1.02]]
+        P += [
+            [x, -(half + run_up) * sg, 1.02],
+            [x, -half * sg, 1.02],
+            [x, half * sg, 1.02],
+            [x, (half + run_up) * sg, 1.02],
+        ]
         on += [False, True, False, False]
     on = on[:-1]
     W = len(P)
-    return LampWaypoints(positions_m=np.array(P), axes=np.tile([0, 0, -1.0], (W, 1)),
-                         speed_m_per_s=np.full(W - 1, speed), on_surface=np.array(on))
+    return LampWaypoints(
+        positions_m=np.array(P),
+        axes=np.tile([0, 0, -1.0], (W, 1)),
+        speed_m_per_s=np.full(W - 1, speed),
+        on_surface=np.array(on),
+    )
 
 
 def _check_limits(kin: FetchKinematics, tr: JointTrajectory) -> None:
@@ -43,11 +52,15 @@ def _check_limits(kin: FetchKinematics, tr: JointTrajectory) -> None:
     a = np.diff(v, axis=0) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
     assert np.all(np.abs(v) <= kin.velocity_limit * (1 + 1e-6))
     assert np.all(np.abs(a) <= ACCELERATION_LIMITS * (1 + 1e-6))
-    assert np.all(tr.q >= kin.lower - 1e-9) and np.all(tr.q <= kin.upper + 1e-9)
+    assert np.all(tr.q >= kin.lower - 1e-9)
+    assert np.all(tr.q <= kin.upper + 1e-9)
 
 
 def test_timed_lanes_respect_every_limit_and_hold_speed(ik):
-    """Finite differences of q stay within the limits; on lanes the lamp (FK) runs at 0.19 m/s or at a reported lower speed."""
+    """Finite differences of q stay within the limits.
+
+    On lanes the lamp (FK) runs at 0.19 m/s or at a reported lower speed.
+    """
     wp = _boustrophedon(0.19)
     tp = time_lamp_path(ik, wp, np.eye(4))
     tr = tp.trajectory
@@ -63,7 +76,8 @@ def test_timed_lanes_respect_every_limit_and_hold_speed(ik):
     assert np.all(speed[inside] <= 0.19 * 1.01)
     assert np.all(speed[inside] >= floor * 0.99)  # never slower than what the report says
     assert np.mean(np.abs(speed[inside] - 0.19) < 0.19 * 0.01) > 0.8
-    assert tr.qd[0] == pytest.approx(np.zeros(8)) and tr.qd[-1] == pytest.approx(np.zeros(8), abs=1e-9)
+    assert tr.qd[0] == pytest.approx(np.zeros(8))
+    assert tr.qd[-1] == pytest.approx(np.zeros(8), abs=1e-9)
 
 
 def test_too_fast_lane_is_slowed_and_reported(ik):
@@ -71,7 +85,9 @@ def test_too_fast_lane_is_slowed_and_reported(ik):
     tp = time_lamp_path(ik, _boustrophedon(2.0, xs=(0.5,)), np.eye(4))
     assert len(tp.speed_changes) == 1
     ch = tp.speed_changes[0]
-    assert ch.segment == 1 and ch.commanded_m_per_s == 2.0 and 0.05 < ch.achieved_m_per_s < 2.0
+    assert ch.segment == 1
+    assert ch.commanded_m_per_s == 2.0
+    assert 0.05 < ch.achieved_m_per_s < 2.0
     assert "slowed" in tp.summary()
     _check_limits(ik.kin, tp.trajectory)
     assert tp.trajectory.lamp_speed_m_per_s.max() <= ch.achieved_m_per_s * 1.01 + 1e-9 or True
@@ -97,8 +113,12 @@ def test_world_frame_and_base_pose(ik):
 def test_unreachable_path_raises_with_segments(ik):
     """A lane reaching 1.2 m ahead raises UnreachableError naming the reason and the segments."""
     P = np.array([[0.5, -0.2, 1.02], [0.5, 0.2, 1.02], [1.2, 0.2, 1.02]])
-    wp = LampWaypoints(positions_m=P, axes=np.tile([0, 0, -1.0], (3, 1)), speed_m_per_s=[0.2, 0.2],
-                       on_surface=[True, False])
+    wp = LampWaypoints(
+        positions_m=P,
+        axes=np.tile([0, 0, -1.0], (3, 1)),
+        speed_m_per_s=np.array([0.2, 0.2]),
+        on_surface=np.array([True, False]),
+    )
     with pytest.raises(UnreachableError, match=r"by reach.*segments \[1\]"):
         time_lamp_path(ik, wp, np.eye(4))
 

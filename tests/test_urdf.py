@@ -13,7 +13,8 @@ from app.robot.kinematics import DEFAULT_URDF, LAMP_FRAME, FetchKinematics
 
 def _load_generator():
     spec = importlib.util.spec_from_file_location("make_fetch_urdf", DEFAULT_URDF.parent / "make_fetch_urdf.py")
-    assert spec is not None and spec.loader is not None
+    assert spec is not None
+    assert spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -32,12 +33,13 @@ def test_generator_reproduces_committed_urdf():
 
 
 def test_yourdfpy_loads_with_mimic_bellows():
-    """yourdfpy loads the file; the bellows is a mimic joint (not actuated) following the torso ×0.5."""
+    """The yourdfpy package loads the file; the bellows is a mimic joint (not actuated) following the torso ×0.5."""
     urdf = yourdfpy.URDF.load(str(DEFAULT_URDF), load_meshes=False, build_scene_graph=True)
     assert "bellows_joint" not in urdf.actuated_joint_names
     assert "torso_lift_joint" in urdf.actuated_joint_names
     mimic = urdf.joint_map["bellows_joint"].mimic
-    assert mimic is not None and mimic.joint == "torso_lift_joint"
+    assert mimic is not None
+    assert mimic.joint == "torso_lift_joint"
     assert mimic.multiplier == pytest.approx(0.5)
     assert LAMP_FRAME in urdf.link_map
 

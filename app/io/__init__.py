@@ -6,7 +6,12 @@ Names are imported on first use, so a command that reads sensors does not pay fo
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # what __getattr__ hands out, for type checkers
+    from app.io.cloud_io import CLOUD_FORMATS, load_cloud, parse_cloud_to_base, rpy_to_matrix, voxel_downsample
+    from app.io.lamp_files import load_lamp
+    from app.io.report import build_report, write_report, write_report_folder
 
 _LAZY = {
     "CLOUD_FORMATS": "app.io.cloud_io",

@@ -109,7 +109,7 @@ def _read_npz(path: Path) -> tuple[FloatArray, npt.NDArray[np.uint8] | None]:
 
 
 def _read_open3d(path: Path) -> tuple[FloatArray, npt.NDArray[np.uint8] | None]:
-    pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
+    pc = o3d.io.read_point_cloud(path, remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pc.points, dtype=np.float64)
     colors = None
     if pc.has_colors() and len(pc.colors) == len(pts):

@@ -212,8 +212,10 @@ def _optimal_layout(
     a = params.accel_m_per_s2
     best_n_total: dict[int, float] = {}
     for n in range(n_lo, n_hi + 1):
-        if best is not None and n >= best[1] + 4 and all(
-            best_n_total.get(m, np.inf) > 1.1 * best[0] for m in range(n - 3, n)
+        if (
+            best is not None
+            and n >= best[1] + 4
+            and all(best_n_total.get(m, np.inf) > 1.1 * best[0] for m in range(n - 3, n))
         ):
             break  # three more lanes in a row were all ≥ 10 % slower: more lanes only take longer
         if n == 1:
@@ -258,9 +260,7 @@ class _Layout:
     overshoot_m: float
 
 
-def _weighted_layout(
-    lamp: Lamp, params: CoverageParams, d_target: float, width_m: float, length_m: float
-) -> _Layout:
+def _weighted_layout(lamp: Lamp, params: CoverageParams, d_target: float, width_m: float, length_m: float) -> _Layout:
     """Lane positions and per-lane speeds: the uniform layout of ``_optimal_layout``, then a linear program.
 
     Dose is linear in each lane's time per metre w_j = 1/v_j: Σ_j w_j·g(y − y_j) between lanes and
@@ -274,7 +274,9 @@ def _weighted_layout(
 
     n, spacing, speed, overshoot = _optimal_layout(lamp, params, d_target, width_m, length_m)
     uniform = _Layout(
-        offsets_m=(np.arange(n) - (n - 1) / 2) * spacing, speeds_m_per_s=np.full(n, speed), overshoot_m=overshoot
+        offsets_m=np.asarray((np.arange(n) - (n - 1) / 2) * spacing, dtype=np.float64),
+        speeds_m_per_s=np.full(n, speed),
+        overshoot_m=overshoot,
     )
     if n < 2 or not params.per_lane_speeds:
         return uniform
@@ -359,9 +361,7 @@ def _lane_height(
     return float(max(np.median(rise) + params.height_m, rise.max() + params.min_clearance_m))
 
 
-def build_waypoints(
-    region: Region, lanes: list[Lane], run_up_m: float, turn_speed_m_per_s: float
-) -> LampWaypoints:
+def build_waypoints(region: Region, lanes: list[Lane], run_up_m: float, turn_speed_m_per_s: float) -> LampWaypoints:
     """Boustrophedon waypoints: each lane (at its own speed) with run-up before and after, sidesteps between lanes."""
     pts: list[FloatArray] = []
     speeds: list[float] = []
@@ -410,7 +410,9 @@ def _check_cells(surface: SurfaceSamples, region: Region, *, stride: int = 4, ba
 
         rows, cols = surface.grid_shape
         inside = mask.reshape(rows, cols)
-        near_edge = distance_transform_edt(np.pad(inside, 1))[1:-1, 1:-1] * surface.cell_m <= band_m
+        # asarray: with the defaults only the distances come back (the stub's return type also has the indices)
+        distance_cells = np.asarray(distance_transform_edt(np.pad(inside, 1)))
+        near_edge = distance_cells[1:-1, 1:-1] * surface.cell_m <= band_m
         off_plane = np.abs(region.plane.to_plane(surface.points_m)[:, 2].reshape(rows, cols)) > 1e-3
         lanes_u = region.plane.T_world_plane[:3, 0]
         grid_u = np.eye(3)[0] if surface.T_world_grid is None else surface.T_world_grid[:3, 0]

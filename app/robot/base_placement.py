@@ -11,6 +11,7 @@ import numpy.typing as npt
 import pinocchio as pin
 import shapely
 from shapely.geometry import Point, Polygon, box
+from shapely.geometry.base import BaseGeometry
 
 from app.exceptions import InputError, UnreachableError
 from app.robot.ik import LampIk
@@ -203,8 +204,9 @@ def plan_base_parts(
     if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 3:
         raise InputError(f"polygon_world_m must have shape (P ≥ 3, 3); got {P.shape}")
     if n[2] < 0.97:
-        raise InputError(f"automatic base placement needs a level surface (normal within 14° of +z); got {n}:"
-                         " place the base by hand")
+        raise InputError(
+            f"automatic base placement needs a level surface (normal within 14° of +z); got {n}: place the base by hand"
+        )
     region = Polygon(P[:, :2])
     if not region.is_valid or region.area <= 0:
         raise InputError("the region polygon is not a simple polygon with area")
@@ -215,13 +217,30 @@ def plan_base_parts(
     if ext < 0 or seam_overlap_m < 0:
         raise InputError(f"lane extension ({ext} m) and seam overlap ({seam_overlap_m} m) must be ≥ 0")
     if not np.any(reach.half_width_m > ext + seam_overlap_m):
-        raise UnreachableError(f"the lamp cannot reach {working_height_m} m above the surface at z = {z_surface:.2f}"
-                               f" m with room for the lane extension ({ext:.2f} m each end) from any base pose")
+        raise UnreachableError(
+            f"the lamp cannot reach {working_height_m} m above the surface at z = {z_surface:.2f}"
+            f" m with room for the lane extension ({ext:.2f} m each end) from any base pose"
+        )
     blocked = [box(*(b.center_m[:2] - b.size_m[:2] / 2), *(b.center_m[:2] + b.size_m[:2] / 2)) for b in obstacles]
-    ctx = _Context(region=region, reach=reach, ext=ext, seam=seam_overlap_m, radius=base_radius_m,
-                   clearance=clearance_m, blocked=blocked, floor_free=floor_free, z_surface=z_surface, normal=n,
-                   z0=P[0])
-    rect = np.asarray(region.minimum_rotated_rectangle.exterior.coords)[:4]
+    ctx = _Context(
+        region=region,
+        reach=reach,
+        ext=ext,
+        seam=seam_overlap_m,
+        radius=base_radius_m,
+        clearance=clearance_m,
+        blocked=blocked,
+        floor_free=floor_free,
+        z_surface=z_surface,
+        normal=n,
+        z0=P[0],
+    )
+    return _first_feasible_layout(ctx, _row_layouts(region, seam_overlap_m), check_part, max_parts)
+
+
+def _row_layouts(region: Polygon, seam_overlap_m: float) -> list[list[_Row]]:
+    """Candidate layouts, long sides first: one strip from either side, or two from opposite sides."""
+    rect = shapely.get_coordinates(region.minimum_rotated_rectangle)[:4]
     edges = [(rect[e], rect[(e + 1) % 4]) for e in range(4)]
     lengths = [float(np.linalg.norm(b - a)) for a, b in edges]
     centre = rect.mean(axis=0)
@@ -237,11 +256,39 @@ def plan_base_parts(
     for e in long_first:
         depth = lengths[(e + 1) % 4]
         for s in (e, e + 2):
-            layouts.append([_Row(side=s, corner_m=sides[s][0], tangent=sides[s][1], inward=sides[s][2],
-                                 depth_from_m=0.0, depth_to_m=depth)])
+            layouts.append(
+                [
+                    _Row(
+                        side=s,
+                        corner_m=sides[s][0],
+                        tangent=sides[s][1],
+                        inward=sides[s][2],
+                        depth_from_m=0.0,
+                        depth_to_m=depth,
+                    )
+                ]
+            )
         half = 0.5 * (depth + seam_overlap_m)
-        layouts.append([_Row(side=s, corner_m=sides[s][0], tangent=sides[s][1], inward=sides[s][2],
-                             depth_from_m=0.0, depth_to_m=min(half, depth)) for s in (e, e + 2)])
+        layouts.append(
+            [
+                _Row(
+                    side=s,
+                    corner_m=sides[s][0],
+                    tangent=sides[s][1],
+                    inward=sides[s][2],
+                    depth_from_m=0.0,
+                    depth_to_m=min(half, depth),
+                )
+                for s in (e, e + 2)
+            ]
+        )
+    return layouts
+
+
+def _first_feasible_layout(
+    ctx: _Context, layouts: list[list[_Row]], check_part: Callable[[BasePart], object] | None, max_parts: int
+) -> list[BasePart]:
+    """The parts of the layout with the fewest parts (then the earliest) whose parts all pass check_part."""
     reasons: list[str] = []
     options = []  # (parts count, layout index, per-row candidate lists)
     for li, rows in enumerate(layouts):
@@ -270,7 +317,8 @@ def plan_base_parts(
             return parts
     raise UnreachableError(
         "no base layout with at most {} parts gets a fully reachable lamp path: {}".format(
-            max_parts, "; ".join(dict.fromkeys(failures[:4])) or "every layout needs more parts")
+            max_parts, "; ".join(dict.fromkeys(failures[:4])) or "every layout needs more parts"
+        )
     )
 
 
@@ -285,8 +333,10 @@ def _first_verified(cands, check_part, failures: list[str]) -> list[BasePart] | 
                 done.append(dataclasses.replace(p, verified=check_part(p)))
             except UnreachableError as exc:
                 c = p.polygon_world_m.mean(axis=0)
-                failures.append(f"the part around x = {c[0]:.2f}, y = {c[1]:.2f} m from the base at"
-                                f" ({p.T_world_base[0, 3]:.2f}, {p.T_world_base[1, 3]:.2f}) m: {exc}")
+                failures.append(
+                    f"the part around x = {c[0]:.2f}, y = {c[1]:.2f} m from the base at"
+                    f" ({p.T_world_base[0, 3]:.2f}, {p.T_world_base[1, 3]:.2f}) m: {exc}"
+                )
                 break
         else:
             return done
@@ -307,11 +357,15 @@ class _Context:
     normal: FloatArray
     z0: FloatArray
 
-    def strip(self, row: _Row) -> Polygon:
+    def strip(self, row: _Row) -> BaseGeometry:
         a, t, m = row.corner_m, row.tangent, row.inward
         big = 10.0
-        pts = [a - t * big + m * row.depth_from_m, a + t * big + m * row.depth_from_m,
-               a + t * big + m * row.depth_to_m, a - t * big + m * row.depth_to_m]
+        pts = [
+            a - t * big + m * row.depth_from_m,
+            a + t * big + m * row.depth_from_m,
+            a + t * big + m * row.depth_to_m,
+            a - t * big + m * row.depth_to_m,
+        ]
         return self.region.intersection(Polygon(pts))
 
     def free(self, xy: FloatArray) -> bool:
@@ -357,18 +411,29 @@ class _Context:
                 if T is None:
                     parts = []
                     break
-                slab = Polygon([row.corner_m + row.tangent * ua - row.inward * 10, row.corner_m + row.tangent * ub
-                                - row.inward * 10, row.corner_m + row.tangent * ub + row.inward * 10,
-                                row.corner_m + row.tangent * ua + row.inward * 10])
+                slab = Polygon(
+                    [
+                        row.corner_m + row.tangent * ua - row.inward * 10,
+                        row.corner_m + row.tangent * ub - row.inward * 10,
+                        row.corner_m + row.tangent * ub + row.inward * 10,
+                        row.corner_m + row.tangent * ua + row.inward * 10,
+                    ]
+                )
                 sub = piece.intersection(slab)
                 for poly in getattr(sub, "geoms", [sub]):
                     if poly.geom_type != "Polygon" or poly.area < 1e-4:
                         continue
-                    poly = shapely.set_precision(poly, 1e-6).simplify(1e-6)
-                    xy_p = np.asarray(poly.exterior.coords)[:-1]
+                    clean = shapely.set_precision(poly, 1e-6).simplify(1e-6)
+                    xy_p = np.asarray(clean.exterior.coords)[:-1]
                     z = self.z0[2] - ((xy_p - self.z0[:2]) @ self.normal[:2]) / self.normal[2]
-                    parts.append(BasePart(T_world_base=T, polygon_world_m=np.column_stack([xy_p, z]),
-                                          lane_direction_world=T[:3, 1].copy(), area_m2=float(poly.area)))
+                    parts.append(
+                        BasePart(
+                            T_world_base=T,
+                            polygon_world_m=np.column_stack([xy_p, z]),
+                            lane_direction_world=T[:3, 1].copy(),
+                            area_m2=float(clean.area),
+                        )
+                    )
             if parts:
                 out.append((k, float(standoff), parts))
         out.sort(key=lambda c: (c[0], c[1]))
@@ -382,6 +447,8 @@ class _Context:
             d = (np.asarray(shapely.get_coordinates(piece)) - row.corner_m) @ row.inward
             s_min = self.radius + self.clearance
             if self.reach.lateral_half_width(s_min + d.min(), s_min + d.max()) - self.ext <= self.seam:
-                return (f"a strip {d.max() - d.min():.2f} m deep is out of reach from a base {s_min:.2f} m from its side"
-                        " (the lamp reaches only about 0.35–0.75 m ahead of the base, less with the lane run-up)")
+                return (
+                    f"a strip {d.max() - d.min():.2f} m deep is out of reach from a base {s_min:.2f} m from its side"
+                    " (the lamp reaches only about 0.35–0.75 m ahead of the base, less with the lane run-up)"
+                )
         return "no free floor for the base beside the region"

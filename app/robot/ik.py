@@ -152,7 +152,8 @@ class LampIk:
         m = self.kin.model
         jp = {m.names[j]: m.jointPlacements[j].translation for j in range(1, m.njoints)}
         lamp_frame = m.frames[self.kin.lamp_frame_id]
-        # The lamp axis (= wrist-roll x) passes through the wrist-flex centre: that centre sits this far behind the face.
+        # The lamp axis (= wrist-roll x) passes through the wrist-flex centre: that centre sits this far behind
+        # the face.
         gripper = m.frames[m.getFrameId("gripper_link")]
         self._wrist_to_face_m = float(jp["wrist_roll_joint"][0] + gripper.placement.translation[0]) + float(
             (gripper.placement.inverse() * lamp_frame.placement).translation[0]
@@ -167,8 +168,12 @@ class LampIk:
         off = jp["shoulder_lift_joint"]
         T, P = np.meshgrid(torso, pan, indexing="ij")
         self._shoulders = np.stack(
-            [base[0] + off[0] * np.cos(P) - off[1] * np.sin(P), base[1] + off[0] * np.sin(P) + off[1] * np.cos(P),
-             base[2] + off[2] + T], axis=-1,
+            [
+                base[0] + off[0] * np.cos(P) - off[1] * np.sin(P),
+                base[1] + off[0] * np.sin(P) + off[1] * np.cos(P),
+                base[2] + off[2] + T,
+            ],
+            axis=-1,
         ).reshape(-1, 3)
 
     def beyond_reach(self, position_m: FloatArray, axis: FloatArray) -> bool:
@@ -192,12 +197,18 @@ class LampIk:
         return T.translation.copy(), T.rotation[:, 2].copy()
 
     def _iterate(
-        self, q: FloatArray, p_t: FloatArray, a_t: FloatArray, n_iter: int, *, warm: bool = False, settle: bool = False,
+        self,
+        q: FloatArray,
+        p_t: FloatArray,
+        a_t: FloatArray,
+        n_iter: int,
+        *,
+        warm: bool = False,
+        settle: bool = False,
         lock_torso: bool = False,
     ) -> tuple[FloatArray, float, float, bool]:
         """Run DLS from q. Returns q, position error [m], axis error [rad], whether a limit blocked the task."""
         prm = self.params
-        lam2 = prm.damping**2
         w = prm.axis_weight_m
         q = q.copy()
         blocked = False
@@ -226,32 +237,44 @@ class LampIk:
             A = np.vstack([J[:3], w * (B @ J[3:])])
             b = np.concatenate([e_p, w * (B @ rot_err)])
             free = np.ones(8, dtype=bool)
-            hit_any = False
             if lock_torso:
                 free[0] = False
-            for _pass in range(3):
-                d = self._joint_w * free  # weighted, clamped columns: dq = D (A D)^+ b
-                Af = A * d
-                G = Af @ Af.T + lam2 * np.eye(5)
-                Ainv = Af.T @ np.linalg.inv(G)
-                dq = d * (Ainv @ b)
-                # Pull to mid-range, much harder near a limit (a barrier): clamping at a limit kinks q(s).
-                near = np.minimum(q - self._lo, self._hi - q)
-                barrier = 1.0 + (self._barrier_m / np.maximum(near, 1e-3)) ** 2
-                posture = gain * self._posture_w * barrier * (self._mid - q) * free
-                dq += posture - d * (Ainv @ (A @ posture))
-                step = np.max(np.abs(dq))
-                if step > prm.max_step:
-                    dq *= prm.max_step / step
-                q_new = q + dq
-                hit = self._lim & free & ((q_new < self._lo) | (q_new > self._hi))
-                if not np.any(hit):
-                    break
-                hit_any = True
-                free &= ~hit  # clamp the joints that hit a limit and re-solve with the others
-            blocked = hit_any
+            dq, blocked = self._clamped_step(q, A, b, gain, free)
             q = np.clip(q + dq * free, self._lo, self._hi)
         return q, err_p, err_a, blocked
+
+    def _clamped_step(
+        self, q: FloatArray, A: FloatArray, b: FloatArray, gain: float, free: npt.NDArray[np.bool_]
+    ) -> tuple[FloatArray, bool]:
+        """One weighted DLS step for the task A dq = b plus a posture pull, clamping joints that would pass a limit.
+
+        ``free`` (the joints allowed to move) is updated in place. Returns dq and whether a limit was hit.
+        """
+        prm = self.params
+        lam2 = prm.damping**2
+        dq = np.zeros(8)
+        hit_any = False
+        for _pass in range(3):
+            d = self._joint_w * free  # weighted, clamped columns: dq = D (A D)^+ b
+            Af = A * d
+            G = Af @ Af.T + lam2 * np.eye(5)
+            Ainv = Af.T @ np.linalg.inv(G)
+            dq = d * (Ainv @ b)
+            # Pull to mid-range, much harder near a limit (a barrier): clamping at a limit kinks q(s).
+            near = np.minimum(q - self._lo, self._hi - q)
+            barrier = 1.0 + (self._barrier_m / np.maximum(near, 1e-3)) ** 2
+            posture = gain * self._posture_w * barrier * (self._mid - q) * free
+            dq += posture - d * (Ainv @ (A @ posture))
+            step = np.max(np.abs(dq))
+            if step > prm.max_step:
+                dq *= prm.max_step / step
+            q_new = q + dq
+            hit = self._lim & free & ((q_new < self._lo) | (q_new > self._hi))
+            if not np.any(hit):
+                break
+            hit_any = True
+            free &= ~hit  # clamp the joints that hit a limit and re-solve with the others
+        return dq, hit_any
 
     def _seeds(self, q_warm: FloatArray | None) -> list[FloatArray]:
         seeds = [] if q_warm is None else [q_warm]
@@ -278,12 +301,15 @@ class LampIk:
         seeds = [q_warm] if (q_warm is not None and not cold) else self._seeds(q_warm)
         n_iter = prm.max_iterations if len(seeds) == 1 else prm.cold_iterations
         if len(seeds) == 1 and prm.lock_torso_on_path:
-            q, ep, ea, _ = self._iterate(np.asarray(seeds[0], dtype=np.float64), p_t, a_t, n_iter, warm=True,
-                                         lock_torso=True)
+            q, ep, ea, _ = self._iterate(
+                np.asarray(seeds[0], dtype=np.float64), p_t, a_t, n_iter, warm=True, lock_torso=True
+            )
             if ep < prm.position_tol_m and ea < prm.axis_tol_rad and not (self.collision and self.collision(q)):
                 return q, "ok", ep, ea
         for seed in seeds:
-            q, ep, ea, blocked = self._iterate(np.asarray(seed, dtype=np.float64), p_t, a_t, n_iter, warm=len(seeds) == 1)
+            q, ep, ea, blocked = self._iterate(
+                np.asarray(seed, dtype=np.float64), p_t, a_t, n_iter, warm=len(seeds) == 1
+            )
             ok = ep < prm.position_tol_m and ea < prm.axis_tol_rad
             if ok and self.collision is not None and self.collision(q):
                 if best is None or best[1] > ep:
@@ -291,9 +317,7 @@ class LampIk:
                 continue
             if ok:
                 if len(seeds) > 1:
-                    q2, ep2, ea2, _ = self._iterate(q, p_t, a_t, prm.settle_iterations, settle=True)
-                    if ep2 < prm.position_tol_m and ea2 < prm.axis_tol_rad:
-                        q, ep, ea = q2, ep2, ea2
+                    q, ep, ea = self._settle(q, ep, ea, p_t, a_t)
                 return q, "ok", ep, ea
             if best is None or ep + w_axis(ea, prm) < best[1] + w_axis(best[2], prm):
                 best = (q, ep, ea, blocked)
@@ -303,8 +327,21 @@ class LampIk:
         if hom is not None:
             return hom
         assert best is not None
-        q, ep, ea, blocked = best
-        if ep < prm.position_tol_m and ea < prm.axis_tol_rad:
+        return self._failure(*best)
+
+    def _settle(
+        self, q: FloatArray, ep: float, ea: float, p_t: FloatArray, a_t: FloatArray
+    ) -> tuple[FloatArray, float, float]:
+        """Polish a cold-start solution with the settle iterations; keep the result if it is still in tolerance."""
+        prm = self.params
+        q2, ep2, ea2, _ = self._iterate(q, p_t, a_t, prm.settle_iterations, settle=True)
+        if ep2 < prm.position_tol_m and ea2 < prm.axis_tol_rad:
+            return q2, ep2, ea2
+        return q, ep, ea
+
+    def _failure(self, q: FloatArray, ep: float, ea: float, blocked: bool) -> tuple[FloatArray, Reason, float, float]:
+        """Why the best failed seed failed: in tolerance but colliding, held by a joint limit, or out of reach."""
+        if ep < self.params.position_tol_m and ea < self.params.axis_tol_rad:
             return q, "collision", ep, ea
         return q, ("joint_limit" if blocked else "reach"), ep, ea
 
@@ -328,7 +365,7 @@ class LampIk:
             return None
         n = int(np.ceil(np.linalg.norm(p_t - start) / 0.02))
         for u in np.linspace(0.0, 1.0, n + 1)[1:]:
-            q, ep, ea, blocked = self._iterate(q, start + u * (p_t - start), a_t, prm.max_iterations, warm=True)
+            q, ep, ea, _ = self._iterate(q, start + u * (p_t - start), a_t, prm.max_iterations, warm=True)
             if not (ep < 10 * prm.position_tol_m and ea < 10 * prm.axis_tol_rad):
                 return None
         q, ep, ea, _ = self._iterate(q, p_t, a_t, prm.max_iterations, warm=True)

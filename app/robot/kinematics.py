@@ -136,7 +136,9 @@ class FetchKinematics:
             out[self._bellows_idx_q] = BELLOWS_RATIO * q[0]
         return out
 
-    def fk(self, q: npt.ArrayLike, frame: str = LAMP_FRAME, *, head_pan_tilt_rad: npt.ArrayLike = (0.0, 0.0)) -> FloatArray:
+    def fk(
+        self, q: npt.ArrayLike, frame: str = LAMP_FRAME, *, head_pan_tilt_rad: npt.ArrayLike = (0.0, 0.0)
+    ) -> FloatArray:
         """T_base_frame (4, 4) of any link or frame at planner configuration q (8,)."""
         fid = self.frame_id(frame)
         pin.forwardKinematics(self.model, self.data, self.pin_q(q, head_pan_tilt_rad))
@@ -177,5 +179,5 @@ class FetchKinematics:
         return cfg
 
     def clip_to_limits(self, q: npt.ArrayLike) -> FloatArray:
-        """q (8,) clipped into the position limits (continuous joints untouched)."""
+        """Clip q (8,) into the position limits (continuous joints untouched)."""
         return np.clip(np.asarray(q, dtype=np.float64), self.lower, self.upper)

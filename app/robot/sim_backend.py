@@ -29,7 +29,7 @@ class SimParams:
     controller_lag_s: float = 0.3
     """First-order lag of the joint position loop [s]. 0.3 s reproduces the seed paper's D90 run (0.57 m/s):
     ends of a 1 m lane get 1.7× the middle's dose (measured 1.66×), speed reached after ~0.35 m."""
-    acceleration_limits: FloatArray = dataclasses.field(default_factory=lambda: ACCELERATION_LIMITS.copy())
+    acceleration_limits: FloatArray = dataclasses.field(default_factory=ACCELERATION_LIMITS.copy)
     """Joint acceleration limits of the actual motion [m/s², rad/s²], shape (8,)."""
     base_acceleration_limits: tuple[float, float, float] = (0.35, 0.35, 0.8)
     """Base acceleration limits (x, y, yaw) [m/s², m/s², rad/s²] (the Fetch's navigation profile); the base's
@@ -49,7 +49,9 @@ class SimParams:
             raise InputError(f"acceleration_limits must be 8 values > 0; got {acc}")
         object.__setattr__(self, "acceleration_limits", acc)
         if not self.rate_hz > 0 or not self.controller_lag_s >= 0:
-            raise InputError(f"rate_hz must be > 0 and controller_lag_s ≥ 0; got {self.rate_hz}, {self.controller_lag_s}")
+            raise InputError(
+                f"rate_hz must be > 0 and controller_lag_s ≥ 0; got {self.rate_hz}, {self.controller_lag_s}"
+            )
         if self.realtime_factor is not None and not self.realtime_factor > 0:
             raise InputError(f"realtime_factor must be > 0 or None; got {self.realtime_factor}")
         if not 0 < self.min_progress_rate <= 1:
@@ -146,9 +148,7 @@ class SimulatedFetch:
         wall0 = time.perf_counter()
         stopped = False
         for _k in range(n_max):
-            i = min(int(np.searchsorted(t_ref, tau, side="right")) - 1, t_ref.size - 2)
-            i = max(i, 0)
-            w = np.clip((tau - t_ref[i]) / max(t_ref[i + 1] - t_ref[i], 1e-12), 0.0, 1.0)
+            i, w = _segment_at(t_ref, tau)
             target = q_ref[i] + w * (q_ref[i + 1] - q_ref[i])
             b_target = b_ref[i] + w * (b_ref[i + 1] - b_ref[i])
             T_wb = planar_pose(float(b[0]), float(b[1]), float(b[2]), z=z_base)
@@ -161,12 +161,7 @@ class SimulatedFetch:
             if prm.adaptive_speed:
                 rate = float(np.clip(self._output_factor(t) / plan_output, prm.min_progress_rate, 1.0))
             rates.append(rate)
-            with self._lock:
-                self._latest = (t, q.copy())
-            if on_joint_state is not None:
-                T_bl = self.kin.fk(q)
-                on_joint_state(t, q.copy(), T_wb, T_wb[:3, :3] @ T_bl[:3, 3] + T_wb[:3, 3], T_wb[:3, :3] @ T_bl[:3, 2],
-                               lamp_on)
+            self._publish(t, q, T_wb, lamp_on, on_joint_state)
             if self._stop.is_set():
                 stopped = True
                 break
@@ -179,30 +174,73 @@ class SimulatedFetch:
             )
             if settled:
                 break
-            # Controller: velocity command from the position error (first-order lag), then acceleration limits.
-            v_cmd = (target - q) / lag if lag > 0 else (target - q) / dt
-            v_cmd = np.clip(v_cmd, -vmax, vmax)
-            v = v + np.clip(v_cmd - v, -amax * dt, amax * dt)
-            q = q + v * dt
-            bv_cmd = (b_target - b) / lag if lag > 0 else (b_target - b) / dt
-            bv_cmd = np.clip(bv_cmd, -bvmax, bvmax)
-            bv = bv + np.clip(bv_cmd - bv, -bamax * dt, bamax * dt)
-            b = b + bv * dt
+            q, v = _lagged_step(q, v, target, vmax, amax, lag, dt)
+            b, bv = _lagged_step(b, bv, b_target, bvmax, bamax, lag, dt)
             tau = min(duration, tau + rate * dt)
             t += dt
             if prm.realtime_factor is not None:
-                ahead = t / prm.realtime_factor - (time.perf_counter() - wall0)
-                if ahead > 0:
-                    time.sleep(ahead)
+                _wait_for_wall_clock(t / prm.realtime_factor, wall0)
         Q = np.array(qs)
         Ts_arr = np.array(Ts)
+        return ExecutionResult(
+            times_s=np.array(ts),
+            q=Q,
+            Ts_world_base=Ts_arr,
+            lamp_path=self._lamp_path(ts, Q, Ts_arr, on),
+            progress_rate=np.array(rates),
+            stopped=stopped,
+            completed_fraction=float(min(tau / duration, 1.0)) if duration > 0 else 1.0,
+        )
+
+    def _publish(
+        self,
+        t: float,
+        q: FloatArray,
+        T_wb: FloatArray,
+        lamp_on: bool,
+        on_joint_state: JointStateCallback | None,
+    ) -> None:
+        """Make the joint state the latest one and hand it (with the lamp pose, world frame) to the callback."""
+        with self._lock:
+            self._latest = (t, q.copy())
+        if on_joint_state is not None:
+            T_bl = self.kin.fk(q)
+            on_joint_state(
+                t, q.copy(), T_wb, T_wb[:3, :3] @ T_bl[:3, 3] + T_wb[:3, 3], T_wb[:3, :3] @ T_bl[:3, 2], lamp_on
+            )
+
+    def _lamp_path(self, ts: list[float], Q: FloatArray, Ts_arr: FloatArray, on: list[bool]) -> LampPath:
+        """The lamp path (world frame) from FK of the actual joint states and base poses."""
         p_b, a_b = self.kin.lamp_poses(Q)
         R = Ts_arr[:, :3, :3]
         p_w = np.einsum("tij,tj->ti", R, p_b) + Ts_arr[:, :3, 3]
         a_w = np.einsum("tij,tj->ti", R, a_b)
-        path = LampPath(times_s=np.array(ts), positions_m=p_w, axes=a_w, lamp_on=np.array(on))
-        return ExecutionResult(
-            times_s=np.array(ts), q=Q, Ts_world_base=Ts_arr, lamp_path=path, progress_rate=np.array(rates),
-            stopped=stopped, completed_fraction=float(min(tau / duration, 1.0)) if duration > 0 else 1.0,
-        )
+        return LampPath(times_s=np.array(ts), positions_m=p_w, axes=a_w, lamp_on=np.array(on))
 
+
+def _wait_for_wall_clock(wall_s: float, wall0: float) -> None:
+    """Sleep until wall_s [s] have passed since the perf_counter() reading wall0 (no wait when already late)."""
+    ahead = wall_s - (time.perf_counter() - wall0)
+    if ahead > 0:
+        time.sleep(ahead)
+
+
+def _segment_at(t_ref: FloatArray, tau: float) -> tuple[int, float]:
+    """The reference segment i (t_ref[i] ≤ tau < t_ref[i + 1], clamped to the ends) and the fraction w along it."""
+    i = min(int(np.searchsorted(t_ref, tau, side="right")) - 1, t_ref.size - 2)
+    i = max(i, 0)
+    w = np.clip((tau - t_ref[i]) / max(t_ref[i + 1] - t_ref[i], 1e-12), 0.0, 1.0)
+    return i, w
+
+
+def _lagged_step(
+    x: FloatArray, v: FloatArray, target: FloatArray, vmax: FloatArray, amax: FloatArray, lag: float, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """One controller step: velocity command from the position error (first-order lag), then the limits.
+
+    The command is clipped to ±vmax, the change of velocity to ±amax·dt. Returns the new position and velocity.
+    """
+    v_cmd = (target - x) / lag if lag > 0 else (target - x) / dt
+    v_cmd = np.clip(v_cmd, -vmax, vmax)
+    v = v + np.clip(v_cmd - v, -amax * dt, amax * dt)
+    return x + v * dt, v

@@ -399,7 +399,7 @@ def _blend_side(
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     Ts = np.tile(np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, z_m], [0.0, 0.0, 0.0, 1.0]]), (n, 1, 1))
     Ts[:, 0, 3], Ts[:, 1, 3] = xy[:, 0], xy[:, 1]
-    qd = np.gradient(q_all, times, axis=0) if n > 1 else np.zeros_like(q_all)
+    qd = np.asarray(np.gradient(q_all, times, axis=0)) if n > 1 else np.zeros_like(q_all)
     speed = np.r_[np.linalg.norm(np.diff(xy, axis=0), axis=1) / dt_s, 0.0] if n > 1 else np.zeros(n)
     return JointTrajectory(
         times_s=times, q=q_all, qd=qd, Ts_world_base=Ts, lamp_on=np.ones(n, dtype=bool), lamp_speed_m_per_s=speed,

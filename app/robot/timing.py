@@ -10,6 +10,7 @@ import dataclasses
 import itertools
 import logging
 import math
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -42,7 +43,7 @@ class TimingParams:
     """Sample period of the output trajectory [s] (100 Hz)."""
     velocity_scale: float = 0.95
     """Fraction of the URDF velocity limits that plans may use (margin for tracking)."""
-    acceleration_limits: FloatArray = dataclasses.field(default_factory=lambda: ACCELERATION_LIMITS.copy())
+    acceleration_limits: FloatArray = dataclasses.field(default_factory=ACCELERATION_LIMITS.copy)
     """Joint acceleration limits [m/s², rad/s²], shape (8,)."""
     acceleration_scale: float = 0.95
     """Fraction of the acceleration limits that plans may use."""
@@ -67,8 +68,16 @@ class TimingParams:
         if acc.shape != (len(PLANNER_JOINTS),) or np.any(~(acc > 0)):
             raise InputError(f"acceleration_limits must be 8 values > 0; got {acc}")
         object.__setattr__(self, "acceleration_limits", acc)
-        for name in ("step_m", "sample_dt_s", "corner_radius_m", "base_speed_m_per_s", "base_yaw_rate_rad_per_s",
-                     "base_accel_m_per_s2", "base_yaw_accel_rad_per_s2", "jerk_factor_per_s"):
+        for name in (
+            "step_m",
+            "sample_dt_s",
+            "corner_radius_m",
+            "base_speed_m_per_s",
+            "base_yaw_rate_rad_per_s",
+            "base_accel_m_per_s2",
+            "base_yaw_accel_rad_per_s2",
+            "jerk_factor_per_s",
+        ):
             if not getattr(self, name) > 0:
                 raise InputError(f"TimingParams.{name} = {getattr(self, name)}; must be > 0")
         for name in ("velocity_scale", "acceleration_scale"):
@@ -173,9 +182,7 @@ class TimedPath:
         )
 
 
-def fillet_corners(
-    waypoints: LampWaypoints, *, radius_m: float = 0.03
-) -> tuple[LampWaypoints, npt.NDArray[np.int64]]:
+def fillet_corners(waypoints: LampWaypoints, *, radius_m: float = 0.03) -> tuple[LampWaypoints, npt.NDArray[np.int64]]:
     """Round the corners between two off-surface segments (turn-arounds) with circular arcs.
 
     A sharp corner would force the lamp to stop there and makes the joint path's curvature spike; lanes
@@ -218,8 +225,9 @@ def fillet_corners(
     spd.append(v[-1])
     srf.append(on[-1])
     orig.append(P.shape[0] - 2)
-    rounded = LampWaypoints(positions_m=np.array(pts), axes=np.array(axs), speed_m_per_s=np.array(spd),
-                            on_surface=np.array(srf))
+    rounded = LampWaypoints(
+        positions_m=np.array(pts), axes=np.array(axs), speed_m_per_s=np.array(spd), on_surface=np.array(srf)
+    )
     return rounded, np.array(orig, dtype=np.int64)
 
 
@@ -283,21 +291,10 @@ def time_lamp_path(
     seg = seg_orig[seg_r]
     P_b, A_b = to_base(T_world_base, P_w, A_w)
     res = ik.solve_path(P_b, A_b, q_start=q_start)
-    if not np.all(res.success):
-        bad = sorted({int(seg[i]) for i in np.flatnonzero(~res.success)})
-        raise UnreachableError(
-            f"part {part_index}: {res.summary()}; segments {bad[:10]}{' …' if len(bad) > 10 else ''} of the lamp path"
-            " cannot be reached from this base pose"
-        )
+    _raise_if_unreached(res, seg, part_index)
     P_w, A_w, seg_r, res = _refine_fast_stretches(ik, T_world_base, P_w, A_w, seg_r, res, prm.max_joint_jump_rad)
     seg = seg_orig[seg_r]
-    jumps = np.flatnonzero(np.abs(np.diff(res.q, axis=0)).max(axis=1) > prm.max_joint_jump_rad)
-    if jumps.size:
-        raise UnreachableError(
-            f"part {part_index}: the arm would have to reconfigure mid-path (a joint jumps by more than"
-            f" {prm.max_joint_jump_rad} rad between lamp samples {int(jumps[0])} and {int(jumps[0]) + 1}, segment"
-            f" {int(seg[jumps[0]])}); a joint limit blocks the continuous solution: move the base or split the part"
-        )
+    _raise_if_reconfiguring(res, seg, prm.max_joint_jump_rad, part_index)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P_w, axis=0), axis=1))])
     keep = np.concatenate([[True], np.diff(s) > 1e-9])
     s, Q = s[keep], res.q[keep]
@@ -306,10 +303,81 @@ def time_lamp_path(
     # Per-segment commanded speed; on lanes, lowered to the joint-velocity cap so the lane speed stays constant.
     path = toppra.SplineInterpolator(s, Q)
     dq_ds = np.abs(path(s, 1))
-    cap = np.min(vmax / np.maximum(dq_ds, 1e-12), axis=1)
-    limiting = np.argmin(vmax / np.maximum(dq_ds, 1e-12), axis=1)
-    v_seg = np.array(rounded.speed_m_per_s, dtype=np.float64)
     seg_rk = seg_r[keep]
+    v_seg, changes = _cap_lane_speeds(rounded, seg_orig, seg_rk, vmax / np.maximum(dq_ds, 1e-12))
+    # The arc length is a virtual 9th joint (ds/ds = 1): its velocity limit is the lamp speed.
+    path9 = toppra.SplineInterpolator(s, np.column_stack([Q, s]))
+    grid = np.sort(np.concatenate([s, 0.5 * (s[1:] + s[:-1])]))  # constraints checked between IK samples too
+    ts, X, Xd = _time_within_limits(
+        s,
+        v_seg[seg_rk],
+        path9,
+        grid,
+        vmax=vmax,
+        amax=amax,
+        hard_v=kin.velocity_limit,
+        hard_a=prm.acceleration_limits,
+        dt_s=prm.sample_dt_s,
+        part_index=part_index,
+    )
+    q, qd = X[:, :8], Xd[:, :8]
+    # Lanes where the acceleration limits (curvature of the joint path) still pull the speed down: report them.
+    seg_t = seg_rk[np.clip(np.searchsorted(s, X[:, 8], side="right") - 1, 0, len(s) - 1)]
+    changes += _acceleration_limited_lanes(rounded, seg_orig, seg_t, v_seg, np.abs(Xd[:, 8]), changes)
+    p_fk, _ = kin.lamp_poses(q)
+    dev = _deviation_from_polyline(p_fk, P_b)
+    traj = JointTrajectory(
+        times_s=ts,
+        q=q,
+        qd=qd,
+        Ts_world_base=np.broadcast_to(np.asarray(T_world_base, float), (ts.size, 4, 4)).copy(),
+        lamp_on=np.ones(ts.size, dtype=bool),
+        lamp_speed_m_per_s=np.abs(Xd[:, 8]),
+        part_index=np.full(ts.size, part_index, dtype=np.int64),
+    )
+    return TimedPath(
+        trajectory=traj, ik=res, sample_segment=seg, speed_changes=tuple(changes), max_path_deviation_m=dev
+    )
+
+
+def _raise_if_unreached(res: IkResult, seg: npt.NDArray[np.int64], part_index: int) -> None:
+    """Raise UnreachableError naming the waypoint segments of the dense samples that have no IK solution."""
+    if not np.all(res.success):
+        bad = sorted({int(seg[i]) for i in np.flatnonzero(~res.success)})
+        raise UnreachableError(
+            f"part {part_index}: {res.summary()}; segments {bad[:10]}{' …' if len(bad) > 10 else ''} of the lamp path"
+            " cannot be reached from this base pose"
+        )
+
+
+def _raise_if_reconfiguring(res: IkResult, seg: npt.NDArray[np.int64], max_jump: float, part_index: int) -> None:
+    """Raise UnreachableError where a joint jumps by more than max_jump between neighbouring dense samples."""
+    jumps = np.flatnonzero(np.abs(np.diff(res.q, axis=0)).max(axis=1) > max_jump)
+    if jumps.size:
+        raise UnreachableError(
+            f"part {part_index}: the arm would have to reconfigure mid-path (a joint jumps by more than"
+            f" {max_jump} rad between lamp samples {int(jumps[0])} and {int(jumps[0]) + 1}, segment"
+            f" {int(seg[jumps[0]])}); a joint limit blocks the continuous solution: move the base or split the part"
+        )
+
+
+def _cap_lane_speeds(
+    rounded: LampWaypoints, seg_orig: npt.NDArray[np.int64], seg_rk: npt.NDArray[np.int64], cap_per_joint: FloatArray
+) -> tuple[FloatArray, list[SpeedChange]]:
+    """Per-segment commanded speeds, each lane's lowered to its joint-velocity cap so the lane speed stays constant.
+
+    Args:
+        rounded: The filleted waypoints (their segments' commanded speeds and which are lanes).
+        seg_orig: Segment of the original waypoints for each filleted segment.
+        seg_rk: Filleted segment of each kept dense sample.
+        cap_per_joint: Lamp speed at which each joint reaches its velocity limit, per kept sample, (S, 8) [m/s].
+
+    Returns:
+        The speed per filleted segment [m/s] and the reported changes (with the limiting joint).
+    """
+    cap = np.min(cap_per_joint, axis=1)
+    limiting = np.argmin(cap_per_joint, axis=1)
+    v_seg = np.array(rounded.speed_m_per_s, dtype=np.float64)
     changes: list[SpeedChange] = []
     for i in np.flatnonzero(rounded.on_surface):
         m = seg_rk == i
@@ -317,12 +385,20 @@ def time_lamp_path(
             continue
         k = int(np.argmin(np.where(m, cap, np.inf)))
         if cap[k] < v_seg[i] * (1 - 1e-6):
-            changes.append(SpeedChange(segment=int(seg_orig[i]), commanded_m_per_s=float(v_seg[i]),
-                                       achieved_m_per_s=float(cap[k]), limiting_joint=PLANNER_JOINTS[limiting[k]]))
+            changes.append(
+                SpeedChange(
+                    segment=int(seg_orig[i]),
+                    commanded_m_per_s=float(v_seg[i]),
+                    achieved_m_per_s=float(cap[k]),
+                    limiting_joint=PLANNER_JOINTS[limiting[k]],
+                )
+            )
             v_seg[i] = cap[k]
-    v_grid = v_seg[seg_rk]
-    # The arc length is a virtual 9th joint (ds/ds = 1): its velocity limit is the lamp speed.
-    path9 = toppra.SplineInterpolator(s, np.column_stack([Q, s]))
+    return v_seg, changes
+
+
+def _lane_velocity_limits(s: FloatArray, v_grid: FloatArray, vmax: FloatArray) -> Callable[[float], FloatArray]:
+    """TOPP-RA's velocity limits at path position ss: ±vmax for the joints, ± the lamp speed for the arc length."""
 
     def vlim(ss: float) -> FloatArray:
         j = min(int(np.searchsorted(s, ss, side="right")) - 1, len(s) - 1)
@@ -331,52 +407,89 @@ def time_lamp_path(
         out[8] = (-v_grid[max(j, 0)], v_grid[max(j, 0)])
         return out
 
-    grid = np.sort(np.concatenate([s, 0.5 * (s[1:] + s[:-1])]))  # constraints checked between IK samples too
-    # TOPP-RA enforces the limits at grid points only; check the sampled result by finite differences (as the
-    # tests do) and tighten the acceleration limit of any joint that overshoots, a few times at most.
+    return vlim
+
+
+def _time_within_limits(
+    s: FloatArray,
+    v_grid: FloatArray,
+    path9,
+    grid: FloatArray,
+    *,
+    vmax: FloatArray,
+    amax: FloatArray,
+    hard_v: FloatArray,
+    hard_a: FloatArray,
+    dt_s: float,
+    part_index: int,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """TOPP-RA within the limits vmax, amax, re-run with tighter limits while the sampled result exceeds hard_v, hard_a.
+
+    TOPP-RA enforces the limits at grid points only; the sampled result is checked by finite differences (as the
+    tests do) and the limits of any joint that overshoots are tightened, a few times at most.
+
+    Returns:
+        Times (T,) [s], X (T, 9) and Xd (T, 9) (the joints and the arc length, and their rates).
+    """
     a_plan = amax.copy()
-    hard_a = prm.acceleration_limits
-    hard_v = kin.velocity_limit
-    for _attempt in range(5):
-        ts, X, Xd = _run_toppra(vlim, a_plan, path9, grid, prm.sample_dt_s, part_index)
+    attempts = 0
+    while True:
+        ts, X, Xd = _run_toppra(_lane_velocity_limits(s, v_grid, vmax), a_plan, path9, grid, dt_s, part_index)
         dt = np.maximum(np.diff(ts), 1e-9)
         v_fd = np.abs(np.diff(X[:, :8], axis=0)) / dt[:, None]
         a_fd = np.abs(np.diff(v_fd * np.sign(np.diff(X[:, :8], axis=0)), axis=0)) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
         ratio_a = a_fd.max(axis=0, initial=0.0) / hard_a
         ratio_v = v_fd.max(axis=0, initial=0.0) / hard_v
         if np.all(ratio_a <= 1.0) and np.all(ratio_v <= 1.0):
-            break
+            return ts, X, Xd
+        attempts += 1
+        if attempts == 5:
+            raise UnreachableError(
+                f"part {part_index}: the timed path keeps exceeding the joint limits; ratios"
+                f" a {np.round(ratio_a, 3)}, v {np.round(ratio_v, 3)}"
+            )
         a_plan = np.where(ratio_a > 1.0, a_plan / np.maximum(ratio_a, 1.0) * 0.97, a_plan)
         if np.any(ratio_v > 1.0):
             vmax = np.where(ratio_v > 1.0, vmax / np.maximum(ratio_v, 1.0) * 0.97, vmax)
-    else:
-        raise UnreachableError(f"part {part_index}: the timed path keeps exceeding the joint limits; ratios"
-                               f" a {np.round(ratio_a, 3)}, v {np.round(ratio_v, 3)}")
-    q, qd = X[:, :8], Xd[:, :8]
-    # Lanes where the acceleration limits (curvature of the joint path) still pull the speed down: report them.
-    seg_t = seg_rk[np.clip(np.searchsorted(s, X[:, 8], side="right") - 1, 0, len(s) - 1)]
-    lowered = {c.segment for c in changes}
+
+
+def _acceleration_limited_lanes(
+    rounded: LampWaypoints,
+    seg_orig: npt.NDArray[np.int64],
+    seg_t: npt.NDArray[np.int64],
+    v_seg: FloatArray,
+    lamp_speed_m_per_s: FloatArray,
+    already: list[SpeedChange],
+) -> list[SpeedChange]:
+    """Lanes not already reported whose timed lamp speed dips below 99 % of the commanded one (acceleration)."""
+    lowered = {c.segment for c in already}
+    changes: list[SpeedChange] = []
     for i in np.flatnonzero(rounded.on_surface):
         m = seg_t == i
         if np.any(m) and int(seg_orig[i]) not in lowered:
-            v_min = float(np.abs(Xd[m, 8]).min())
+            v_min = float(lamp_speed_m_per_s[m].min())
             if v_min < v_seg[i] * 0.99:
-                changes.append(SpeedChange(segment=int(seg_orig[i]), commanded_m_per_s=float(v_seg[i]),
-                                           achieved_m_per_s=v_min, limiting_joint="acceleration"))
-    p_fk, _ = kin.lamp_poses(q)
-    dev = _deviation_from_polyline(p_fk, P_b)
-    traj = JointTrajectory(
-        times_s=ts, q=q, qd=qd, Ts_world_base=np.broadcast_to(np.asarray(T_world_base, float), (ts.size, 4, 4)).copy(),
-        lamp_on=np.ones(ts.size, dtype=bool), lamp_speed_m_per_s=np.abs(Xd[:, 8]),
-        part_index=np.full(ts.size, part_index, dtype=np.int64),
-    )
-    return TimedPath(trajectory=traj, ik=res, sample_segment=seg, speed_changes=tuple(changes),
-                     max_path_deviation_m=dev)
+                changes.append(
+                    SpeedChange(
+                        segment=int(seg_orig[i]),
+                        commanded_m_per_s=float(v_seg[i]),
+                        achieved_m_per_s=v_min,
+                        limiting_joint="acceleration",
+                    )
+                )
+    return changes
 
 
 def _refine_fast_stretches(
-    ik: LampIk, T_world_base: FloatArray, P_w: FloatArray, A_w: FloatArray, seg: npt.NDArray[np.int64],
-    res: IkResult, max_jump: float, *, n_sub: int = 16,
+    ik: LampIk,
+    T_world_base: FloatArray,
+    P_w: FloatArray,
+    A_w: FloatArray,
+    seg: npt.NDArray[np.int64],
+    res: IkResult,
+    max_jump: float,
+    *,
+    n_sub: int = 16,
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64], IkResult]:
     """Where a joint changes by more than max_jump between dense samples, re-solve n_sub sub-steps from the left.
 
@@ -433,8 +546,13 @@ def _refine_fast_stretches(
             eas.append(ea)
             oks.append(np.ones(pw.shape[0], dtype=bool))
             rs += ["ok"] * pw.shape[0]
-    merged = IkResult(q=np.vstack(qs), success=np.concatenate(oks), reason=tuple(rs),
-                      position_error_m=np.concatenate(eps), axis_error_rad=np.concatenate(eas))
+    merged = IkResult(
+        q=np.vstack(qs),
+        success=np.concatenate(oks),
+        reason=tuple(rs),
+        position_error_m=np.concatenate(eps),
+        axis_error_rad=np.concatenate(eas),
+    )
     return np.vstack(Ps), np.vstack(As), np.concatenate(ss), merged
 
 
@@ -449,6 +567,7 @@ def _run_toppra(
     ]
     algo = toppra.algorithm.TOPPRA(constraints, path9, gridpoints=grid, parametrizer="ParametrizeConstAccel")
     jt = algo.compute_trajectory(0.0, 0.0)
+    assert jt is None or isinstance(jt, toppra.ParametrizeConstAccel)  # the parametrizer asked for above
     if jt is None or not jt.duration > 1e-6:
         raise UnreachableError(f"part {part_index}: no time parameterization within the joint limits exists")
     n = int(np.ceil(jt.duration / dt_s)) + 1
@@ -499,8 +618,13 @@ def transfer(
     q = np.array([s[0] for s in states])
     qd = np.array([s[1] for s in states])
     return JointTrajectory(
-        times_s=ts, q=q, qd=qd, Ts_world_base=np.broadcast_to(np.asarray(T_world_base, float), (n, 4, 4)).copy(),
-        lamp_on=np.zeros(n, dtype=bool), lamp_speed_m_per_s=np.zeros(n), part_index=np.full(n, part_index),
+        times_s=ts,
+        q=q,
+        qd=qd,
+        Ts_world_base=np.broadcast_to(np.asarray(T_world_base, float), (n, 4, 4)).copy(),
+        lamp_on=np.zeros(n, dtype=bool),
+        lamp_speed_m_per_s=np.zeros(n),
+        part_index=np.full(n, part_index),
     )
 
 
@@ -572,8 +696,15 @@ def base_drive(
     Ts = np.array([planar_pose(x, y, yaw, z=z) for x, y, yaw in poses])
     Ts[-1] = planar_pose(x1, y1, yaw1, z=z)
     qq = np.broadcast_to(np.asarray(q, float).reshape(8), (n, 8)).copy()
-    return JointTrajectory(times_s=np.arange(n) * dt, q=qq, qd=np.zeros((n, 8)), Ts_world_base=Ts,
-                           lamp_on=np.zeros(n, bool), lamp_speed_m_per_s=np.zeros(n), part_index=np.full(n, -1))
+    return JointTrajectory(
+        times_s=np.arange(n, dtype=np.float64) * dt,
+        q=qq,
+        qd=np.zeros((n, 8)),
+        Ts_world_base=Ts,
+        lamp_on=np.zeros(n, bool),
+        lamp_speed_m_per_s=np.zeros(n),
+        part_index=np.full(n, -1),
+    )
 
 
 def planar_pose(x_m: float, y_m: float, yaw_rad: float, *, z: float = 0.0) -> FloatArray:
@@ -589,7 +720,6 @@ def _xy_yaw(T: FloatArray) -> tuple[float, float, float]:
 
 def _wrap(a: float) -> float:
     return float((a + np.pi) % (2 * np.pi) - np.pi)
-
 
 
 def lead(trajectory: JointTrajectory, lead_s: float) -> JointTrajectory:

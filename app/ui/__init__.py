@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # what __getattr__ hands out, for type checkers
+    from app.ui.server import UvApp, serve, start
+    from app.ui.session import Session
 
 __all__ = ["Session", "UvApp", "serve", "start"]
 

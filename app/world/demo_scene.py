@@ -120,7 +120,14 @@ class DemoScene:
     def combined_mesh(self, names: tuple[str, ...] | None = None) -> trimesh.Trimesh:
         """All (or the named) objects' meshes merged into one, world frame."""
         chosen = self.objects if names is None else tuple(self.object(n) for n in names)
-        return trimesh.util.concatenate([o.mesh for o in chosen])
+        return _merged([o.mesh for o in chosen])
+
+
+def _merged(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """Triangle meshes merged into one (trimesh types the result as any geometry)."""
+    out = trimesh.util.concatenate(meshes)
+    assert isinstance(out, trimesh.Trimesh)
+    return out
 
 
 def _box(center: tuple[float, float, float], extents: tuple[float, float, float]) -> trimesh.Trimesh:
@@ -145,7 +152,7 @@ def _mug(p: DemoSceneParams) -> trimesh.Trimesh:
         transform=trimesh.transformations.translation_matrix((x, y, z0 + bottom / 2)),
     )
     handle = _box((x, y - r - 0.015, z0 + h / 2), (0.012, 0.03, 0.06))
-    return trimesh.util.concatenate([shell, base, handle])
+    return _merged([shell, base, handle])
 
 
 def build_demo_scene(params: DemoSceneParams | None = None) -> DemoScene:
@@ -192,7 +199,7 @@ def build_demo_scene(params: DemoSceneParams | None = None) -> DemoScene:
             color_rgb=(215, 215, 200),
         ),
         SceneObject(name="table_top", mesh=_box((cx, 0.0, zt - th / 2), (dx, dy, th)), color_rgb=(160, 110, 60)),
-        SceneObject(name="table_legs", mesh=trimesh.util.concatenate(legs), color_rgb=(90, 60, 35)),
+        SceneObject(name="table_legs", mesh=_merged(legs), color_rgb=(90, 60, 35)),
         SceneObject(name="mug", mesh=_mug(p), color_rgb=(30, 90, 200)),
         SceneObject(name="box", mesh=_box((bx, by, zt + p.box_size_m[2] / 2), p.box_size_m), color_rgb=(200, 60, 40)),
     )

@@ -129,9 +129,10 @@ def T_world_camera_from_pan_tilt(
 def _raycasting_scene(objects: Sequence[SceneObject]) -> o3d.t.geometry.RaycastingScene:
     rc = o3d.t.geometry.RaycastingScene()
     for o in objects:
+        # open3d's stub of Tensor(np_array, dtype=None, device=None) drops the defaults: the calls are right.
         rc.add_triangles(
-            o3d.core.Tensor(np.asarray(o.mesh.vertices, dtype=np.float32)),
-            o3d.core.Tensor(np.asarray(o.mesh.faces, dtype=np.uint32)),
+            o3d.core.Tensor(np.asarray(o.mesh.vertices, dtype=np.float32)),  # pyright: ignore[reportCallIssue]
+            o3d.core.Tensor(np.asarray(o.mesh.faces, dtype=np.uint32)),  # pyright: ignore[reportCallIssue]
         )
     return rc
 
@@ -165,7 +166,8 @@ def render_depth(
     d_cam = np.stack([(u - cam.cx_px) / cam.fx_px, (v - cam.cy_px) / cam.fy_px, np.ones_like(u)], axis=-1)
     d_world = d_cam @ T[:3, :3].T  # unnormalised: the ray parameter t is the depth z
     rays = np.concatenate([np.broadcast_to(T[:3, 3], d_world.shape), d_world], axis=-1).astype(np.float32)
-    hit = _raycasting_scene(objects).cast_rays(o3d.core.Tensor(rays))
+    # (open3d's stub of Tensor drops the dtype and device defaults, as in _raycasting_scene)
+    hit = _raycasting_scene(objects).cast_rays(o3d.core.Tensor(rays))  # pyright: ignore[reportCallIssue]
     z = hit["t_hit"].numpy().astype(np.float64)
     gid = hit["geometry_ids"].numpy()
     n_world = hit["primitive_normals"].numpy().astype(np.float64)

@@ -86,7 +86,8 @@ class VoxelOccluder:
             if self._rays is None:
                 vertices, faces, owners = self.model.boundary_mesh()
                 scene = o3d.t.geometry.RaycastingScene()
-                scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(faces))
+                # open3d's stub of Tensor(np_array, dtype=None, device=None) drops the defaults: the call is right.
+                scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(faces))  # pyright: ignore[reportCallIssue]
                 self._rays = scene
                 self._quad_voxel = owners
             return self._rays
@@ -168,7 +169,8 @@ class VoxelOccluder:
         if pair_m.size:
             rays = walk_rays(lamps, pts, pair_m, pair_k, self.self_clearance_m)
             scene = self._ray_scene()
-            hit = scene.cast_rays(o3d.core.Tensor(rays), nthreads=numba.get_num_threads())
+            # (open3d's stub of Tensor drops the dtype and device defaults, as in _ray_scene)
+            hit = scene.cast_rays(o3d.core.Tensor(rays), nthreads=numba.get_num_threads())  # pyright: ignore[reportCallIssue]
             t_hit = hit["t_hit"].numpy()
             blocked = t_hit <= 1.0
             out[pair_m, pair_k] = ~blocked
