@@ -90,7 +90,13 @@ def test_too_fast_lane_is_slowed_and_reported(ik):
     assert 0.05 < ch.achieved_m_per_s < 2.0
     assert "slowed" in tp.summary()
     _check_limits(ik.kin, tp.trajectory)
-    assert tp.trajectory.lamp_speed_m_per_s.max() <= ch.achieved_m_per_s * 1.01 + 1e-9 or True
+    # On the lane (FK of the timed joints), the lamp never runs faster than the speed the report gives.
+    p, _ = ik.kin.lamp_poses(tp.trajectory.q)
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(tp.trajectory.times_s)
+    mid = 0.5 * (p[1:] + p[:-1])
+    on_lane = (np.abs(mid[:, 1]) < 0.24) & (np.abs(mid[:, 0] - 0.5) < 1e-3)
+    assert on_lane.sum() > 100
+    assert speed[on_lane].max() <= ch.achieved_m_per_s * 1.01
     on_lane = np.abs(tp.trajectory.lamp_speed_m_per_s - ch.achieved_m_per_s) < 1e-3
     assert on_lane.sum() > 10  # the lowered speed is actually held on the lane
 
