@@ -10,6 +10,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/uvbot warm-up --scene demo  # numba compiles the kernels once, to disk: the first plan is then fast
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -95,6 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="interface to bind (localhost unless asked)")
     s.add_argument("--port", type=int, default=8080)
 
+    w = sub.add_parser(
+        "warm-up", help="compile the beam kernels and load the models now, so that the first plan is fast"
+    )
+    w.add_argument("--scene", default="demo", help="'demo', a point cloud file, or 'none' (no world model)")
+
     from app.cli_sensors import add_sensors_parser
 
     add_sensors_parser(sub)
@@ -231,6 +236,19 @@ def _summary(r: dict, out: Path) -> str:
     return "\n".join(lines)
 
 
+def _cmd_warm_up(args: argparse.Namespace) -> int:
+    """Run what the first plan would wait for; numba keeps the compiled kernels on disk for later runs."""
+    import time
+
+    from app.job import warm_up
+    from app.scene import load_scene
+
+    t0 = time.perf_counter()
+    warm_up(None if args.scene == "none" else load_scene(args.scene))
+    print(f"warmed up in {time.perf_counter() - t0:.1f} s (compiled kernels are cached on disk)")
+    return 0
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     from app.ui.server import serve
 
@@ -243,12 +261,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.command == "dose":
-            return _cmd_dose(args)
-        if args.command == "plan":
-            return _cmd_plan(args)
-        if args.command == "serve":
-            return _cmd_serve(args)
+        command = {"dose": _cmd_dose, "plan": _cmd_plan, "serve": _cmd_serve, "warm-up": _cmd_warm_up}.get(args.command)
+        if command is not None:
+            return command(args)
         from app.cli_sensors import run_sensors
 
         return run_sensors(args)

@@ -149,3 +149,14 @@ def test_plan_bad_scene_and_transform(tmp_path: Path, table_cloud: Path) -> None
     )
     assert r.returncode == 2
     assert "1 2 three" in r.stderr
+
+
+def test_warm_up(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """`uvbot warm-up` (run by the install) loads the models and compiles the kernels; a bad scene is one line."""
+    assert main(["warm-up", "--scene", "none"]) == 0
+    assert "warmed up in" in capsys.readouterr().out
+    assert main(["warm-up", "--scene", str(tmp_path / "missing.pcd")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("uvbot warm-up: error:")
+    assert "missing.pcd" in err
+    assert len(err.strip().splitlines()) == 1
