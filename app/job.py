@@ -556,8 +556,20 @@ def warm_up(scene: Scene | None = None) -> None:
     lamp_ik()
     lamp = load_lamp("seed-flashlight")
     lamp.perpendicular_irradiance_w_per_m2(np.zeros(1), np.full(1, 0.3))
-    if scene is not None:
-        _ = scene.occluder
+    if scene is not None:  # the world model's compiled kernels: dropping onto the surface, shadow tests
+        centres = scene.voxels.voxel_centers_m()[:: max(1, scene.voxels.occupied_count // 64)][:64]
+        up = np.array([0.0, 0.0, 1.0])
+        scene.surface_offset(centres + 0.1 * up, -up)
+        lit = SurfaceSamples(
+            points_m=centres, normals=np.tile(up, (len(centres), 1)), area_m2=np.full(len(centres), 1e-4)
+        )
+        over = centres.mean(axis=0) + 0.4 * up
+        lamp_path = LampPath(
+            times_s=np.array([0.0, 0.1]),
+            positions_m=np.array([over, over + np.array([0.01, 0.0, 0.0])]),
+            axes=np.array([-up, -up]),
+        )
+        DoseAccumulator(lamp, lit, occluder=scene.occluder).add_path(lamp_path)
     # One small lamp-only plan: the layout's linear program, the accumulator and the verdict run once (no
     # IK: the robot model is shared and a user's plan may start meanwhile).
     corners = np.array([[0.5, -0.1, 0.7], [0.7, -0.1, 0.7], [0.7, 0.1, 0.7], [0.5, 0.1, 0.7]])
