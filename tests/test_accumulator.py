@@ -46,13 +46,13 @@ def _line_integral_j_per_m(y: float) -> float:
     return float(simpson(PchipInterpolator(d[:, 0], d[:, 1] * 10)(np.hypot(x, y)), x=x))
 
 
-@pytest.mark.parametrize(("v", "dt"), [(0.2, 0.01), (0.5, 0.01), (0.2, 0.5)])
+@pytest.mark.parametrize(("v", "dt"), [(0.05, 0.01), (0.2, 0.01), (0.5, 0.01), (0.2, 0.5)])
 def test_line_integral(shared_dir, v: float, dt: float) -> None:
     """A lamp moving straight at constant v gives D(y) = (1/v)∫E(√(x²+y²))dx within 0.2 % (issue: 0.5 %).
 
     Every cross-track row of the footprint, out to its rim (where the profile steps from 3.2 W/m² to
-    zero and the dose falls to ~1 J/m²), at 80 columns; samples at 100 Hz (2 and 5 mm apart) and 10 cm
-    apart (fast motion, slow sensor: sub-stepped).
+    zero and the dose falls to ~1 J/m²), at 80 columns; samples at 100 Hz (0.5, 2 and 5 mm apart: the
+    dense ones merged into 4 mm sub-steps) and 10 cm apart (fast motion, slow sensor: sub-stepped).
     """
     grid = _table_grid()
     acc = DoseAccumulator(LAMP, grid)
@@ -166,3 +166,34 @@ def test_line_integral_between_two_profiles(shared_dir) -> None:
         y = pts[row, 0, 1] - 0.3
         truth = s * _line_integral_j_per_m(round(s * y, 6)) / v
         np.testing.assert_allclose(dose[row, 60:140], truth, rtol=2e-3, err_msg=f"row {row}, y = {y:.4f} m")
+
+
+def test_accelerating_lamp(shared_dir) -> None:
+    """A lamp speeding up gives D(x, y) = ∫ E(√((x − X)² + y²)) / v(X) dX, v(X) = √(v0² + 2a(X − X0)).
+
+    From 0.05 to 0.38 m/s at 0.05 m/s², 100 Hz samples (merged while the motion is steady), within 0.2 %
+    at rows out to the rim and columns from the slow start to the fast end.
+    """
+    d = np.loadtxt(SHARED / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
+    profile = PchipInterpolator(d[:, 0], d[:, 1] * 10)
+    v0, acc_m_per_s2, x0, x1 = 0.05, 0.05, -0.2, 1.2
+    t_end = (np.sqrt(v0**2 + 2 * acc_m_per_s2 * (x1 - x0)) - v0) / acc_m_per_s2
+    t = np.arange(0.0, t_end, 0.01)
+    x = x0 + v0 * t + 0.5 * acc_m_per_s2 * t**2
+    path = LampPath(
+        times_s=t, positions_m=np.column_stack([x, np.full_like(x, 0.3), np.full_like(x, 1.02)]),
+        axes=np.tile([0.0, 0.0, -1.0], (len(t), 1)),
+    )  # fmt: skip
+    grid = _table_grid()
+    acc = DoseAccumulator(LAMP, grid)
+    acc.add_path(path)
+    dose = acc.dose_j_per_m2.reshape(grid.grid_shape)
+    pts = grid.points_m.reshape(*grid.grid_shape, 3)
+    for row in (60, 70, 80, 88, 91):
+        for col in (10, 60, 120, 190):
+            px, py = pts[row, col, 0], pts[row, col, 1] - 0.3
+            half = np.sqrt(0.16**2 - py * py)
+            xs = np.linspace(px - half, px + half, 20_001)
+            v = np.sqrt(v0**2 + 2 * acc_m_per_s2 * (xs - x0))
+            truth = simpson(profile(np.hypot(xs - px, py)) / v, x=xs)
+            assert dose[row, col] == pytest.approx(truth, rel=2e-3), f"row {row}, col {col}"

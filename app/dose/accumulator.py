@@ -11,7 +11,7 @@ import threading
 import numpy as np
 import numpy.typing as npt
 
-from app.dose.beam_kernel import accumulate, cone_candidates
+from app.dose.beam_kernel import accumulate, cone_candidates, merge_starts
 from app.dose.irradiance import FloatArray, Occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
@@ -23,6 +23,8 @@ _ALL_VISIBLE = np.zeros((0, 0), dtype=bool)
 """Sub-steps evaluated together: one candidate search per chunk, one (chunk × candidates) evaluation."""
 _LEVER_M = 0.5
 """Lever arm used to turn an axis rotation into a footprint displacement when sub-stepping [m]."""
+_STEADY = 0.1
+"""Sample intervals are merged into one sub-step only while their motion differs from the first's by ≤ 10 %."""
 
 
 class DoseAccumulator:
@@ -152,20 +154,35 @@ class DoseAccumulator:
         live = on[:-1] & (dt > 0)
         if not np.any(live):
             return
-        t0, dt, p0, p1, a0, a1 = t[:-1][live], dt[live], p[:-1][live], p[1:][live], a[:-1][live], a[1:][live]
+        idx = np.flatnonzero(live)
+        t0, dt, p0, p1, a0, a1 = t[idx], dt[idx], p[idx], p[idx + 1], a[idx], a[idx + 1]
         move = np.linalg.norm(p1 - p0, axis=1) + _LEVER_M * np.linalg.norm(a1 - a0, axis=1)
-        n_sub = np.maximum(1, np.ceil(move / self.max_step_m)).astype(np.intp)
+        # Dense samples of a steady motion (a 100 Hz stream moves the lamp ~2 mm per sample) are merged into
+        # sub-steps of up to max_step_m; each merged sub-step is taken at the time-weighted centroid of its
+        # piecewise-linear path, so the midpoint rule's error stays second order in the step.
+        rate = np.hstack([p1 - p0, _LEVER_M * (a1 - a0)]) / dt[:, None]
+        joined = np.concatenate([[False], np.diff(idx) == 1])
+        gs = np.flatnonzero(merge_starts(move, rate, joined, self.max_step_m, _STEADY))
+        ge = np.concatenate([gs[1:], [idx.size]]) - 1
+        g_dt = np.add.reduceat(dt, gs)
+        g_p0, g_p1, g_a0, g_a1 = p0[gs], p1[ge], a0[gs], a1[ge]
+        g_move = np.add.reduceat(move, gs)
+        n_sub = np.maximum(1, np.ceil(g_move / self.max_step_m - 1e-9)).astype(np.intp)
         seg = np.repeat(np.arange(n_sub.size), n_sub)
         first = np.cumsum(n_sub) - n_sub
         frac = (np.arange(seg.size) - first[seg] + 0.5) / n_sub[seg]
-        pos = p0[seg] + frac[:, None] * (p1[seg] - p0[seg])
-        ax = a0[seg] + frac[:, None] * (a1[seg] - a0[seg])
+        pos = g_p0[seg] + frac[:, None] * (g_p1[seg] - g_p0[seg])
+        ax = g_a0[seg] + frac[:, None] * (g_a1[seg] - g_a0[seg])
+        one = n_sub[seg] == 1  # a merged (or single) sample interval: its time-weighted centroid
+        pos[one] = (np.add.reduceat(dt[:, None] * (p0 + p1), gs) / (2 * g_dt[:, None]))[seg[one]]
+        ax[one] = np.add.reduceat(dt[:, None] * (a0 + a1), gs)[seg[one]]
         ax /= np.linalg.norm(ax, axis=1, keepdims=True)
-        step = (p1 - p0)[seg] / n_sub[seg, None]
-        axis_step = (a1 - a0)[seg] / n_sub[seg, None]
-        w = dt[seg] / n_sub[seg]
+        step = (g_p1 - g_p0)[seg] / n_sub[seg, None]
+        axis_step = (g_a1 - g_a0)[seg] / n_sub[seg, None]
+        w = g_dt[seg] / n_sub[seg]
         if self.apply_decay:
-            w = w * self.lamp.power_factor(t0[seg] + frac * dt[seg])
+            w = w * self.lamp.power_factor(t0[gs][seg] + frac * g_dt[seg])
+            w[one] = np.add.reduceat(dt * self.lamp.power_factor(t0 + dt / 2), gs)[seg[one]]
         for start in range(0, seg.size, _CHUNK):
             sl = slice(start, start + _CHUNK)
             self._add_chunk(pos[sl], ax[sl], step[sl], axis_step[sl], w[sl])

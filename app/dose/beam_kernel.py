@@ -408,6 +408,37 @@ def accumulate(
 
 
 @numba.njit(cache=True)
+def merge_starts(
+    move: FloatArray, rate: FloatArray, joined: npt.NDArray[np.bool_], max_step: float, steady: float
+) -> npt.NDArray[np.bool_]:
+    """Where each merged sub-step of an accumulator's sample intervals starts.
+
+    Consecutive intervals are merged while they are ``joined`` (consecutive samples, lamp on), their summed
+    ``move`` stays ≤ ``max_step``, and each one's ``rate`` of motion (6-vector per second) differs from the
+    first one's by at most ``steady`` times its size. An interval longer than ``max_step`` stands alone.
+    """
+    n = move.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    total = 0.0
+    first = 0
+    for k in range(n):
+        new = k == 0 or not joined[k] or total + move[k] > max_step
+        if not new:
+            diff = 0.0
+            ref = 0.0
+            for c in range(rate.shape[1]):
+                diff += (rate[k, c] - rate[first, c]) ** 2
+                ref += rate[first, c] ** 2
+            new = diff > steady * steady * ref
+        if new:
+            out[k] = True
+            total = 0.0
+            first = k
+        total += move[k]
+    return out
+
+
+@numba.njit(cache=True)
 def cone_candidates(
     centre: FloatArray, axis: FloatArray, tan_cone: float, spread_m: float, points: FloatArray
 ) -> npt.NDArray[np.intp]:
