@@ -185,6 +185,7 @@ def test_accelerating_lamp(shared_dir) -> None:
         axes=np.tile([0.0, 0.0, -1.0], (len(t), 1)),
     )  # fmt: skip
     grid = _table_grid()
+    assert grid.grid_shape is not None
     acc = DoseAccumulator(LAMP, grid)
     acc.add_path(path)
     dose = acc.dose_j_per_m2.reshape(grid.grid_shape)
