@@ -12,6 +12,7 @@ from app.dose.irradiance import irradiance_w_per_m2
 from app.dose.lamp import Lamp, RadialProfile
 from app.dose.surface import SurfaceSamples
 from app.dose.verdict import judge
+from app.exceptions import InputError
 from app.io.lamp_files import load_lamp
 from app.planning.path import LampPath
 from app.planning.region import make_region
@@ -198,3 +199,23 @@ def test_accelerating_lamp(shared_dir) -> None:
             v = np.sqrt(v0**2 + 2 * acc_m_per_s2 * (xs - x0))
             truth = simpson(profile(np.hypot(xs - px, py)) / v, x=xs)
             assert dose[row, col] == pytest.approx(truth, rel=2e-3), f"row {row}, col {col}"
+
+
+def test_bad_samples_are_refused_and_nothing_is_lost() -> None:
+    """A NaN pose, a zero axis or a time going back is refused by name; the dose so far and the stream stay."""
+    grid = _table_grid(cell=0.01)
+    acc = DoseAccumulator(LAMP, grid)
+    down = [[0.0, 0.0, -1.0]] * 2
+    acc.add_samples([0.0, 1.0], [[0.3, 0.3, 1.02], [0.3, 0.3, 1.02]], down)
+    before = acc.dose_j_per_m2
+    assert before.max() > 0
+    for times, positions, axes, match in (
+        ([1.5, 2.0], [[0.3, 0.3, 1.02], [np.nan, 0.3, 1.02]], down, r"lamp sample 1 is not a finite pose"),
+        ([1.5, 2.0], [[0.3, 0.3, 1.02]] * 2, [[0.0, 0.0, -1.0], [0.0, 0.0, 0.0]], r"lamp sample 1 has a zero axis"),
+        ([0.5, 2.0], [[0.3, 0.3, 1.02]] * 2, down, r"got 0.5 s after 1.0 s"),
+    ):
+        with pytest.raises(InputError, match=match):
+            acc.add_samples(times, positions, axes)
+        np.testing.assert_array_equal(acc.dose_j_per_m2, before)
+    acc.add_samples([2.0], [[0.3, 0.3, 1.02]], [[0.0, 0.0, -1.0]])  # the stream goes on from t = 1 s
+    np.testing.assert_allclose(acc.dose_j_per_m2, 2 * before, rtol=1e-12)

@@ -135,6 +135,20 @@ class DoseAccumulator:
             )
         if t.size == 0:
             return
+        bad = ~(np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(a), axis=1))
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise InputError(
+                f"lamp sample {k} is not a finite pose (position {p[k].tolist()} m, axis {a[k].tolist()}); every"
+                " position and axis must be finite numbers — nothing of this batch was integrated"
+            )
+        norm = np.linalg.norm(a, axis=1)
+        if np.any(norm < 1e-9):
+            k = int(np.argmax(norm < 1e-9))
+            raise InputError(
+                f"lamp sample {k} has a zero axis {a[k].tolist()}; the optical axis must be a non-zero vector"
+            )
+        a = a / norm[:, None]
         if self._last is not None:
             lt, lp, la, lon = self._last
             t = np.concatenate([[lt], t])
@@ -142,11 +156,15 @@ class DoseAccumulator:
             a = np.vstack([la, a])
             on = np.concatenate([[lon], on])
         if np.any(np.diff(t) < 0) or not np.all(np.isfinite(t)):
-            raise InputError("lamp sample times must be finite and must not decrease")
+            k = int(np.argmax(~np.isfinite(t) | np.concatenate([[False], np.diff(t) < 0])))
+            raise InputError(
+                f"lamp sample times must be finite and must not decrease; got {t[k]} s after {t[max(k - 1, 0)]} s"
+                " — nothing of this batch was integrated"
+            )
         self._last = (float(t[-1]), p[-1].copy(), a[-1].copy(), bool(on[-1]))
         if t.size < 2:
             return
-        self._integrate(t, p, a / np.linalg.norm(a, axis=1, keepdims=True), on)
+        self._integrate(t, p, a, on)
         self.samples_integrated += t.size - 1
 
     def _integrate(self, t: FloatArray, p: FloatArray, a: FloatArray, on: npt.NDArray[np.bool_]) -> None:
