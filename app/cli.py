@@ -179,8 +179,15 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     result = None
     if args.execute and args.no_robot:
         raise InputError("--execute needs the robot: drop --no-robot")
+    run_error: Exception | None = None
     if args.execute:
-        result = execute_job(plan, time_scale=math.inf, scene=scene).wait()
+        execution = execute_job(plan, time_scale=math.inf, scene=scene)
+        try:
+            result = execution.wait()
+        except Exception as exc:  # a fault mid-run: report the dose delivered so far, then the error
+            result, run_error = execution.result, exc
+            if result is None:
+                raise
     sensors = None
     if args.sensor_bar:
         if result is None:
@@ -193,6 +200,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print(json.dumps(report, default=float))
     else:
         print(_summary(report, args.out))
+    if run_error is not None:
+        print(f"uvbot plan: error: the run stopped on an error: {run_error}", file=sys.stderr)
+        return 1
     return 0
 
 

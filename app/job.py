@@ -8,6 +8,7 @@ through this module and nothing else.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -33,6 +34,7 @@ if TYPE_CHECKING:  # the robot side loads pinocchio, TOPP-RA and ruckig: importe
     from app.job_robot import RobotPlan
 
 FloatArray = npt.NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -431,28 +433,38 @@ class JobExecution:
             duration, notes = execute_robot(
                 self.plan, time_scale=self.time_scale, stop_event=self._stop, on_samples=self._on_samples
             )
-            path = self.executed_path_so_far()
-            if path is None:
-                path = LampPath(times_s=np.zeros(1), positions_m=np.zeros((1, 3)), axes=np.array([[0.0, 0.0, -1.0]]),
-                                lamp_on=np.zeros(1, bool))  # fmt: skip
-            executed = maps_from(self.acc_grid, self.acc_surface, self.plan.required_dose_j_per_m2)
-            self.result = ExecutionResult(
-                executed=executed,
-                duration_s=duration,
-                stopped_early=self._stop.is_set(),
-                executed_path=path,
-                notes=tuple(notes),
-            )
+            self._finish(duration, notes, stopped_early=self._stop.is_set())
+        except Exception as exc:  # a fault mid-run: the dose delivered so far is still the run's result
+            self.error = exc
             with self._lock:
-                self.state = dataclasses.replace(
-                    self.state,
-                    finished=True,
-                    progress_fraction=1.0 if not self._stop.is_set() else self.state.progress_fraction,
-                )
-            if self.on_state is not None:
-                self.on_state(self.state)
+                duration = float(self._t[self._n - 1] - self._t[0]) if self._n > 1 else 0.0
+            try:
+                self._finish(duration, [f"the run stopped on an error: {exc}"], stopped_early=True)
+            except Exception:  # the first error is the one to report
+                log.exception("could not keep the dose of the failed run")
         except BaseException as exc:  # handed to whoever waits; the UI turns it into a notification
             self.error = exc
+
+    def _finish(self, duration_s: float, notes: list[str], *, stopped_early: bool) -> None:
+        """Turn what the accumulators hold into the run's result and publish the final state."""
+        path = self.executed_path_so_far()
+        if path is None:
+            path = LampPath(times_s=np.zeros(1), positions_m=np.zeros((1, 3)), axes=np.array([[0.0, 0.0, -1.0]]),
+                            lamp_on=np.zeros(1, bool))  # fmt: skip
+        executed = maps_from(self.acc_grid, self.acc_surface, self.plan.required_dose_j_per_m2)
+        self.result = ExecutionResult(
+            executed=executed,
+            duration_s=duration_s,
+            stopped_early=stopped_early,
+            executed_path=path,
+            notes=tuple(notes),
+        )
+        with self._lock:
+            self.state = dataclasses.replace(
+                self.state, finished=True, progress_fraction=self.state.progress_fraction if stopped_early else 1.0
+            )
+        if self.on_state is not None:
+            self.on_state(self.state)
 
 
 def execute_job(

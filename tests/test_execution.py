@@ -77,6 +77,38 @@ def test_estop_mid_lane_keeps_partial_dose(strip_plan):
     assert 0 < res.executed.grid_verdict.coverage_fraction < 0.6
 
 
+def test_fault_mid_run_keeps_the_dose_delivered(strip_plan):
+    """A fault halfway (the robot side raises) ends the run with the dose delivered so far as its result.
+
+    The waiter still gets the error; the result is stopped early, says why and fails. Its dose is what the
+    lamp delivered until the fault: energy on the grid > 0 and ≤ Φ × the lamp-on time so far (energy
+    conservation; part of the 0.32 m footprint falls off the 0.2 m strip).
+    """
+    traj = strip_plan.robot.trajectory
+    t_fault = float(traj.times_s[np.flatnonzero(traj.lamp_on)[0]] + 2.0)  # 2 s after the lamp went on
+
+    def on_state(state):
+        if state.robot_time_s >= t_fault:
+            raise RuntimeError("arm driver: joint 3 over current")
+
+    ex = JobExecution(strip_plan, time_scale=math.inf, on_state=on_state).start()
+    with pytest.raises(RuntimeError, match="over current"):
+        ex.wait()
+    res = ex.result
+    assert res is not None
+    assert res.stopped_early
+    assert any("over current" in n for n in res.notes)
+    assert not res.executed.grid_verdict.passed
+    path = res.executed_path
+    assert path.lamp_on is not None
+    on = path.lamp_on[:-1].astype(bool)
+    t_on = float(np.sum(np.diff(path.times_s)[on]))
+    assert 1.5 < t_on < 3.0  # stopped within a 10-sample batch of the fault
+    grid = res.executed.grid
+    energy_j = float(np.sum(res.executed.grid_dose_j_per_m2 * grid.area_m2))
+    assert 0 < energy_j <= strip_plan.lamp.flux_on_plane_w() * t_on * 1.02
+
+
 def test_adaptive_speed_compensates_measured_decay():
     """A 2.5 min job with the measured decay (−9 % by its end) under-doses; with adaptive speed it passes."""
     k = math.log(1000.0) / 800.0  # D_req = 800 J/m²: slow lanes, minutes of robot time
