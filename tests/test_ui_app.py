@@ -253,6 +253,46 @@ def test_stop_ends_the_run_early_and_keeps_the_dose(ui: UvApp, tab: WsTab) -> No
     assert ui.session.plan.predicted.verdict.coverage_fraction > r.executed.verdict.coverage_fraction
 
 
+def test_fault_mid_run_shows_the_dose_and_a_message(ui: UvApp, tab: WsTab, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A robot fault mid-run: the page gets one plain message naming it, the session keeps the dose.
+
+    The fault is injected after 20 joint-state batches with the lamp on; the delivered dose becomes a
+    stopped-early result, and Touch up starts from it.
+    """
+    import app.job_robot
+
+    real = app.job_robot.execute_robot
+
+    def faulty(plan, *, on_samples, **kwargs):
+        batches = [0]
+
+        def relay(times_s, positions_m, axes, lamp_on, state):
+            on_samples(times_s, positions_m, axes, lamp_on, state)
+            batches[0] += bool(np.any(lamp_on))
+            if batches[0] == 20:
+                raise RuntimeError("arm driver: joint 3 over current")
+
+        return real(plan, on_samples=relay, **kwargs)
+
+    monkeypatch.setattr(app.job_robot, "execute_robot", faulty)
+    _place_region(ui, tab)
+    tab.click_button(ui.panel.gui_plan)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+    n0 = len(_notifications(tab))
+    tab.click_button(ui.panel.gui_execute)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.DONE, timeout_s=60.0), _notifications(tab)
+    r = ui.session.result
+    assert r.stopped_early
+    assert 0.0 < r.executed.grid_dose_j_per_m2.max()
+    assert not r.executed.verdict.passed
+    assert tab.wait_for(lambda: len(_notifications(tab)) > n0)
+    message = _notifications(tab)[-1]
+    assert "joint 3 over current" in message
+    assert "Traceback" not in message
+    tab.click_button(ui.panel.gui_touch_up)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+
+
 def test_simulated_sensor_bar_measures_the_run(ui: UvApp, tab: WsTab) -> None:
     """Connected to the simulated bar, the sensors under the lamp's lanes record dose and the chart shows D_req."""
     tab.click_button(ui.panel.gui_rate, "90 %")
