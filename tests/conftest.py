@@ -1,9 +1,11 @@
-"""Shared fixtures: the ../shared data folder (skipped cleanly when absent) and the seed lamp."""
+"""Shared fixtures: the ../shared data folder (skipped cleanly when absent), and a robot fault to inject."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -16,3 +18,31 @@ def shared_dir() -> Path:
     if not (SHARED / "data").is_dir():
         pytest.skip("../shared is absent (users don't have it; CI does)")
     return SHARED
+
+
+@pytest.fixture
+def robot_fault(monkeypatch: pytest.MonkeyPatch) -> Callable[[str], None]:
+    """``robot_fault(message)``: the simulated robot's next run raises ``message`` after 20 lamp-on batches.
+
+    The run is real up to there (the lagging simulator, its joint-state batches, the accumulators); only
+    the driver's failure is injected, as a RuntimeError from the joint-state callback.
+    """
+    import app.job_robot
+
+    real = app.job_robot.execute_robot
+
+    def arm(message: str) -> None:
+        def faulty(plan, *, on_samples, **kwargs):
+            lit = [0]
+
+            def relay(times_s, positions_m, axes, lamp_on, state):
+                on_samples(times_s, positions_m, axes, lamp_on, state)
+                lit[0] += bool(np.any(lamp_on))
+                if lit[0] == 20:
+                    raise RuntimeError(message)
+
+            return real(plan, on_samples=relay, **kwargs)
+
+        monkeypatch.setattr(app.job_robot, "execute_robot", faulty)
+
+    return arm

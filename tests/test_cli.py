@@ -163,28 +163,13 @@ def test_warm_up(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
 
 
 def test_fault_mid_run_writes_the_report_then_the_error(
-    table_cloud: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    table_cloud: Path, tmp_path: Path, robot_fault, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """A robot fault during `--execute` still writes the report of what was delivered, then one error line.
 
-    The fault is injected after 30 joint-state batches: the report says stopped early, verdict fail; exit 1.
+    The fault comes after 20 lamp-on joint-state batches: the report says stopped early, verdict fail; exit 1.
     """
-    import app.job_robot
-
-    real = app.job_robot.execute_robot
-
-    def faulty(plan, *, on_samples, **kwargs):
-        batches = [0]
-
-        def relay(*args):
-            on_samples(*args)
-            batches[0] += 1
-            if batches[0] == 30:
-                raise RuntimeError("base driver: odometry lost")
-
-        return real(plan, on_samples=relay, **kwargs)
-
-    monkeypatch.setattr(app.job_robot, "execute_robot", faulty)
+    robot_fault("base driver: odometry lost")
     out = tmp_path / "run"
     corners = "0.5,-0.1,0.72 0.7,-0.1,0.72 0.7,0.1,0.72 0.5,0.1,0.72"
     args = ["plan", "--scene", str(table_cloud), "--corners", corners, "--k", "0.0867", "--reduction", "90"]

@@ -253,28 +253,13 @@ def test_stop_ends_the_run_early_and_keeps_the_dose(ui: UvApp, tab: WsTab) -> No
     assert ui.session.plan.predicted.verdict.coverage_fraction > r.executed.verdict.coverage_fraction
 
 
-def test_fault_mid_run_shows_the_dose_and_a_message(ui: UvApp, tab: WsTab, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_fault_mid_run_shows_the_dose_and_a_message(ui: UvApp, tab: WsTab, robot_fault) -> None:
     """A robot fault mid-run: the page gets one plain message naming it, the session keeps the dose.
 
     The fault is injected after 20 joint-state batches with the lamp on; the delivered dose becomes a
     stopped-early result, and Touch up starts from it.
     """
-    import app.job_robot
-
-    real = app.job_robot.execute_robot
-
-    def faulty(plan, *, on_samples, **kwargs):
-        batches = [0]
-
-        def relay(times_s, positions_m, axes, lamp_on, state):
-            on_samples(times_s, positions_m, axes, lamp_on, state)
-            batches[0] += bool(np.any(lamp_on))
-            if batches[0] == 20:
-                raise RuntimeError("arm driver: joint 3 over current")
-
-        return real(plan, on_samples=relay, **kwargs)
-
-    monkeypatch.setattr(app.job_robot, "execute_robot", faulty)
+    robot_fault("arm driver: joint 3 over current")
     _place_region(ui, tab)
     tab.click_button(ui.panel.gui_plan)
     assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
