@@ -34,9 +34,15 @@ def _scaled(luts: FloatArray, i: int, inv_dr_i: float, h0_i: float, last: float,
 
 
 @numba.njit(cache=True, inline="always")
+def _last_index(luts: FloatArray) -> int:
+    """Index of a table's last measured value: the lamp's tables end with two zeros (``Lamp.beam_tables``)."""
+    return luts.shape[1] - 3
+
+
+@numba.njit(cache=True, inline="always")
 def _profile(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray, i: int, r: float, inv_h: float) -> float:
-    """:func:`_scaled` for profile i of the tables (the table's last value is at index L - 3)."""
-    return _scaled(luts, i, inv_dr[i], h0[i], luts.shape[1] - 3, r, inv_h)
+    """:func:`_scaled` for profile i of the tables."""
+    return _scaled(luts, i, inv_dr[i], h0[i], _last_index(luts), r, inv_h)
 
 
 @numba.njit(cache=True, inline="always")
@@ -112,7 +118,7 @@ def irradiance_xyz(
     inv_h = 1.0 / h
     r = math.sqrt(max(dx * dx + dy * dy + dz * dz - h * h, 0.0))
     cos_n = -(dx * nx + dy * ny + dz * nz) if use_normal else h
-    return _incident(luts, inv_dr, h0, h0.shape[0] == 1, inv_dr[0], h0[0], luts.shape[1] - 3, r, h, inv_h, cos_n)
+    return _incident(luts, inv_dr, h0, h0.shape[0] == 1, inv_dr[0], h0[0], _last_index(luts), r, h, inv_h, cos_n)
 
 
 @numba.njit(cache=True, inline="always")
@@ -131,10 +137,10 @@ def _incident(
 ) -> float:
     """E = E⊥(r, h)·cos_n/h for a ray at radius r, axial distance h > 0, with cos_n = −d·n (|d| cos θ_n).
 
-    ``single`` (one profile) with its ``inv_dr_0``, ``h0_0`` and the table's ``last`` index (L - 3) are
-    passed in so that the loops can hoist them: the single-profile look-up then runs twice as fast.
+    ``single`` (one profile) with its ``inv_dr_0``, ``h0_0`` and the table's ``last`` index are passed in
+    so that the loops can hoist them: the single-profile look-up then runs twice as fast.
     """
-    out = 0.0  # (one return: as fast as the loop written out)
+    out = 0.0
     if cos_n > 0.0:
         if single:
             e = _scaled(luts, 0, inv_dr_0, h0_0, last, r, inv_h)
@@ -316,10 +322,10 @@ def _accumulate_range(
     n_prof = h0.shape[0]
     edges = np.empty(n_prof)  # ρ = r/h where each profile ends (its last radius over its height)
     for i in range(n_prof):
-        edges[i] = (luts.shape[1] - 3) / (inv_dr[i] * h0[i])
+        edges[i] = _last_index(luts) / (inv_dr[i] * h0[i])
     edge_min, edge_max = edges.min(), edges.max()
     cuts = np.empty(2 * n_prof + 2)
-    single, inv_dr_0, h0_0, last = n_prof == 1, inv_dr[0], h0[0], luts.shape[1] - 3
+    single, inv_dr_0, h0_0, last = n_prof == 1, inv_dr[0], h0[0], _last_index(luts)
     for kk in range(lo, hi):
         k = candidates[kk]
         x, y, z = points[k, 0], points[k, 1], points[k, 2]

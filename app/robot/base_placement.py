@@ -252,36 +252,17 @@ def _row_layouts(region: Polygon, seam_overlap_m: float) -> list[list[_Row]]:
             m = -m
         sides.append((a, t, m))
     long_first = sorted(range(2), key=lambda e: -lengths[e])  # edge pairs (0, 2) and (1, 3)
+
+    def row(s: int, depth_to_m: float) -> _Row:
+        corner, tangent, inward = sides[s]
+        return _Row(side=s, corner_m=corner, tangent=tangent, inward=inward, depth_from_m=0.0, depth_to_m=depth_to_m)
+
     layouts: list[list[_Row]] = []
     for e in long_first:
         depth = lengths[(e + 1) % 4]
-        for s in (e, e + 2):
-            layouts.append(
-                [
-                    _Row(
-                        side=s,
-                        corner_m=sides[s][0],
-                        tangent=sides[s][1],
-                        inward=sides[s][2],
-                        depth_from_m=0.0,
-                        depth_to_m=depth,
-                    )
-                ]
-            )
+        layouts += [[row(s, depth)] for s in (e, e + 2)]
         half = 0.5 * (depth + seam_overlap_m)
-        layouts.append(
-            [
-                _Row(
-                    side=s,
-                    corner_m=sides[s][0],
-                    tangent=sides[s][1],
-                    inward=sides[s][2],
-                    depth_from_m=0.0,
-                    depth_to_m=min(half, depth),
-                )
-                for s in (e, e + 2)
-            ]
-        )
+        layouts.append([row(s, min(half, depth)) for s in (e, e + 2)])
     return layouts
 
 
