@@ -100,15 +100,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     w.add_argument("--scene", default="demo", help="'demo', a point cloud file, or 'none' (no world model)")
 
-    from app.cli_sensors import add_sensors_parser
+    from app.sensors.cli import add_sensors_parser
 
     add_sensors_parser(sub)
     return parser
 
 
 def _cmd_dose(args: argparse.Namespace) -> int:
-    from app.dose.pathogens import check_k, find_pathogen, required_dose_j_per_m2
-    from app.io.lamp_files import load_lamp
+    from app.dose.pathogens import check_k, dose_for_reduction, find_pathogen
+    from app.formats.lamp_files import load_lamp
 
     lamp = load_lamp(args.lamp)
     warnings: list[str] = []
@@ -119,7 +119,7 @@ def _cmd_dose(args: argparse.Namespace) -> int:
     else:
         k, name = check_k(args.k), "custom"
     reduction = _reduction(args.reduction)
-    dose = required_dose_j_per_m2(k, reduction)
+    dose = dose_for_reduction(k, reduction)
     out = {
         "pathogen": name,
         "k_m2_per_j": k,
@@ -149,7 +149,7 @@ def _parse_base(text: str | None) -> tuple[float, float, float] | None:
 def _cmd_plan(args: argparse.Namespace) -> int:
     from app.io.report import build_report, write_report
     from app.job import JobRequest, execute_job, plan_job
-    from app.scene import load_scene
+    from app.job.scene import load_scene
 
     reduction = _reduction(args.reduction)
     scene = load_scene(args.scene, cloud_to_base=args.cloud_to_base, seed=args.seed)
@@ -192,7 +192,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if args.sensor_bar:
         if result is None:
             raise InputError("--sensor-bar measures an executed run: add --execute")
-        from app.sensor_run import measure_run_with_sensor_bar
+        from app.sensors.sim_run import measure_run_with_sensor_bar
 
         sensors = measure_run_with_sensor_bar(plan, result, seed=args.seed)
     report = write_report(args.out, plan, result, build_report(plan, result, sensors=sensors), images=True)
@@ -251,7 +251,7 @@ def _cmd_warm_up(args: argparse.Namespace) -> int:
     import time
 
     from app.job import warm_up
-    from app.scene import load_scene
+    from app.job.scene import load_scene
 
     t0 = time.perf_counter()
     warm_up(None if args.scene == "none" else load_scene(args.scene))
@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
         command = {"dose": _cmd_dose, "plan": _cmd_plan, "serve": _cmd_serve, "warm-up": _cmd_warm_up}.get(args.command)
         if command is not None:
             return command(args)
-        from app.cli_sensors import run_sensors
+        from app.sensors.cli import run_sensors
 
         return run_sensors(args)
     except UvAppError as exc:

@@ -33,3 +33,7 @@ class UnreachableError(UvAppError):
 
 class SensorStreamError(UvAppError):
     """A UV sensor stream cannot be read (bad port, wrong sensor count, nothing but garbage)."""
+
+
+class RobotFaultError(UvAppError):
+    """The robot ended a run early on its own: a fault, a rejected or aborted goal, a lost connection, run-stop."""

@@ -20,9 +20,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.job import JobRequest, execute_job, plan_job
-from app.job_robot import lamp_ik
+from app.job.robot_plan import lamp_ik
+from app.job.scene import load_scene
 from app.robot.timing import TimingParams, densify, fillet_corners, to_base
-from app.scene import load_scene
 
 INSET_M = 0.02
 
@@ -65,8 +65,8 @@ def main() -> None:
         ik.solve_path(Pw_b, Aw_b)
         t_way += time.perf_counter() - t
         n_way += Pw_b.shape[0]
-    d_req = plan.required_dose_j_per_m2
-    t_min = d_req * plan.region.area_m2 / plan.lamp.flux_on_plane_w()
+    required_dose_j_per_m2 = plan.required_dose_j_per_m2
+    t_min = required_dose_j_per_m2 * plan.region.area_m2 / plan.lamp.flux_on_plane_w()
 
     def times(p: object) -> tuple[float, float]:
         traj = p.robot.trajectory  # type: ignore[attr-defined]
@@ -91,7 +91,7 @@ def main() -> None:
     on_sweep, total_sweep = times(sweep)
     out = {
         "name": "ik_demo_table",
-        "d_req_j_per_m2": round(d_req, 2),
+        "d_req_j_per_m2": round(required_dose_j_per_m2, 2),
         "t_min_s": round(t_min, 1),
         "parts_plan": {
             "parts": len(robot.parts),  # type: ignore[attr-defined]

@@ -11,25 +11,27 @@ import time
 import numpy as np
 
 from app.dose.accumulator import DoseAccumulator
-from app.dose.pathogens import required_dose_j_per_m2
+from app.dose.pathogens import dose_for_reduction
 from app.dose.verdict import judge
-from app.io.lamp_files import load_lamp
+from app.formats.lamp_files import load_lamp
+from app.lamp_path import LampPath
 from app.planning.coverage import CoverageParams, plan_coverage
-from app.planning.path import LampPath
 from app.planning.region import make_region
 from app.planning.surface_grid import region_grid
 
 TABLE = [[0.5, -0.5, 0.72], [1.1, -0.5, 0.72], [1.1, 0.5, 0.72], [0.5, 0.5, 0.72]]
 
 
-def _robot_sweep(region: object, grid: object, lamp: object, d_req: float, t_min: float) -> dict[str, object]:
+def _robot_sweep(
+    region: object, grid: object, lamp: object, required_dose_j_per_m2: float, t_min: float
+) -> dict[str, object]:
     """The table as the robot covers it: drive-along sweep from both sides, timed with the real limits, executed."""
-    from app.job_robot import kinematics, plan_robot
+    from app.job.robot_plan import kinematics, plan_robot
     from app.robot.sim_backend import SimulatedFetch
 
     t0 = time.perf_counter()
     _, robot, _, _ = plan_robot(
-        region, lamp, d_req, CoverageParams(), grid=grid, scene=None, use_robot=True,  # type: ignore[arg-type]
+        region, lamp, required_dose_j_per_m2, CoverageParams(), grid=grid, scene=None, use_robot=True,  # type: ignore[arg-type]
         base_pose_xy_yaw=None, cell_m=0.005,
     )  # fmt: skip
     t_plan = time.perf_counter() - t0
@@ -40,7 +42,7 @@ def _robot_sweep(region: object, grid: object, lamp: object, d_req: float, t_min
     res = SimulatedFetch(kinematics()).execute(traj)  # type: ignore[arg-type]
     acc = DoseAccumulator(lamp, grid)  # type: ignore[arg-type]
     acc.add_path(res.lamp_path)  # the actual motion's lamp poses (FK of the lagging joints and base)
-    v = judge(grid, acc.dose_j_per_m2, d_req)  # type: ignore[arg-type]
+    v = judge(grid, acc.dose_j_per_m2, required_dose_j_per_m2)  # type: ignore[arg-type]
     return {
         "sides": len(robot.parts),
         "planning_s": round(t_plan, 2),
@@ -55,15 +57,15 @@ def _robot_sweep(region: object, grid: object, lamp: object, d_req: float, t_min
 
 def main() -> None:
     lamp = load_lamp("seed-flashlight")
-    d_req = required_dose_j_per_m2(0.0867, 99.9)
+    required_dose_j_per_m2 = dose_for_reduction(0.0867, 99.9)
     region = make_region(TABLE)
     grid = region_grid(region, cell_m=0.005)
-    plan_coverage(region, lamp, d_req, CoverageParams(), surface=grid)  # warm-up (numba cache load)
+    plan_coverage(region, lamp, required_dose_j_per_m2, CoverageParams(), surface=grid)  # warm-up (numba cache load)
     plan_times = []
     for _ in range(3):
         t0 = time.perf_counter()
         grid = region_grid(region, cell_m=0.005)
-        plan = plan_coverage(region, lamp, d_req, CoverageParams(), surface=grid)
+        plan = plan_coverage(region, lamp, required_dose_j_per_m2, CoverageParams(), surface=grid)
         plan_times.append(time.perf_counter() - t0)
     # Accumulator throughput: the plan's path resampled at 100 Hz (a joint-state stream).
     t = np.arange(plan.path.times_s[0], plan.path.times_s[-1], 0.01)
@@ -74,12 +76,12 @@ def main() -> None:
     acc.add_path(stream)
     acc_s = time.perf_counter() - t0
     rate = t.size / acc_s
-    t_min = d_req * region.area_m2 / lamp.flux_on_plane_w()
-    paper = plan_coverage(region, lamp, d_req, CoverageParams(speed_rule="paper"), surface=grid)
+    t_min = required_dose_j_per_m2 * region.area_m2 / lamp.flux_on_plane_w()
+    paper = plan_coverage(region, lamp, required_dose_j_per_m2, CoverageParams(speed_rule="paper"), surface=grid)
     acc_p = DoseAccumulator(lamp, grid)
     acc_p.add_path(paper.path)
-    v_paper = judge(grid, acc_p.dose_j_per_m2, d_req)
-    v_opt = judge(grid, acc.dose_j_per_m2, d_req)
+    v_paper = judge(grid, acc_p.dose_j_per_m2, required_dose_j_per_m2)
+    v_opt = judge(grid, acc.dose_j_per_m2, required_dose_j_per_m2)
     out = {
         "name": "planning",
         "grid_cells": grid.count,
@@ -112,7 +114,7 @@ def main() -> None:
         "note": "Cartesian plan with the lamp acceleration limit (1 m/s²) and turn speed; 'robot' is the same"
         " table driven by the Fetch (base along the lanes at its navigation limits, arm joint limits for the"
         " lane changes, executed on the lagging simulator); bench_ik.py has the demo scene's table",
-        "robot": _robot_sweep(region, grid, lamp, d_req, t_min),
+        "robot": _robot_sweep(region, grid, lamp, required_dose_j_per_m2, t_min),
     }
     print(json.dumps(out, indent=2))
 

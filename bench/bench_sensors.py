@@ -16,11 +16,11 @@ from scipy.interpolate import PchipInterpolator
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.dose.lamp import Lamp, RadialProfile
-from app.io.sensor_csv import SensorReplay, format_board_line, read_sensor_csv, replay_chunks
-from app.planning.path import LampPath
-from app.robot.pty_port import PtyPort
-from app.robot.sensor_sim import SensorQuirks, SimulatedSensorArray, default_sensor_bar
-from app.robot.uv_sensors import SensorArrayReader
+from app.lamp_path import LampPath
+from app.sensors.pty_port import PtyPort
+from app.sensors.recordings import SensorReplay, format_board_line, read_sensor_csv, replay_chunks
+from app.sensors.serial_reader import SensorArrayReader
+from app.sensors.sim_bar import SensorQuirks, SimulatedSensorArray, default_sensor_bar
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 BOARD_LINES_PER_S = 1 / 0.015

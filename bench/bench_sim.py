@@ -11,7 +11,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.planning.path import LampWaypoints
+from app.lamp_path import LampWaypoints
 from app.robot.ik import LampIk
 from app.robot.kinematics import FetchKinematics
 from app.robot.sim_backend import SimulatedFetch

@@ -16,12 +16,12 @@ import numpy as np
 
 from app.dose.accumulator import DoseAccumulator
 from app.dose.surface import SurfaceSamples
-from app.io.lamp_files import load_lamp
+from app.formats.lamp_files import load_lamp
 from app.planning.region import make_region
+from app.planning.surface_samples_3d import surface_samples_on_cloud
 from app.world.demo_scene import build_demo_scene
 from app.world.depth_camera import T_world_camera_from_pan_tilt, render_depth, scan_scene
 from app.world.occluder import VoxelOccluder
-from app.world.surface_samples_3d import surface_samples_on_cloud
 from app.world.voxel_model import VoxelModel
 
 N_POINTS = 50_000

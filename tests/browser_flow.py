@@ -278,7 +278,7 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     page.get_by_role("button", name="Execute path").click()
     _wait(lambda: app.session.phase == Phase.EXECUTING, 10.0, "execution to start", page)
     _wait(lambda: app.session.phase == Phase.DONE, 120.0, "execution to finish", page)
-    page.get_by_text("Coverage").wait_for(timeout=20_000)
+    page.get_by_text(re.compile(r"Coverage \d")).first.wait_for(timeout=20_000)
     coverage_text = page.get_by_text(re.compile(r"Coverage \d")).first.inner_text()
     t0, t1 = app.session.executed_between_s or (0.0, 0.0)
     server_pushes = app.session.live_pushes - pushes0

@@ -27,12 +27,12 @@ def robot_fault(monkeypatch: pytest.MonkeyPatch) -> Callable[[str], None]:
     The run is real up to there (the lagging simulator, its joint-state batches, the accumulators); only
     the driver's failure is injected, as a RuntimeError from the joint-state callback.
     """
-    import app.job_robot
+    import app.job.execution
 
-    real = app.job_robot.execute_robot
+    real = app.job.execution.execute_robot
 
     def arm(message: str) -> None:
-        def faulty(plan, *, on_samples, **kwargs):
+        def faulty(plan, backend, *, on_samples, **kwargs):
             lit = [0]
 
             def relay(times_s, positions_m, axes, lamp_on, state):
@@ -41,8 +41,8 @@ def robot_fault(monkeypatch: pytest.MonkeyPatch) -> Callable[[str], None]:
                 if lit[0] == 20:
                     raise RuntimeError(message)
 
-            return real(plan, on_samples=relay, **kwargs)
+            return real(plan, backend, on_samples=relay, **kwargs)
 
-        monkeypatch.setattr(app.job_robot, "execute_robot", faulty)
+        monkeypatch.setattr(app.job.execution, "execute_robot", faulty)
 
     return arm

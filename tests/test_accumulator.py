@@ -13,8 +13,8 @@ from app.dose.lamp import Lamp, RadialProfile
 from app.dose.surface import SurfaceSamples
 from app.dose.verdict import judge
 from app.exceptions import InputError
-from app.io.lamp_files import load_lamp
-from app.planning.path import LampPath
+from app.formats.lamp_files import load_lamp
+from app.lamp_path import LampPath
 from app.planning.region import make_region
 from app.planning.surface_grid import region_grid
 from tests.conftest import SHARED

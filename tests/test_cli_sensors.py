@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.cli_sensors import main
-from app.io.sensor_csv import format_board_line, read_sensor_csv
+from app.sensors.cli import main
+from app.sensors.recordings import format_board_line, read_sensor_csv
 from tests.test_uv_sensors import _TcpBoard
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,9 +107,9 @@ def test_bad_arguments_exit_2(capsys: pytest.CaptureFixture[str], argv: list[str
 
 
 def test_module_entry_no_traceback() -> None:
-    """`python -m app.cli_sensors` with a bad port exits 2 without a traceback."""
+    """`python -m app.sensors.cli` with a bad port exits 2 without a traceback."""
     proc = subprocess.run(
-        [sys.executable, "-m", "app.cli_sensors", "sensors", "--port", "socket://127.0.0.1:1"],
+        [sys.executable, "-m", "app.sensors.cli", "sensors", "--port", "socket://127.0.0.1:1"],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -9,8 +9,8 @@ import open3d as o3d
 import pytest
 
 from app.exceptions import CloudError, InputError
-from app.io.cloud_io import load_cloud, parse_cloud_to_base, voxel_downsample
 from app.world.cloud import Cloud
+from app.world.cloud_io import load_cloud, parse_cloud_to_base, voxel_downsample
 
 KINECT = Path("data/pointclouds/milk_cartoon_all_small_clorox.pcd")
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from app.dose.accumulator import DoseAccumulator
-from app.dose.pathogens import required_dose_j_per_m2
+from app.dose.pathogens import dose_for_reduction
 from app.dose.verdict import judge
-from app.io.lamp_files import load_lamp
+from app.formats.lamp_files import load_lamp
 from app.planning.coverage import CoverageParams, cross_track_profile, paper_speed, plan_coverage
 from app.planning.region import make_region
 from app.planning.surface_grid import region_grid
@@ -31,7 +31,7 @@ def test_paper_kernel_d_min() -> None:
 @pytest.mark.parametrize(("percent", "paper_v"), [(90, 0.571), (99.9, 0.190), (99.999, 0.114)])
 def test_paper_speeds(percent: float, paper_v: float) -> None:
     """Ebola Sudan at 90 / 99.9 / 99.999 %: v ≈ 0.571 / 0.190 / 0.114 m/s (the paper's 0.57 / 0.19 / 0.11)."""
-    ps = paper_speed(LAMP, 0.30, required_dose_j_per_m2(0.0867, percent), CoverageParams())
+    ps = paper_speed(LAMP, 0.30, dose_for_reduction(0.0867, percent), CoverageParams())
     assert ps.speed_m_per_s == pytest.approx(paper_v, abs=0.0015)
 
 
@@ -45,23 +45,23 @@ def test_cross_track_profile_integrates_to_flux() -> None:
 def table_plans():
     region = make_region(TABLE)
     grid = region_grid(region, cell_m=0.005)
-    d_req = required_dose_j_per_m2(0.0867, 99.9)
+    required_dose_j_per_m2 = dose_for_reduction(0.0867, 99.9)
     out = {}
     for rule in ("optimal", "paper"):
-        plan = plan_coverage(region, LAMP, d_req, CoverageParams(speed_rule=rule), surface=grid)
+        plan = plan_coverage(region, LAMP, required_dose_j_per_m2, CoverageParams(speed_rule=rule), surface=grid)
         acc = DoseAccumulator(LAMP, grid)
         acc.add_path(plan.path)
-        out[rule] = (plan, judge(grid, acc.dose_j_per_m2, d_req))
-    return region, d_req, out
+        out[rule] = (plan, judge(grid, acc.dose_j_per_m2, required_dose_j_per_m2))
+    return region, required_dose_j_per_m2, out
 
 
 def test_optimal_rule_doses_every_cell(table_plans) -> None:
     """The default rule's planned path gives ≥ D_req x margin everywhere: between lanes, at edges and ends."""
-    _, d_req, plans = table_plans
+    _, required_dose_j_per_m2, plans = table_plans
     _plan, verdict = plans["optimal"]
     assert verdict.passed
-    assert verdict.min_dose_j_per_m2 >= d_req * 1.05 * 0.999
-    assert verdict.min_dose_j_per_m2 <= d_req * 1.05 * 1.03  # not wastefully slow either
+    assert verdict.min_dose_j_per_m2 >= required_dose_j_per_m2 * 1.05 * 0.999
+    assert verdict.min_dose_j_per_m2 <= required_dose_j_per_m2 * 1.05 * 1.03  # not wastefully slow either
 
 
 def test_paper_rule_misses_between_lanes(table_plans) -> None:
@@ -75,8 +75,8 @@ def test_paper_rule_misses_between_lanes(table_plans) -> None:
 
 def test_optimal_is_time_efficient(table_plans) -> None:
     """T_min/T_plan, with T_min = D_req·A/Φ ≈ 38 s for the table at 99.9 %, is at least 0.5."""
-    region, d_req, plans = table_plans
-    t_min = d_req * region.area_m2 / LAMP.flux_on_plane_w()
+    region, required_dose_j_per_m2, plans = table_plans
+    t_min = required_dose_j_per_m2 * region.area_m2 / LAMP.flux_on_plane_w()
     assert t_min == pytest.approx(38.0, abs=0.5)
     assert t_min / plans["optimal"][0].duration_s > 0.5
 
@@ -86,11 +86,11 @@ def test_lanes_on_a_concave_region() -> None:
     corners = [[0.5, -0.4, 0.7], [1.0, -0.4, 0.7], [1.0, 0.4, 0.7], [0.8, 0.4, 0.7], [0.8, -0.1, 0.7], [0.5, -0.1, 0.7]]
     region = make_region(corners)
     grid = region_grid(region, cell_m=0.01)
-    d_req = 20.0
-    plan = plan_coverage(region, LAMP, d_req, CoverageParams(), surface=grid)
+    required_dose_j_per_m2 = 20.0
+    plan = plan_coverage(region, LAMP, required_dose_j_per_m2, CoverageParams(), surface=grid)
     acc = DoseAccumulator(LAMP, grid)
     acc.add_path(plan.path)
-    assert judge(grid, acc.dose_j_per_m2, d_req).passed
+    assert judge(grid, acc.dose_j_per_m2, required_dose_j_per_m2).passed
     # Lanes that run through the notch's rows stop before the notch.
     total_lane_length = sum(lane.u_end_m - lane.u_start_m for lane in plan.lanes)
     bbox_lanes = len({lane.v_m for lane in plan.lanes}) * (
@@ -123,7 +123,7 @@ def test_bad_params() -> None:
 
 def test_cartesian_timing_of_a_tiny_stroke() -> None:
     """A 10 µm stroke between two corners takes 2·√(L/a) (rest to rest), not forever."""
-    from app.planning.path import LampWaypoints
+    from app.lamp_path import LampWaypoints
 
     P = np.array([[0.0, 0.0, 1.0], [0.2, 0.0, 1.0], [0.2 - 1e-5, 0.0, 1.0], [0.0, 0.0, 1.0]])
     wp = LampWaypoints(positions_m=P, axes=np.tile([0.0, 0.0, -1.0], (4, 1)), speed_m_per_s=np.full(3, 0.2),

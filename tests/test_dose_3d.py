@@ -8,12 +8,12 @@ import pytest
 from app.dose.accumulator import DoseAccumulator
 from app.dose.lamp import Lamp
 from app.exceptions import CloudError
-from app.io.lamp_files import load_lamp
+from app.formats.lamp_files import load_lamp
 from app.planning.region import make_region
+from app.planning.surface_samples_3d import surface_samples_on_cloud
 from app.world.demo_scene import build_demo_scene
 from app.world.depth_camera import T_world_camera_from_pan_tilt, scan_scene
 from app.world.occluder import VoxelOccluder
-from app.world.surface_samples_3d import surface_samples_on_cloud
 from app.world.voxel_model import VoxelModel
 
 E0_AXIS_W_PER_M2 = 269.6

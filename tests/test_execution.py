@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.job import JobExecution, JobRequest, execute_job, plan_job
-from app.job_robot import lamp_path_from_trajectory
+from app.job.robot_plan import lamp_path_from_trajectory
 
 STRIP = np.array([[0.5, -0.25, 0.72], [0.7, -0.25, 0.72], [0.7, 0.25, 0.72], [0.5, 0.25, 0.72]])
 """A 0.2 × 0.5 m strip of the demo table, reachable from one base pose."""
@@ -30,14 +30,14 @@ def strip_plan():
 
 def test_default_planner_executed_dose_meets_dreq(strip_plan):
     """With run-up, the dose the lagging simulated arm actually delivers is ≥ ln(1000)/k everywhere on the strip."""
-    d_req = math.log(1000.0) / EBOLA_K_M2_PER_J  # 79.7 J/m², first-order kinetics
-    assert strip_plan.required_dose_j_per_m2 == pytest.approx(d_req, rel=1e-3)
+    required_dose_j_per_m2 = math.log(1000.0) / EBOLA_K_M2_PER_J  # 79.7 J/m², first-order kinetics
+    assert strip_plan.required_dose_j_per_m2 == pytest.approx(required_dose_j_per_m2, rel=1e-3)
     res = execute_job(strip_plan, time_scale=math.inf).wait()
     assert res is not None
     assert not res.stopped_early
     v = res.executed.grid_verdict
     assert v.coverage_fraction == 1.0
-    assert v.min_dose_j_per_m2 >= d_req
+    assert v.min_dose_j_per_m2 >= required_dose_j_per_m2
     assert v.passed
     # The executed path is the FK of the actual joints: it lags, but stays within 1 cm of the working height.
     assert res.executed_path.lamp_on is not None

@@ -10,7 +10,7 @@ from app.dose.accumulator import DoseAccumulator
 from app.exceptions import InputError
 from app.io import report as report_io
 from app.job import ExecutionResult, JobRequest, maps_from, plan_job, plan_touch_up
-from app.planning.path import LampPath
+from app.lamp_path import LampPath
 
 CORNERS = np.array([[0.50, -0.2, 0.72], [0.70, -0.2, 0.72], [0.70, 0.2, 0.72], [0.50, 0.2, 0.72]])
 
@@ -86,7 +86,7 @@ def test_report_folder_is_atomic(plan_and_half_run, tmp_path: Path, monkeypatch:
 def test_sensor_bar_measures_the_run(plan_and_half_run) -> None:
     """A simulated 15-sensor bar read over a pty agrees with the model within the sensor's tolerance."""
     plan, _ = plan_and_half_run
-    from app.sensor_run import measure_run_with_sensor_bar
+    from app.sensors.sim_run import measure_run_with_sensor_bar
 
     run = ExecutionResult(executed=plan.predicted, duration_s=plan.planned_duration_s, stopped_early=False,
                           executed_path=plan.planned_path)  # fmt: skip

@@ -7,14 +7,13 @@ import pinocchio as pin
 import pytest
 
 from app.exceptions import InputError
+from app.geometry import rotation_to_wxyz, wxyz_from_xyzw
 from app.robot.kinematics import (
     HEAD_JOINTS,
     INITIAL_POSE,
     PLANNER_JOINTS,
     TUCK_POSE,
     FetchKinematics,
-    rotation_to_wxyz,
-    wxyz_from_xyzw,
 )
 
 

@@ -8,7 +8,7 @@ from scipy.interpolate import PchipInterpolator
 
 from app.dose.lamp import Lamp, RadialProfile
 from app.exceptions import LampFileError
-from app.io.lamp_files import lamp_from_profile_csv, load_lamp
+from app.formats.lamp_files import lamp_from_profile_csv, load_lamp
 from tests.conftest import SHARED
 
 

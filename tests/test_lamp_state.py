@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from app.exceptions import InputError
-from app.planning.path import LampPath
-from app.robot.lamp_state import LampPoseFeed, lamp_state_from_path
+from app.lamp_path import LampPath
+from app.sensors.lamp_state import LampPoseFeed, lamp_state_from_path
 
 
 def test_lamp_state_from_path() -> None:

@@ -6,9 +6,9 @@ import pytest
 
 from app.dose.pathogens import (
     SEED_PATHOGEN,
+    dose_for_reduction,
     find_pathogen,
     pathogen_library,
-    required_dose_j_per_m2,
     survival_fraction,
 )
 from app.exceptions import InputError
@@ -17,13 +17,13 @@ from app.exceptions import InputError
 @pytest.mark.parametrize(("percent", "expected"), [(90, 26.6), (99.9, 79.7), (99.999, 132.8)])
 def test_seed_paper_ebola_doses(percent: float, expected: float) -> None:
     """Ebola Sudan (k = 0.0867 m²/J) needs the seed paper's 26.6 / 79.7 / 132.8 J/m²."""
-    assert required_dose_j_per_m2(0.0867, percent) == pytest.approx(expected, abs=0.05)
+    assert dose_for_reduction(0.0867, percent) == pytest.approx(expected, abs=0.05)
 
 
 def test_first_order_decay_inverts() -> None:
     """exp(−k·D) gives back the survival fraction for any rate in (0, 100)."""
     for pct in (12.5, 50.0, 99.0, 99.99):
-        d = required_dose_j_per_m2(0.2, pct)
+        d = dose_for_reduction(0.2, pct)
         assert math.exp(-0.2 * d) == pytest.approx(survival_fraction(pct), rel=1e-12)
 
 
@@ -31,14 +31,14 @@ def test_first_order_decay_inverts() -> None:
 def test_bad_k_names_the_value(bad: object) -> None:
     """K ≤ 0 or not a number is refused with a message naming it and the allowed range."""
     with pytest.raises(InputError, match=r"k = .*> 0"):
-        required_dose_j_per_m2(bad, 90)
+        dose_for_reduction(bad, 90)
 
 
 @pytest.mark.parametrize("bad", [0, 100, -5, 120, "x"])
 def test_bad_reduction(bad: object) -> None:
     """A reduction outside (0, 100) % is refused."""
     with pytest.raises(InputError, match="reduction"):
-        required_dose_j_per_m2(0.1, bad)
+        dose_for_reduction(0.1, bad)
 
 
 def test_library_comes_from_guv_calcs_with_references() -> None:

@@ -11,9 +11,9 @@ import pytest
 
 from app.dose.sensor_compare import compare_sensors, predicted_sensor_dose_j_per_m2
 from app.exceptions import InputError
-from app.io.sensor_csv import read_sensor_csv
-from app.robot.sensor_sim import SensorQuirks, SimulatedSensorArray
-from app.robot.uv_sensors import SensorArrayReader
+from app.sensors.recordings import read_sensor_csv
+from app.sensors.serial_reader import SensorArrayReader
+from app.sensors.sim_bar import SensorQuirks, SimulatedSensorArray
 from tests.test_sensor_sim import _analytic_dose, _diagonal_pass, _seed_lamp
 
 

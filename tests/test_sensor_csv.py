@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.exceptions import InputError, SensorStreamError
-from app.io.sensor_csv import (
+from app.sensors.recordings import (
     SensorRecording,
     SensorReplay,
     format_board_line,
@@ -18,7 +18,7 @@ from app.io.sensor_csv import (
     replay_chunks,
     write_sensor_csv,
 )
-from app.robot.uv_sensors import SensorArrayReader
+from app.sensors.serial_reader import SensorArrayReader
 
 RUNS = {"D90": 26.5, "D999": 79.0, "Staph_aureus": 30.0, "Ecoli": 34.0}
 """Each real run and its target dose [J/m²] (../shared/README.md)."""

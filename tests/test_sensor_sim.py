@@ -17,16 +17,16 @@ from scipy.interpolate import PchipInterpolator
 
 from app.dose.lamp import Lamp, RadialProfile
 from app.exceptions import InputError
-from app.planning.path import LampPath
-from app.robot.lamp_state import LampPoseFeed
-from app.robot.sensor_sim import (
+from app.lamp_path import LampPath
+from app.sensors.lamp_state import LampPoseFeed
+from app.sensors.serial_reader import SensorArrayReader, reference_power_factor
+from app.sensors.sim_bar import (
     SensorCalibration,
     SensorQuirks,
     SimulatedSensorArray,
     default_sensor_bar,
     sensor_readings_w_per_m2,
 )
-from app.robot.uv_sensors import SensorArrayReader, reference_power_factor
 
 HEIGHT_M = 0.30
 SPEED_M_PER_S = 0.4

@@ -34,7 +34,8 @@ def test_lag_is_first_order(planned):
 
 def test_base_lags_like_a_first_order_loop(planned):
     """A base driven at a steady 0.2 m/s trails its reference by v·τ = 60 mm, and stops where it was sent."""
-    from app.robot.timing import JointTrajectory, planar_pose
+    from app.geometry import planar_pose
+    from app.robot.timing import JointTrajectory
 
     kin, tr = planned
     t = np.arange(0.0, 6.0 + 1e-9, 0.01)

@@ -9,16 +9,16 @@ import pytest
 
 from app.dose.accumulator import DoseAccumulator
 from app.exceptions import CloudError
-from app.io.cloud_io import load_cloud, parse_cloud_to_base
-from app.io.lamp_files import load_lamp
+from app.formats.lamp_files import load_lamp
 from app.planning.coverage import CoverageParams, plan_coverage
 from app.planning.region import make_region
+from app.planning.surface_samples_3d import surface_samples_on_cloud
 from app.world.cloud import Cloud
+from app.world.cloud_io import load_cloud, parse_cloud_to_base
 from app.world.demo_scene import build_demo_scene
 from app.world.depth_camera import T_world_camera_from_pan_tilt, scan_scene
 from app.world.occluder import VoxelOccluder
 from app.world.surface_helpers import auto_corners, find_horizontal_surface, snap_to_surface
-from app.world.surface_samples_3d import surface_samples_on_cloud
 from app.world.voxel_model import VoxelModel
 
 KINECT = Path("data/pointclouds/milk_cartoon_all_small_clorox.pcd")

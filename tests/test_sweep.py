@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 
 from app.dose.accumulator import DoseAccumulator
-from app.dose.pathogens import required_dose_j_per_m2
-from app.io.lamp_files import load_lamp
+from app.dose.pathogens import dose_for_reduction
+from app.formats.lamp_files import load_lamp
 from app.job import JobRequest, execute_job, plan_job
-from app.job_robot import kinematics, plan_robot
+from app.job.robot_plan import kinematics, plan_robot
+from app.job.scene import load_scene
 from app.planning.coverage import CoverageParams, cross_track_profile
 from app.planning.region import make_region
 from app.planning.surface_grid import region_grid
 from app.robot.sim_backend import SimulatedFetch
-from app.scene import load_scene
 
 LAMP = load_lamp("seed-flashlight")
-D_REQ = required_dose_j_per_m2(0.0867, 99.9)
+D_REQ = dose_for_reduction(0.0867, 99.9)
 # A long, narrow strip at table height: one or two lanes, driven from one side.
 STRIP = [[0.6, -0.6, 0.72], [0.7, -0.6, 0.72], [0.7, 0.6, 0.72], [0.6, 0.6, 0.72]]
 

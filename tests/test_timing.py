@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from app.exceptions import UnreachableError
-from app.planning.path import LampWaypoints
+from app.lamp_path import LampWaypoints
 from app.robot.ik import LampIk
 from app.robot.kinematics import INITIAL_POSE, FetchKinematics
 from app.robot.timing import (

@@ -16,7 +16,7 @@ from viser import _messages
 from app import job
 from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp, start
 from app.ui.session import Phase, PreviewAhead
-from app.world import DemoSceneParams
+from app.world.demo_scene import DemoSceneParams
 from tests.viser_ws import WsTab
 
 TABLE = DemoSceneParams()

@@ -15,9 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.exceptions import InputError, SensorStreamError
-from app.io.sensor_csv import SensorReplay, format_board_line
-from app.robot.sensor_stream import SensorStreamDecoder, StreamSettings
-from app.robot.uv_sensors import SensorArrayReader, reference_power_factor
+from app.sensors.recordings import SensorReplay, format_board_line
+from app.sensors.serial_reader import SensorArrayReader, reference_power_factor
+from app.sensors.stream import SensorStreamDecoder, StreamSettings
 
 
 def _ramp(n_lines: int, count: int = 15, step: float = 0.07) -> np.ndarray:

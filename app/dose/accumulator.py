@@ -16,7 +16,7 @@ from app.dose.irradiance import FloatArray, Occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError
-from app.planning.path import LampPath
+from app.lamp_path import LampPath
 
 _CHUNK = 24
 _ALL_VISIBLE = np.zeros((0, 0), dtype=bool)

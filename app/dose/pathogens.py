@@ -85,7 +85,7 @@ def survival_fraction(reduction_percent: object) -> float:
     return 1.0 - pct / 100.0
 
 
-def required_dose_j_per_m2(k_m2_per_j: object, reduction_percent: object) -> float:
+def dose_for_reduction(k_m2_per_j: object, reduction_percent: object) -> float:
     """D = −ln(S)/k [J/m²] for first-order decay S = exp(−k·D)."""
     return -math.log(survival_fraction(reduction_percent)) / check_k(k_m2_per_j)
 

@@ -13,7 +13,7 @@ from app.dose.irradiance import Occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError
-from app.planning.path import LampPath
+from app.lamp_path import LampPath
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -93,13 +93,13 @@ class SensorComparison:
     def verdict(self) -> str:
         """One sentence for the report: which sensors are below D_req, and where the model disagrees."""
         n = self.measured_j_per_m2.shape[0]
-        d_req = self.required_j_per_m2
+        required_dose_j_per_m2 = self.required_j_per_m2
         if self.passed:
-            text = f"all {n} sensors reached D_req = {d_req:.1f} J/m² (min {self.measured_j_per_m2.min():.1f} J/m²)"
+            text = f"all {n} sensors reached D_req = {required_dose_j_per_m2:.1f} J/m² (min {self.measured_j_per_m2.min():.1f} J/m²)"
         else:
             low = np.flatnonzero(self.below_required)
             items = ", ".join(f"#{i + 1} {self.measured_j_per_m2[i]:.1f}" for i in low)
-            text = f"{low.size} of {n} sensors below D_req = {d_req:.1f} J/m²: {items} J/m²"
+            text = f"{low.size} of {n} sensors below D_req = {required_dose_j_per_m2:.1f} J/m²: {items} J/m²"
         off = np.flatnonzero(self.disagrees)
         if off.size:
             items = ", ".join(f"#{i + 1} ×{self.ratio[i]:.2f}" for i in off)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from app.io.lamp_files import lamp_to_dict
+from app.formats.lamp_files import lamp_to_dict
 
 
 def _verdict_block(maps: Any) -> dict[str, Any]:
@@ -139,19 +139,30 @@ def _npz_bytes(maps: Any) -> bytes:
     return buf.getvalue()
 
 
-def _cells_csv(maps: Any, d_req: float) -> bytes:
+def _cells_csv(maps: Any, required_dose_j_per_m2: float) -> bytes:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["x_m", "y_m", "z_m", "dose_j_per_m2", "inside_region", "below_required"])
     for p, d, inside in zip(maps.grid.points_m, maps.grid_dose_j_per_m2, maps.grid.region_mask, strict=True):
-        w.writerow([f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}", f"{d:.3f}", int(inside), int(inside and d < d_req)])
+        w.writerow(
+            [
+                f"{p[0]:.4f}",
+                f"{p[1]:.4f}",
+                f"{p[2]:.4f}",
+                f"{d:.3f}",
+                int(inside),
+                int(inside and d < required_dose_j_per_m2),
+            ]
+        )
     return buf.getvalue().encode()
 
 
-def _heatmap_png(maps: Any, d_req: float) -> bytes:
+def _heatmap_png(maps: Any, required_dose_j_per_m2: float) -> bytes:
     from app.io.dose_image import HeatmapStyle, grid_image, png_bytes
 
-    return png_bytes(grid_image(maps.grid, maps.grid_dose_j_per_m2, HeatmapStyle(required_dose_j_per_m2=d_req)))
+    return png_bytes(
+        grid_image(maps.grid, maps.grid_dose_j_per_m2, HeatmapStyle(required_dose_j_per_m2=required_dose_j_per_m2))
+    )
 
 
 def write_report(
@@ -165,14 +176,14 @@ def write_report(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     report = build_report(plan, result) if report is None else report
-    d_req = plan.required_dose_j_per_m2
+    required_dose_j_per_m2 = plan.required_dose_j_per_m2
     _atomic_write_bytes(out_dir / "dose_predicted.npz", _npz_bytes(plan.predicted))
     final = result.executed if result is not None else plan.predicted
     if result is not None:
         _atomic_write_bytes(out_dir / "dose_executed.npz", _npz_bytes(result.executed))
     if images:
-        _atomic_write_bytes(out_dir / "heatmap.png", _heatmap_png(final, d_req))
-        _atomic_write_bytes(out_dir / "cells.csv", _cells_csv(final, d_req))
+        _atomic_write_bytes(out_dir / "heatmap.png", _heatmap_png(final, required_dose_j_per_m2))
+        _atomic_write_bytes(out_dir / "cells.csv", _cells_csv(final, required_dose_j_per_m2))
     _atomic_write_bytes(out_dir / "report.json", json.dumps(report, indent=2, default=float).encode())
     return report
 

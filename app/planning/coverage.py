@@ -24,7 +24,7 @@ from app.dose.irradiance import Occluder, irradiance_w_per_m2
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError
-from app.planning.path import LampPath, LampWaypoints
+from app.lamp_path import LampPath, LampWaypoints
 from app.planning.region import Region
 from app.planning.surface_grid import SurfaceOffset
 from app.planning.timing import time_waypoints
@@ -197,9 +197,9 @@ def _run_up_m(params: CoverageParams, speed_m_per_s: float) -> float:
 
 
 def _optimal_layout(
-    lamp: Lamp, params: CoverageParams, d_target: float, width_m: float, length_m: float
+    lamp: Lamp, params: CoverageParams, target_dose_j_per_m2: float, width_m: float, length_m: float
 ) -> tuple[int, float, float, float]:
-    """(lanes, spacing [m], speed [m/s], overshoot [m]) minimising the estimated time with min dose ≥ d_target."""
+    """(lanes, spacing [m], speed [m/s], overshoot [m]) minimising the estimated time with min dose ≥ target_dose_j_per_m2."""
     c, e = _perpendicular_map(lamp, params.height_m, 0.002)
     g = np.trapezoid(e, c, axis=0)
     # F[o, y]: dose at 1 m/s collected from a pass that stops o beyond the point (cumulative in x).
@@ -228,14 +228,14 @@ def _optimal_layout(
             if g_min[k] <= 0:
                 continue
             s = float(spacings[k])
-            v_side = min(params.max_speed_m_per_s, g_min[k] / d_target)
+            v_side = min(params.max_speed_m_per_s, g_min[k] / target_dose_j_per_m2)
             for o in np.linspace(0.0, radius, 17):
                 # The lamp is at or below the lane speed over the run-up, so a lane end collects at
                 # least F(o + run-up); run-up is at least the braking distance.
                 credited = o + _run_up_m(params, v_side) - v_side * params.run_up_time_s / 2
                 f_o = cum[np.searchsorted(c, min(max(credited, 0.0), c[-1]))]
                 end_min = _lane_dose(c, f_o, offsets[k], y).min()
-                v = min(v_side, end_min / d_target)
+                v = min(v_side, end_min / target_dose_j_per_m2)
                 if v < params.min_speed_m_per_s:
                     continue
                 lane_t = (length_m + 2 * o) / v + 4 * _run_up_m(params, v) / v
@@ -245,7 +245,7 @@ def _optimal_layout(
                     best = (total, n, s, v, float(o))
     if best is None:
         raise InputError(
-            f"no lane layout reaches {d_target:.1f} J/m² at ≥ {params.min_speed_m_per_s} m/s: lower the dose or the"
+            f"no lane layout reaches {target_dose_j_per_m2:.1f} J/m² at ≥ {params.min_speed_m_per_s} m/s: lower the dose or the"
             " height, or allow a slower minimum speed"
         )
     return best[1], best[2], best[3], best[4]
@@ -260,7 +260,9 @@ class _Layout:
     overshoot_m: float
 
 
-def _weighted_layout(lamp: Lamp, params: CoverageParams, d_target: float, width_m: float, length_m: float) -> _Layout:
+def _weighted_layout(
+    lamp: Lamp, params: CoverageParams, target_dose_j_per_m2: float, width_m: float, length_m: float
+) -> _Layout:
     """Lane positions and per-lane speeds: the uniform layout of ``_optimal_layout``, then a linear program.
 
     Dose is linear in each lane's time per metre w_j = 1/v_j: Σ_j w_j·g(y − y_j) between lanes and
@@ -272,7 +274,7 @@ def _weighted_layout(lamp: Lamp, params: CoverageParams, d_target: float, width_
     """
     from scipy.optimize import linprog
 
-    n, spacing, speed, overshoot = _optimal_layout(lamp, params, d_target, width_m, length_m)
+    n, spacing, speed, overshoot = _optimal_layout(lamp, params, target_dose_j_per_m2, width_m, length_m)
     uniform = _Layout(
         offsets_m=np.asarray((np.arange(n) - (n - 1) / 2) * spacing, dtype=np.float64),
         speeds_m_per_s=np.full(n, speed),
@@ -305,7 +307,7 @@ def _weighted_layout(lamp: Lamp, params: CoverageParams, d_target: float, width_
                 A[: y.size, k[j]] += np.interp(y - pos[j], c, g, left=0.0, right=0.0)
                 A[y.size :, k[j]] += np.interp(y - pos[j], c, f_o, left=0.0, right=0.0)
             cost = np.bincount(k, minlength=half).astype(float)
-            res = linprog(cost, A_ub=-A, b_ub=np.full(2 * y.size, -d_target), bounds=bounds, method="highs")
+            res = linprog(cost, A_ub=-A, b_ub=np.full(2 * y.size, -target_dose_j_per_m2), bounds=bounds, method="highs")
             if res.status != 0:
                 continue
             t = lane_len * float(res.fun) + (m - 1) * _sidestep_time_s(

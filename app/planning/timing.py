@@ -6,7 +6,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.exceptions import InputError
-from app.planning.path import LampPath, LampWaypoints
+from app.lamp_path import LampPath, LampWaypoints
 
 FloatArray = npt.NDArray[np.float64]
 _CORNER_COS = np.cos(np.deg2rad(1.0))

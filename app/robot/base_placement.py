@@ -14,27 +14,11 @@ from shapely.geometry import Point, Polygon, box
 from shapely.geometry.base import BaseGeometry
 
 from app.exceptions import InputError, UnreachableError
+from app.geometry import planar_pose
 from app.robot.ik import LampIk
-from app.robot.timing import planar_pose
+from app.world.obstacles import ObstacleBox
 
 FloatArray = npt.NDArray[np.float64]
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class ObstacleBox:
-    """An axis-aligned box in the world frame (table, object): no base on it, no arm link through it."""
-
-    center_m: FloatArray
-    """Centre, shape (3,) [m]."""
-    size_m: FloatArray
-    """Edge lengths (x, y, z), shape (3,) [m]."""
-
-    def __post_init__(self) -> None:
-        c, s = np.asarray(self.center_m, float).reshape(3), np.asarray(self.size_m, float).reshape(3)
-        if np.any(~(s > 0)):
-            raise InputError(f"box size must be > 0 m; got {s}")
-        object.__setattr__(self, "center_m", c)
-        object.__setattr__(self, "size_m", s)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

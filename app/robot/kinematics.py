@@ -42,20 +42,6 @@ INITIAL_POSE.setflags(write=False)
 TUCK_POSE.setflags(write=False)
 
 
-def wxyz_from_xyzw(quat_xyzw: npt.ArrayLike) -> FloatArray:
-    """Reorder Pinocchio's (x, y, z, w) quaternion(s) into the app's (w, x, y, z). Shape (..., 4)."""
-    q = np.asarray(quat_xyzw, dtype=np.float64)
-    if q.shape[-1] != 4:
-        raise InputError(f"a quaternion has 4 components; got shape {q.shape}")
-    return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
-
-
-def rotation_to_wxyz(R: npt.ArrayLike) -> FloatArray:
-    """Rotation matrix (3, 3) → unit quaternion (w, x, y, z) with w ≥ 0."""
-    quat = wxyz_from_xyzw(pin.Quaternion(np.asarray(R, dtype=np.float64)).coeffs())
-    return quat if quat[0] >= 0 else -quat
-
-
 class FetchKinematics:
     """Forward kinematics of our Fetch URDF for the planner's joints (torso + 7 arm joints) and the head.
 

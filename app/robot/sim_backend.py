@@ -12,10 +12,11 @@ import numpy.typing as npt
 
 from app.dose.lamp import Lamp
 from app.exceptions import InputError
-from app.planning.path import LampPath
-from app.robot.backend import JointStateCallback
+from app.geometry import planar_pose
+from app.lamp_path import LampPath
+from app.robot.backend import MeasuredState, RunOutcome, StateCallback
 from app.robot.kinematics import FetchKinematics
-from app.robot.timing import ACCELERATION_LIMITS, JointTrajectory, planar_pose
+from app.robot.timing import ACCELERATION_LIMITS, JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -78,8 +79,15 @@ class ExecutionResult:
     """Fraction of the trajectory's duration executed."""
 
 
+JointStateCallback = Callable[[float, FloatArray, FloatArray, FloatArray, FloatArray, bool], None]
+"""on_joint_state(t_s, q (8,), T_world_base (4, 4), lamp_position_m (3,), lamp_axis (3,), lamp_on), world frame."""
+
+
 class SimulatedFetch:
     """The default backend: a kinematic Fetch with a lagging, acceleration-limited joint controller."""
+
+    name = "sim"
+    paced = False
 
     def __init__(
         self,
@@ -106,9 +114,31 @@ class SimulatedFetch:
         self._lock = threading.Lock()
         self._latest: tuple[float, FloatArray] | None = None
 
+    @property
+    def controller_lag_s(self) -> float:
+        """The simulated joint loop's time constant [s]."""
+        return self.params.controller_lag_s
+
     def stop(self) -> None:
         """E-stop: the running execute() returns at its next step, keeping what was done."""
         self._stop.set()
+
+    def run_job(self, trajectory: JointTrajectory, *, on_state: StateCallback) -> RunOutcome:
+        """The backend interface: execute() with every simulated joint state handed on as a measured state."""
+
+        def relay(t: float, q: FloatArray, T_wb: FloatArray, _p: FloatArray, _a: FloatArray, on: bool) -> None:
+            on_state(MeasuredState(t_s=t, q=q, T_world_base=T_wb, lamp_on=on))
+
+        res = self.execute(trajectory, on_joint_state=relay)
+        notes = []
+        if self.params.adaptive_speed:
+            notes.append(f"adaptive speed: slowest progress rate {float(res.progress_rate.min()):.3f}")
+        return RunOutcome(
+            duration_s=float(res.times_s[-1] - res.times_s[0]),
+            completed_fraction=res.completed_fraction,
+            stopped=res.stopped,
+            notes=tuple(notes),
+        )
 
     def latest_joint_state(self) -> tuple[float, FloatArray] | None:
         """The last published (t_s, q (8,)), thread-safe; None before the first."""

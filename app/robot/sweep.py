@@ -25,12 +25,13 @@ import numpy as np
 import numpy.typing as npt
 
 from app.exceptions import InputError, UnreachableError
+from app.geometry import planar_pose
+from app.lamp_path import LampWaypoints
 from app.planning.coverage import CoveragePlan, Lane
-from app.planning.path import LampWaypoints
 from app.planning.region import Region
 from app.planning.timing import time_waypoints
 from app.robot.ik import IkResult, LampIk
-from app.robot.timing import JointTrajectory, planar_pose, transfer
+from app.robot.timing import JointTrajectory, transfer
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -211,7 +212,7 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
     base_v_m: float,
     checks: SideChecks,
 ) -> SweepSide:
-    from app.job_robot import kinematics
+    from app.robot.fetch import kinematics
     from app.robot.kinematics import LAMP_FRAME
 
     kin = kinematics()

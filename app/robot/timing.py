@@ -20,7 +20,8 @@ import toppra.constraint
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
 from app.exceptions import InputError, UnreachableError
-from app.planning.path import LampWaypoints
+from app.geometry import planar_pose, wrap_angle, xy_yaw
+from app.lamp_path import LampWaypoints
 from app.robot.ik import IkResult, LampIk
 from app.robot.kinematics import PLANNER_JOINTS
 
@@ -664,8 +665,8 @@ def base_drive(
     acceleration limits (trapezoidal profiles).
     """
     prm = params or TimingParams()
-    x0, y0, yaw0 = _xy_yaw(T_world_from)
-    x1, y1, yaw1 = _xy_yaw(T_world_to)
+    x0, y0, yaw0 = xy_yaw(T_world_from)
+    x1, y1, yaw1 = xy_yaw(T_world_to)
     z = float(np.asarray(T_world_from)[2, 3])
     pts = [np.array([x0, y0])]
     if via_xy_m is not None:
@@ -676,7 +677,7 @@ def base_drive(
 
     def turn_to(yaw_target: float) -> None:
         x, y, yaw = poses[-1]
-        d = _wrap(yaw_target - yaw)
+        d = wrap_angle(yaw_target - yaw)
         for s in _trapezoid_s(abs(d), prm.base_yaw_rate_rad_per_s, prm.base_yaw_accel_rad_per_s2, dt)[1:]:
             poses.append((x, y, yaw + math.copysign(s, d)))
 
@@ -705,21 +706,6 @@ def base_drive(
         lamp_speed_m_per_s=np.zeros(n),
         part_index=np.full(n, -1),
     )
-
-
-def planar_pose(x_m: float, y_m: float, yaw_rad: float, *, z: float = 0.0) -> FloatArray:
-    """T_world_base (4, 4) of a base at (x, y) on the floor, turned by yaw about +z."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    return np.array([[c, -s, 0, x_m], [s, c, 0, y_m], [0, 0, 1, z], [0, 0, 0, 1.0]])
-
-
-def _xy_yaw(T: FloatArray) -> tuple[float, float, float]:
-    T = np.asarray(T, dtype=np.float64)
-    return float(T[0, 3]), float(T[1, 3]), float(np.arctan2(T[1, 0], T[0, 0]))
-
-
-def _wrap(a: float) -> float:
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
 def lead(trajectory: JointTrajectory, lead_s: float) -> JointTrajectory:

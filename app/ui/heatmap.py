@@ -10,6 +10,7 @@ import viser
 
 from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError
+from app.geometry import rotation_to_wxyz
 from app.io.dose_image import (
     SCALE_MAX_FACTOR,
     UNDER_DOSE_RGB,
@@ -19,7 +20,6 @@ from app.io.dose_image import (
     grid_image,
     png_bytes,
 )
-from app.robot.kinematics import rotation_to_wxyz
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -57,14 +57,14 @@ def legend_html(style: HeatmapStyle, *, n_stops: int = 7) -> str:
     """A colour bar in J/m² (0, D_req, 2·D_req) with the under-dose hatch explained, as HTML for the panel."""
     fr = np.linspace(0.0, 1.0, n_stops)
     stops = ", ".join(f"rgb({r},{g},{b}) {100 * f:.0f}%" for f, (r, g, b) in zip(fr, colormap_rgb(fr), strict=True))
-    d_req, d_max = style.required_dose_j_per_m2, style.scale_max_j_per_m2
+    required_dose_j_per_m2, d_max = style.required_dose_j_per_m2, style.scale_max_j_per_m2
     hatch = "rgb({},{},{})".format(*UNDER_DOSE_RGB)
     return (
         '<div style="font-size:0.8em;padding:2px 0">'
         "<div><b>Dose [J/m²]</b></div>"
         f'<div style="height:12px;border-radius:3px;background:linear-gradient(to right, {stops})"></div>'
         '<div style="display:flex;justify-content:space-between">'
-        f"<span>0</span><span>D_req {d_req:.3g}</span><span>≥ {d_max:.3g}</span></div>"
+        f"<span>0</span><span>D_req {required_dose_j_per_m2:.3g}</span><span>≥ {d_max:.3g}</span></div>"
         '<div style="margin-top:3px"><span style="display:inline-block;width:12px;height:12px;vertical-align:middle;'
         f'background:repeating-linear-gradient(45deg, {hatch} 0 2px, transparent 2px 5px);border:1px solid {hatch}">'
         f"</span> below D_req (hatched) · opacity rises with dose</div></div>"

@@ -11,7 +11,7 @@ import viser
 
 from app.dose.pathogens import SEED_PATHOGEN, STANDARD_REDUCTIONS_PERCENT, Pathogen, pathogen_library
 from app.exceptions import UvAppError
-from app.io.lamp_files import BUILTIN_LAMPS
+from app.formats.lamp_files import BUILTIN_LAMPS
 from app.ui.session import JobSettings, Phase
 
 log = logging.getLogger(__name__)

@@ -15,7 +15,8 @@ from trimesh.visual import TextureVisuals
 from trimesh.visual.material import PBRMaterial
 from viser.extras import ViserUrdf
 
-from app.robot.kinematics import DEFAULT_URDF, LAMP_FRAME, FetchKinematics, rotation_to_wxyz
+from app.geometry import rotation_to_wxyz
+from app.robot.kinematics import DEFAULT_URDF, LAMP_FRAME, FetchKinematics
 
 FloatArray = npt.NDArray[np.float64]
 

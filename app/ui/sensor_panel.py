@@ -22,9 +22,9 @@ import viser
 
 from app.dose.sensor_compare import SensorComparison, compare_sensors, predicted_sensor_dose_j_per_m2
 from app.exceptions import InputError
-from app.io.sensor_csv import recording_from_reader, write_sensor_csv
-from app.robot.sensor_sim import SimulatedSensorArray, default_sensor_bar
-from app.robot.uv_sensors import SensorArrayReader
+from app.sensors.recordings import recording_from_reader, write_sensor_csv
+from app.sensors.serial_reader import SensorArrayReader
+from app.sensors.sim_bar import SimulatedSensorArray, default_sensor_bar
 from app.ui.panel import wire
 from app.ui.session import Phase, Session
 
@@ -137,7 +137,7 @@ class SensorPanel:
         self.sim = None
 
     def _lamp(self) -> Any:
-        from app.io.lamp_files import load_lamp
+        from app.formats.lamp_files import load_lamp
 
         return load_lamp(self.session.settings.lamp)
 
@@ -172,10 +172,10 @@ class SensorPanel:
         if reader is None:
             return
         snap = reader.snapshot()
-        d_req = self.session.settings.required_dose_j_per_m2
+        required_dose_j_per_m2 = self.session.settings.required_dose_j_per_m2
         measured = snap.dose_j_per_m2
         predicted = self.predicted_j_per_m2(snap.count)
-        self.comparison = compare_sensors(measured, predicted, d_req)
+        self.comparison = compare_sensors(measured, predicted, required_dose_j_per_m2)
         below = int(self.comparison.below_required.sum())
         self.gui_status.content = (
             f"{'connected' if snap.connected else '**disconnected**'} · {snap.lines_ok} lines"
@@ -183,10 +183,10 @@ class SensorPanel:
             f"{below} of {snap.count} below D_req"
             + (f"  \n<small>{snap.last_error}</small>" if snap.last_error else "")
         )
-        self.gui_plot.figure = self._figure(measured, predicted, d_req)
+        self.gui_plot.figure = self._figure(measured, predicted, required_dose_j_per_m2)
 
     @staticmethod
-    def _figure(measured: FloatArray, predicted: FloatArray, d_req: float) -> go.Figure:
+    def _figure(measured: FloatArray, predicted: FloatArray, required_dose_j_per_m2: float) -> go.Figure:
         x = np.arange(1, len(measured) + 1)
         fig = go.Figure(
             [
@@ -194,7 +194,12 @@ class SensorPanel:
                 go.Bar(x=x, y=predicted, name="model", marker_color="#9ecae1"),
             ]
         )
-        fig.add_hline(y=d_req, line_dash="dash", line_color="red", annotation_text=f"D_req {d_req:.1f}")
+        fig.add_hline(
+            y=required_dose_j_per_m2,
+            line_dash="dash",
+            line_color="red",
+            annotation_text=f"D_req {required_dose_j_per_m2:.1f}",
+        )
         fig.update_layout(
             barmode="group", margin={"l": 30, "r": 10, "t": 10, "b": 30}, legend={"orientation": "h", "y": 1.1},
             xaxis_title="sensor", yaxis_title="dose [J/m²]",

@@ -16,16 +16,17 @@ import viser
 
 from app import job
 from app.exceptions import InputError, UvAppError
-from app.io.cloud_io import voxel_downsample
-from app.io.lamp_files import load_lamp
-from app.robot.kinematics import INITIAL_POSE, TUCK_POSE, rotation_to_wxyz
-from app.scene import load_scene
+from app.formats.lamp_files import load_lamp
+from app.geometry import rotation_to_wxyz
+from app.job.scene import load_scene
+from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
 from app.ui.region_editor import RegionEditor, pick_cloud_point
 from app.ui.scene_view import SceneView
 from app.ui.sensor_panel import SensorPanel
 from app.ui.session import Phase, Session, Topic
+from app.world.cloud_io import voxel_downsample
 from app.world.surface_helpers import auto_corners, snap_to_surface
 
 log = logging.getLogger(__name__)
@@ -301,8 +302,8 @@ class UvApp:
             )
         return nodes
 
-    def _show_dose(self, samples: Any, dose: npt.ArrayLike, d_req: float) -> None:
-        self.heatmap.show(samples, dose, HeatmapStyle(required_dose_j_per_m2=d_req))
+    def _show_dose(self, samples: Any, dose: npt.ArrayLike, required_dose_j_per_m2: float) -> None:
+        self.heatmap.show(samples, dose, HeatmapStyle(required_dose_j_per_m2=required_dose_j_per_m2))
 
     def _show_live(self) -> None:
         s = self.session

@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app import job
-from app.dose.pathogens import pathogen_library, required_dose_j_per_m2
+from app.dose.pathogens import dose_for_reduction, pathogen_library
 from app.exceptions import InputError
 from app.io.report import build_report, write_report_folder
 
@@ -143,7 +143,7 @@ class JobSettings:
     @property
     def required_dose_j_per_m2(self) -> float:
         """D_req [J/m²] from the core's formula."""
-        return required_dose_j_per_m2(self.k_m2_per_j, self.reduction_percent)
+        return dose_for_reduction(self.k_m2_per_j, self.reduction_percent)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from app.exceptions import InputError, UvAppError
-from app.io.sensor_csv import SensorReplay, read_sensor_csv, recording_from_reader, replay_chunks, write_sensor_csv
-from app.robot.sensor_stream import MODES
-from app.robot.uv_sensors import PORT_HELP, SensorArrayReader, SensorSnapshot
+from app.sensors.recordings import SensorReplay, read_sensor_csv, recording_from_reader, replay_chunks, write_sensor_csv
+from app.sensors.serial_reader import PORT_HELP, SensorArrayReader, SensorSnapshot
+from app.sensors.stream import MODES
 
 PROG = "uvbot sensors"
 
@@ -161,7 +161,7 @@ def run_sensors(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry for testing: ``python -m app.cli_sensors sensors --port ...``."""
+    """Stand-alone entry for testing: ``python -m app.sensors.cli sensors --port ...``."""
     parser = argparse.ArgumentParser(prog="uvbot")
     sub = parser.add_subparsers(dest="command", required=True)
     add_sensors_parser(sub)

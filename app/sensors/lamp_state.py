@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.exceptions import InputError
-from app.planning.path import LampPath
+from app.lamp_path import LampPath
 
 FloatArray = npt.NDArray[np.float64]
 LampState = Callable[[float], tuple[FloatArray, FloatArray, bool]]

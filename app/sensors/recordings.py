@@ -14,9 +14,9 @@ import numpy as np
 import numpy.typing as npt
 
 from app.exceptions import InputError, SensorStreamError
-from app.robot.pty_port import PtyPort
-from app.robot.sensor_stream import parse_numbers
-from app.robot.uv_sensors import SensorArrayReader
+from app.sensors.pty_port import PtyPort
+from app.sensors.serial_reader import SensorArrayReader
+from app.sensors.stream import parse_numbers
 
 FloatArray = npt.NDArray[np.float64]
 

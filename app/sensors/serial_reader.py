@@ -15,7 +15,7 @@ import numpy.typing as npt
 import serial
 
 from app.exceptions import InputError, SensorStreamError
-from app.robot.sensor_stream import SensorStreamDecoder, StreamSettings
+from app.sensors.stream import SensorStreamDecoder, StreamSettings
 
 FloatArray = npt.NDArray[np.float64]
 

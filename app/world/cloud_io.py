@@ -11,6 +11,7 @@ import numpy.typing as npt
 import open3d as o3d
 
 from app.exceptions import CloudError, InputError
+from app.geometry import rpy_to_matrix
 from app.world.cloud import Cloud
 
 FloatArray = npt.NDArray[np.float64]
@@ -22,17 +23,6 @@ _TRANSFORM_HELP = (
     'expected "x y z roll pitch yaw" (metres and radians; append "deg" for degrees), '
     "or 16 numbers of a row-major 4x4 matrix"
 )
-
-
-def rpy_to_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
-    """Rotation R = Rz(yaw)·Ry(pitch)·Rx(roll), the URDF / ROS fixed-axis roll-pitch-yaw convention."""
-    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
-    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
-    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def parse_cloud_to_base(text: str) -> FloatArray:

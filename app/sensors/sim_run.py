@@ -18,7 +18,7 @@ from app.exceptions import SensorStreamError
 
 def sensor_bar_on_region(plan: Any, *, length_m: float = 1.0, count: int = 15) -> np.ndarray:
     """Sensor positions (count, 3) [m]: a bar through the region's centre along the plane's u axis, on the surface."""
-    from app.robot.sensor_sim import default_sensor_bar
+    from app.sensors.sim_bar import default_sensor_bar
 
     region = plan.region
     u0, v0, u1, v1 = region.shape.bounds
@@ -33,8 +33,8 @@ def measure_run_with_sensor_bar(plan: Any, result: Any, *, seed: int = 0, timeou
     Raises:
         SensorStreamError: the simulated board's stream could not be read in time.
     """
-    from app.robot.sensor_sim import SimulatedSensorArray
-    from app.robot.uv_sensors import SensorArrayReader
+    from app.sensors.serial_reader import SensorArrayReader
+    from app.sensors.sim_bar import SimulatedSensorArray
 
     bar = sensor_bar_on_region(plan)
     path = result.executed_path

@@ -62,13 +62,14 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
         cloud_to_base: "x y z roll pitch yaw" of the cloud's frame in the robot base frame (file clouds).
         seed: Seed of the simulated sensor's noise.
     """
-    from app.io.cloud_io import load_cloud, parse_cloud_to_base, voxel_downsample
+    from app.world.cloud_io import load_cloud, parse_cloud_to_base, voxel_downsample
 
     if spec == "demo":
         if cloud_to_base is not None:
             raise InputError("--cloud-to-base applies to a cloud file, not to the demo scene")
         from app.robot.kinematics import FetchKinematics
-        from app.world import build_demo_scene, scan_scene
+        from app.world.demo_scene import build_demo_scene
+        from app.world.depth_camera import scan_scene
 
         demo = build_demo_scene()
         kin = FetchKinematics()

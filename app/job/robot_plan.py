@@ -1,15 +1,9 @@
-"""The robot side of a job: base parts, per-part coverage, IK, timing, and simulated execution.
-
-Execution streams the lamp poses of the actual joint states to the dose accumulators.
-"""
+"""The robot side of a job's plan: drive-along sweeps or base parts, per-part coverage, IK, timing."""
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
-import threading
-from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -17,17 +11,18 @@ import numpy.typing as npt
 
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
-from app.exceptions import InputError, UnreachableError
+from app.exceptions import UnreachableError
+from app.geometry import planar_pose
+from app.job.scene import Scene
+from app.lamp_path import LampPath
 from app.planning.coverage import CoverageParams, CoveragePlan, plan_coverage
-from app.planning.path import LampPath
 from app.planning.region import MIN_CORNER_SEPARATION_M, Region, make_region
 from app.planning.surface_grid import region_grid
-from app.scene import Scene
+from app.robot.base_route import base_route
+from app.robot.fetch import kinematics, lamp_ik, lamp_path_from_trajectory
+from app.world.obstacles import ObstacleBox, floor_free_from, obstacle_boxes
 
 if TYPE_CHECKING:  # the robot modules load pinocchio, TOPP-RA and ruckig: imported where first needed
-    from shapely.geometry import Point
-
-    from app.robot.base_placement import ObstacleBox
     from app.robot.timing import JointTrajectory, TimedPath
 
 FloatArray = npt.NDArray[np.float64]
@@ -69,59 +64,6 @@ class RobotPlan:
         ]
 
 
-@functools.cache
-def kinematics():
-    """The Fetch kinematics from our URDF (loaded once)."""
-    from app.robot.kinematics import FetchKinematics
-
-    return FetchKinematics()
-
-
-@functools.cache
-def lamp_ik():
-    """The lamp IK without collision checks (used for reach maps)."""
-    from app.robot.ik import LampIk
-
-    return LampIk(kinematics())
-
-
-def obstacle_boxes(scene: Scene | None, region: Region) -> list[ObstacleBox]:
-    """Boxes the arm and base must avoid, from the world model: the supporting table and the objects on it."""
-    from app.robot.base_placement import ObstacleBox
-
-    if scene is None:
-        return []
-    p = np.asarray(scene.cloud.points_m)  # type: ignore[attr-defined]
-    poly = region.polygon_world_m
-    lo, hi = poly.min(axis=0)[:2] - 0.6, poly.max(axis=0)[:2] + 0.6
-    near = p[(p[:, 0] > lo[0]) & (p[:, 0] < hi[0]) & (p[:, 1] > lo[1]) & (p[:, 1] < hi[1])]
-    top_z = float(np.median(poly[:, 2]))
-    surface = near[np.abs(near[:, 2] - top_z) < 0.03]
-    boxes = []
-    if len(surface):
-        smin, smax = np.percentile(surface[:, :2], 0.5, axis=0), np.percentile(surface[:, :2], 99.5, axis=0)
-        boxes.append(
-            ObstacleBox(center_m=np.array([*(smin + smax) / 2, top_z / 2]), size_m=np.array([*(smax - smin), top_z]))
-        )
-        above = near[
-            (near[:, 2] > top_z + 0.02)
-            & (near[:, 2] < top_z + 0.6)
-            & np.all(near[:, :2] >= smin, axis=1)
-            & np.all(near[:, :2] <= smax, axis=1)
-        ]
-        if len(above) > 20:
-            import open3d as o3d
-
-            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above))
-            labels = np.asarray(pc.cluster_dbscan(eps=0.03, min_points=10))
-            for lab in range(labels.max() + 1 if labels.size else 0):
-                c = above[labels == lab]
-                bmin, bmax = c.min(axis=0), c.max(axis=0)
-                bmin[2] = top_z
-                boxes.append(ObstacleBox(center_m=(bmin + bmax) / 2, size_m=np.maximum(bmax - bmin, 0.01)))
-    return boxes
-
-
 def _clean_outline(polygon_world_m: FloatArray) -> FloatArray:
     """A part's outline without the near-duplicate vertices that clipping one polygon by another leaves."""
     keep = [0]
@@ -135,28 +77,10 @@ def _clean_outline(polygon_world_m: FloatArray) -> FloatArray:
     return polygon_world_m[keep]
 
 
-def _planar_T(x: float, y: float, yaw: float) -> FloatArray:
-    T = np.eye(4)
-    c, s = math.cos(yaw), math.sin(yaw)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[0, 3], T[1, 3] = x, y
-    return T
-
-
-def lamp_path_from_trajectory(traj: object) -> LampPath:
-    """World-frame lamp poses through forward kinematics of a joint trajectory (base pose per sample)."""
-    kin = kinematics()
-    p_b, a_b = kin.lamp_poses(traj.q)  # type: ignore[attr-defined]
-    Ts = traj.Ts_world_base  # type: ignore[attr-defined]
-    p_w = np.einsum("tij,tj->ti", Ts[:, :3, :3], p_b) + Ts[:, :3, 3]
-    a_w = np.einsum("tij,tj->ti", Ts[:, :3, :3], a_b)
-    return LampPath(times_s=traj.times_s, positions_m=p_w, axes=a_w, lamp_on=traj.lamp_on)  # type: ignore[attr-defined]
-
-
 def _plan_part(
     part: object,
     lamp: Lamp,
-    d_req: float,
+    required_dose_j_per_m2: float,
     params: CoverageParams,
     *,
     boxes: list[ObstacleBox],
@@ -186,7 +110,7 @@ def _plan_part(
     prm = params
     replanned = False
     while True:  # at most one re-plan at a lower speed
-        cov = plan_coverage(sub, lamp, d_req, prm, surface=sub_grid, surface_offset=offset)  # type: ignore[arg-type]
+        cov = plan_coverage(sub, lamp, required_dose_j_per_m2, prm, surface=sub_grid, surface_offset=offset)  # type: ignore[arg-type]
         timed = time_lamp_path(ik, cov.waypoints, T)
         if not timed.speed_changes:
             break
@@ -226,68 +150,6 @@ def _hold(q: FloatArray, T_world_base: FloatArray, duration_s: float, *, part_in
     )
 
 
-def floor_free_from(
-    scene: Scene | None, *, z_from_m: float = 0.03, z_to_m: float = 1.9
-) -> Callable[[float, float], bool] | None:
-    """floor_free(x, y) for base placement: no world-model point between z_from and z_to within 5 cm of (x, y)."""
-    if scene is None:
-        return None
-    from scipy.spatial import KDTree
-
-    p = np.asarray(scene.cloud.points_m)  # type: ignore[attr-defined]
-    p = p[(p[:, 2] > z_from_m) & (p[:, 2] < z_to_m)]
-    if not len(p):
-        return lambda x, y: True
-    tree = KDTree(p[:, :2])
-    return lambda x, y: not tree.query_ball_point([x, y], 0.05)
-
-
-def _base_route(
-    T_from: FloatArray, T_to: FloatArray, boxes: list[ObstacleBox], *, radius_m: float = 0.33
-) -> list[tuple[FloatArray, FloatArray]]:
-    """Legs of the base drive between two poses: the shortest way around the boxes (grown by the base radius)."""
-    import heapq
-
-    from shapely.geometry import LineString, box
-
-    a, b = T_from[:2, 3], T_to[:2, 3]
-    grown = [
-        box(*(o.center_m[:2] - o.size_m[:2] / 2 - radius_m), *(o.center_m[:2] + o.size_m[:2] / 2 + radius_m))
-        for o in boxes
-    ]  # type: ignore[attr-defined]
-    inner = [g.buffer(-1e-6) for g in grown]
-    nodes = [a, b] + [np.asarray(c) for g in grown for c in np.asarray(g.exterior.coords)[:4]]
-    nodes = [p for i, p in enumerate(nodes) if i < 2 or not any(g.contains(shapely_point(p)) for g in inner)]
-
-    def clear(p: FloatArray, q: FloatArray) -> bool:
-        seg = LineString([p, q])
-        return not any(seg.intersects(g) for g in inner)
-
-    dist = {0: 0.0}
-    prev: dict[int, int] = {}
-    heap = [(0.0, 0)]
-    while heap:
-        d, i = heapq.heappop(heap)
-        if i == 1:
-            break
-        if d > dist.get(i, np.inf):
-            continue
-        for j in range(len(nodes)):
-            if j != i and clear(nodes[i], nodes[j]):
-                nd = d + float(np.linalg.norm(nodes[j] - nodes[i]))
-                if nd < dist.get(j, np.inf):
-                    dist[j], prev[j] = nd, i
-                    heapq.heappush(heap, (nd, j))
-    if 1 not in dist:
-        raise UnreachableError("the base cannot drive between two parts: no route around the table")
-    route = [1]
-    while route[-1] != 0:
-        route.append(prev[route[-1]])
-    yaw_to = math.atan2(T_to[1, 0], T_to[0, 0])
-    poses = [T_from] + [_planar_T(float(nodes[i][0]), float(nodes[i][1]), yaw_to) for i in route[::-1][1:-1]] + [T_to]
-    return [(poses[i], poses[i + 1]) for i in range(len(poses) - 1)]
-
-
 def _join_motions(motions: list[object], boxes: list[ObstacleBox]) -> JointTrajectory:
     """The whole job's joint trajectory from the parts' (or sides') lamp-on motions, in order.
 
@@ -320,22 +182,15 @@ def _drive(q: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[Obst
     """The base's drive between two poses around the boxes, arm held at q, lamp off."""
     from app.robot.timing import base_drive
 
-    legs = _base_route(T_from, T_to, boxes)
+    legs = base_route(T_from, T_to, boxes)
     via = [b[:2, 3] for _, b in legs[:-1]]
     return base_drive(np.asarray(q, float), T_from, T_to, via_xy_m=np.array(via) if via else None)
-
-
-def shapely_point(p: FloatArray) -> Point:
-    """A shapely point (x, y)."""
-    from shapely.geometry import Point
-
-    return Point(float(p[0]), float(p[1]))
 
 
 def _plan_sweeps(
     region: Region,
     lamp: Lamp,
-    d_req: float,
+    required_dose_j_per_m2: float,
     params: CoverageParams,
     *,
     grid: SurfaceSamples,
@@ -367,14 +222,14 @@ def _plan_sweeps(
     def in_collision_at(q: FloatArray, T_world_base: FloatArray) -> bool:
         return bool(boxes) and make_box_collision_checker(ik, boxes, T_world_base)(q)
 
-    floor_free = floor_free_from(scene)
+    floor_free = floor_free_from(scene.cloud.points_m) if scene is not None else None
     failures = []
     for direction in (None, region.plane.T_world_plane[:3, 1]):
         # Lanes along the region's longest direction first, then across it (a patch in a long table's middle).
         if direction is not None:
             region = make_region(region.corners_world_m, lane_direction=direction)
         try:
-            cov = plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset)  # type: ignore[arg-type]
+            cov = plan_coverage(region, lamp, required_dose_j_per_m2, params, surface=grid, surface_offset=offset)  # type: ignore[arg-type]
             sides = [
                 plan_side(
                     region, cov, lanes, heading_sign=sign, base_v_m=v_base, ik=ik,
@@ -420,7 +275,7 @@ def _plan_sweeps(
 def plan_robot(
     region: Region,
     lamp: Lamp,
-    d_req: float,
+    required_dose_j_per_m2: float,
     params: CoverageParams,
     *,
     grid: SurfaceSamples,
@@ -434,7 +289,9 @@ def plan_robot(
     offset = scene.surface_offset if scene is not None else None
     occluder = None  # the plane-grid check: occlusion is judged on the real-surface map
     if not use_robot:
-        cov = plan_coverage(region, lamp, d_req, params, surface=grid, surface_offset=offset, occluder=occluder)
+        cov = plan_coverage(
+            region, lamp, required_dose_j_per_m2, params, surface=grid, surface_offset=offset, occluder=occluder
+        )
         return [cov], None, [cov.path], []
 
     from app.robot.base_placement import BasePart, plan_base_parts
@@ -444,11 +301,11 @@ def plan_robot(
     # lane ends are still dosed by the lamp on the lane line (seen in execution, not in the plan).
     sweep_params = params
     params = dataclasses.replace(params, run_up_time_s=max(params.run_up_time_s, 2 * SimParams().controller_lag_s))
-    boxes = obstacle_boxes(scene, region)
+    boxes = obstacle_boxes(scene.cloud.points_m, region.polygon_world_m) if scene is not None else []
     notes: list[str] = []
 
     def check_part(part: BasePart) -> tuple[Region, CoveragePlan, object, list[str]]:
-        return _plan_part(part, lamp, d_req, params, boxes=boxes, offset=offset, cell_m=cell_m)
+        return _plan_part(part, lamp, required_dose_j_per_m2, params, boxes=boxes, offset=offset, cell_m=cell_m)
 
     sweep_failure: str | None = None
     if base_pose_xy_yaw is None and sweep:
@@ -456,14 +313,14 @@ def plan_robot(
             # A sweep's lane ends are the base braking on the lane line and its lane changes happen at rest, so
             # the controller's lag does not cut them short: no extra run-up (checked on the lagging simulator).
             plan, path = _plan_sweeps(
-                region, lamp, d_req, sweep_params, grid=grid, scene=scene, boxes=boxes, offset=offset
+                region, lamp, required_dose_j_per_m2, sweep_params, grid=grid, scene=scene, boxes=boxes, offset=offset
             )
             return [p.coverage for p in plan.parts], plan, [path], list(plan.notes)
         except UnreachableError as exc:
             sweep_failure = f"no drive-along sweep: {exc}"
             notes.append(f"{sweep_failure}; the region is covered part by part")
     if base_pose_xy_yaw is not None:
-        T = _planar_T(*base_pose_xy_yaw)
+        T = planar_pose(*base_pose_xy_yaw)
         part = BasePart(
             T_world_base=T,
             polygon_world_m=region.polygon_world_m,
@@ -479,7 +336,9 @@ def plan_robot(
                 " planner place it"
             ) from None
     else:
-        probe = plan_coverage(region, lamp, d_req, params)  # lanes run past each part by overshoot + run-up
+        probe = plan_coverage(
+            region, lamp, required_dose_j_per_m2, params
+        )  # lanes run past each part by overshoot + run-up
         try:
             parts = plan_base_parts(
                 region.polygon_world_m,
@@ -488,7 +347,7 @@ def plan_robot(
                 lamp.footprint_radius_m(params.height_m),
                 ik=lamp_ik(),
                 obstacles=boxes,
-                floor_free=floor_free_from(scene),
+                floor_free=(floor_free_from(scene.cloud.points_m) if scene is not None else None),
                 run_up_m=params.run_up_m,
                 lane_extension_m=probe.overshoot_m + probe.run_up_m,
                 check_part=check_part,
@@ -508,75 +367,3 @@ def plan_robot(
     reach = float(np.mean([p.timed.ik.reachable_fraction for p in robot_parts]))  # type: ignore[attr-defined]
     plan = RobotPlan(parts=tuple(robot_parts), trajectory=trajectory, reachable_fraction=reach, notes=tuple(notes))
     return [p.coverage for p in robot_parts], plan, [lamp_path_from_trajectory(trajectory)], notes
-
-
-def execute_robot(
-    plan: object,
-    *,
-    time_scale: float,
-    stop_event: threading.Event,
-    on_samples: Callable[..., None],
-    batch: int = 10,
-) -> tuple[float, list[str]]:
-    """Run the job's trajectory on the simulated Fetch; stream lamp poses of the actual joint states.
-
-    Returns:
-        (executed duration [s], notes).
-    """
-    from app.job import ExecState
-    from app.robot.sim_backend import SimParams, SimulatedFetch
-    from app.robot.timing import lead
-
-    robot = plan.robot  # type: ignore[attr-defined]
-    if robot is None:
-        raise InputError("this plan has no robot motion (planned with use_robot=False): nothing to execute")
-    traj = robot.trajectory
-    req = plan.request  # type: ignore[attr-defined]
-    sim = SimulatedFetch(
-        kinematics(),
-        params=SimParams(
-            realtime_factor=None if math.isinf(time_scale) else time_scale, adaptive_speed=req.adaptive_speed
-        ),
-        lamp=plan.lamp if (req.lamp_decay or req.adaptive_speed) else None,  # type: ignore[attr-defined]
-    )
-    duration_plan = float(traj.duration_s)
-    buf: list[tuple[float, FloatArray, FloatArray, bool, FloatArray, FloatArray]] = []
-
-    def flush() -> None:
-        if not buf:
-            return
-        t = np.array([b[0] for b in buf])
-        state = ExecState(
-            progress_fraction=min(1.0, buf[-1][0] / max(duration_plan, 1e-9)),
-            robot_time_s=buf[-1][0],
-            q=buf[-1][4],
-            T_world_base=buf[-1][5],
-            lamp_position_m=buf[-1][1],
-            finished=False,
-        )
-        on_samples(
-            t, np.array([b[1] for b in buf]), np.array([b[2] for b in buf]), np.array([b[3] for b in buf]), state
-        )
-        buf.clear()
-
-    def on_joint_state(t: float, q: FloatArray, T_wb: FloatArray, p: FloatArray, a: FloatArray, on: bool) -> None:
-        if stop_event.is_set():
-            sim.stop()
-        buf.append((t, p, a, on, q, T_wb))
-        if len(buf) >= batch + 1:
-            flush()
-
-    # The controller lags by τ: command each pose τ ahead (feed-forward) so that the actual motion is the
-    # planned one, turn-arounds included; the dose still comes from the motion the simulator produces.
-    command = lead(traj, sim.params.controller_lag_s) if req.lag_compensation else traj
-    result = sim.execute(command, on_joint_state=on_joint_state)
-    flush()
-    notes = []
-    if result.stopped:
-        notes.append(
-            f"stopped after {result.completed_fraction * 100:.1f} % of the planned motion; the dose delivered"
-            " so far is kept"
-        )
-    if req.adaptive_speed:
-        notes.append(f"adaptive speed: slowest progress rate {float(result.progress_rate.min()):.3f}")
-    return float(result.times_s[-1]), notes

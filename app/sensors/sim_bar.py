@@ -20,9 +20,9 @@ import numpy.typing as npt
 from app.dose.irradiance import Occluder, irradiance_w_per_m2
 from app.dose.lamp import Lamp
 from app.exceptions import InputError
-from app.planning.path import LampPath
-from app.robot.lamp_state import LampState, lamp_state_from_path
-from app.robot.pty_port import PtyPort
+from app.lamp_path import LampPath
+from app.sensors.lamp_state import LampState, lamp_state_from_path
+from app.sensors.pty_port import PtyPort
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -1,0 +1,1 @@
+"""File formats read at the edges, below the job layer: lamp files (CSV profiles, IES photometry)."""

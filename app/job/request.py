@@ -1,0 +1,75 @@
+"""What the supervisor asks for, and the one place the required dose is resolved from it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import numpy.typing as npt
+
+from app.dose.lamp import Lamp
+from app.dose.pathogens import Pathogen, check_k, dose_for_reduction, find_pathogen
+from app.exceptions import InputError
+from app.planning.coverage import CoverageParams, SpeedRule
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class JobRequest:
+    """What the supervisor asked for."""
+
+    corners_world_m: FloatArray
+    """Region corners in the world (= base at start) frame, in order around the boundary, shape (P, 3) [m]."""
+    reduction_percent: float
+    """Disinfection rate, e.g. 99.9 [%]."""
+    k_m2_per_j: float | None = None
+    """Custom rate constant [m²/J]; otherwise the pathogen's."""
+    pathogen: str | None = None
+    lamp: str = "seed-flashlight"
+    height_m: float = 0.30
+    speed_rule: SpeedRule = "optimal"
+    safety_margin: float = 1.05
+    cell_m: float = 0.005
+    base_pose_xy_yaw: tuple[float, float, float] | None = None
+    """Base pose chosen by hand (x [m], y [m], yaw [rad]); None lets the planner place the base."""
+    use_robot: bool = True
+    """Plan and execute on the (simulated) Fetch; False flies the lamp path directly (no arm)."""
+    drive_along: bool = True
+    """With the planner placing the base: sweep long tables with the base driving each lane (one lane layout,
+    one or two sides); False: cover the region part by part, one base pose each."""
+    lamp_decay: bool = False
+    """Apply the lamp's measured output decay over the job."""
+    adaptive_speed: bool = False
+    """Slow the motion as the lamp fades so the dose stays ≥ D_req."""
+    lag_compensation: bool = True
+    """Command each pose the controller's lag τ ahead (feed-forward), so the actual motion follows the plan;
+    False commands the plan as is (the seed paper's robot, whose lane ends the lag overdosed)."""
+    real_surface_dose: bool = True
+    """Also accumulate dose on the real surface points (cloud) with occlusion, when a scene exists."""
+
+    def __post_init__(self) -> None:
+        if (self.k_m2_per_j is None) == (self.pathogen is None):
+            raise InputError("give either a pathogen or a custom k (m²/J), not both and not neither")
+        if self.k_m2_per_j is not None:
+            check_k(self.k_m2_per_j)
+        if not 0.001 <= self.cell_m <= 0.05:
+            raise InputError(f"cell size {self.cell_m} m is not allowed: use 0.001 … 0.05 m")
+        object.__setattr__(self, "corners_world_m", np.asarray(self.corners_world_m, dtype=np.float64))
+
+    def coverage_params(self) -> CoverageParams:
+        """The coverage planner's knobs this request sets."""
+        return CoverageParams(height_m=self.height_m, speed_rule=self.speed_rule, safety_margin=self.safety_margin)
+
+
+def resolve_dose(request: JobRequest, lamp: Lamp) -> tuple[Pathogen | None, float, float, list[str]]:
+    """(pathogen, k [m²/J], D_req [J/m²], warnings) for a request."""
+    pathogen = None
+    warnings: list[str] = []
+    if request.pathogen is not None:
+        pathogen = find_pathogen(request.pathogen, lamp_wavelength_nm=lamp.wavelength_nm)
+        k = pathogen.k_m2_per_j
+        warnings += pathogen.warnings_for(lamp.wavelength_nm)
+    else:
+        k = check_k(request.k_m2_per_j)
+    return pathogen, k, dose_for_reduction(k, request.reduction_percent), warnings

@@ -1,0 +1,1 @@
+"""The UV sensor array: serial reader, stream, pty port, simulated bar, recordings, its CLI."""
