@@ -49,7 +49,12 @@ def _points(cloud: Cloud | npt.ArrayLike) -> FloatArray:
 def ransac_plane(
     points_m: FloatArray, *, distance_threshold_m: float = 0.01, iterations: int = 500, seed: int = 0
 ) -> tuple[FloatArray, float]:
-    """RANSAC plane (Open3D ``segment_plane``), then a least-squares refit on its inliers.
+    """RANSAC plane (numpy, seeded), then a least-squares refit on its inliers.
+
+    Open3D's ``segment_plane`` runs its trials on several threads and gives a different plane from
+    call to call even with ``o3d.utility.random.seed`` set (auto-corners moved by µm between calls);
+    this one draws its trials from ``np.random.default_rng(seed)``, so the same points give the same
+    plane bit for bit.
 
     Returns:
         (unit normal n (3,), offset d) with n·p + d = 0 on the plane; n's sign is arbitrary.
@@ -59,13 +64,31 @@ def ransac_plane(
     """
     if points_m.shape[0] < 3:
         raise CloudError(f"a plane needs ≥ 3 points; got {points_m.shape[0]}")
-    o3d.utility.random.seed(seed)
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(points_m)))
-    model, inliers = pc.segment_plane(float(distance_threshold_m), 3, int(iterations))
-    q = points_m[np.asarray(inliers)]
+    pts = np.ascontiguousarray(points_m, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    best_count, best_model = -1, None
+    chunk = max(1, min(int(iterations), 2_000_000 // max(len(pts), 1)))
+    for start in range(0, int(iterations), chunk):
+        m = min(chunk, int(iterations) - start)
+        tri = pts[rng.integers(0, len(pts), size=(m, 3))]  # (m, 3, 3)
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(n, axis=1)
+        ok = norm > 1e-12
+        if not np.any(ok):
+            continue
+        n, p0 = n[ok] / norm[ok, None], tri[ok, 0]
+        d = -np.einsum("ij,ij->i", n, p0)
+        counts = np.count_nonzero(np.abs(pts @ n.T + d) < distance_threshold_m, axis=0)
+        i = int(np.argmax(counts))  # the first best: ties resolve the same way every time
+        if counts[i] > best_count:
+            best_count, best_model = int(counts[i]), (n[i], float(d[i]))
+    if best_model is None:
+        raise CloudError(f"the {pts.shape[0]} points are all collinear: no plane fits them")
+    model_n, model_d = best_model
+    q = pts[np.abs(pts @ model_n + model_d) < distance_threshold_m]
     c = q.mean(axis=0)
     n = np.linalg.svd(q - c, full_matrices=False)[2][2]
-    if n @ np.asarray(model[:3]) < 0:
+    if n @ model_n < 0:
         n = -n
     return n, float(-n @ c)
 
