@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,7 @@ import open3d as o3d
 from app.exceptions import CloudError, InputError
 from app.geometry import rpy_to_matrix
 from app.world.cloud import Cloud
+from app.world.cloud_headers import check_xyz_rows, expected_pcd_points, expected_ply_points
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -73,6 +76,17 @@ def parse_cloud_to_base(text: str) -> FloatArray:
     raise InputError(f"cloud-to-base transform {text!r} has {len(values)} numbers: {_TRANSFORM_HELP}")
 
 
+@contextlib.contextmanager
+def _quiet_open3d() -> Iterator[None]:
+    """Open3D's own warnings off (they go to stdout and would break ``--json``); we check the result."""
+    level = o3d.utility.get_verbosity_level()
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    try:
+        yield
+    finally:
+        o3d.utility.set_verbosity_level(level)
+
+
 def _read_npz(path: Path) -> tuple[FloatArray, npt.NDArray[np.uint8] | None]:
     with np.load(path) as data:
         key = next((k for k in ("points", "points_m", "xyz") if k in data.files), None)
@@ -98,9 +112,26 @@ def _read_npz(path: Path) -> tuple[FloatArray, npt.NDArray[np.uint8] | None]:
     return pts, colors
 
 
+MAX_COORDINATE_M = 1.0e4
+"""A point farther than this from the cloud's origin is corrupt data, not a measurement (10 km) [m]."""
+
+
 def _read_open3d(path: Path) -> tuple[FloatArray, npt.NDArray[np.uint8] | None]:
-    pc = o3d.io.read_point_cloud(path, remove_nan_points=False, remove_infinite_points=False)
+    data = path.read_bytes()
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        expected = expected_ply_points(path, data)
+    elif suffix == ".pcd":
+        expected = expected_pcd_points(path, data)
+    else:
+        expected = check_xyz_rows(path, data)
+    with _quiet_open3d():
+        pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pc.points, dtype=np.float64)
+    if pts.shape[0] != expected:
+        raise CloudError(
+            f"{path}: Open3D read {pts.shape[0]} points where the file holds {expected}: refusing a partial cloud"
+        )
     colors = None
     if pc.has_colors() and len(pc.colors) == len(pts):
         colors = np.clip(np.round(np.asarray(pc.colors) * 255.0), 0, 255).astype(np.uint8)
@@ -133,7 +164,7 @@ def load_cloud(path: str | Path, *, T_world_cloud: npt.ArrayLike | None = None, 
         raise CloudError(f"{p}: no such point cloud file")
     try:
         pts, colors = _read_npz(p) if suffix == ".npz" else _read_open3d(p)
-    except (OSError, ValueError) as exc:
+    except Exception as exc:  # a corrupt .npz raises BadZipFile, EOFError, KeyError, MemoryError…
         if isinstance(exc, CloudError):
             raise
         raise CloudError(f"{p}: cannot read it as {suffix}: {exc}") from None
@@ -144,6 +175,13 @@ def load_cloud(path: str | Path, *, T_world_cloud: npt.ArrayLike | None = None, 
     finite = np.all(np.isfinite(pts), axis=1)
     if not np.any(finite):
         raise CloudError(f"{p}: all {pts.shape[0]} points are NaN or infinite (no returns)")
+    far = np.abs(pts[finite]).max(axis=1) > MAX_COORDINATE_M
+    if np.any(far):
+        i = int(np.flatnonzero(finite)[np.argmax(far)])
+        raise CloudError(
+            f"{p}: point {i + 1} at {pts[i].tolist()} lies more than {MAX_COORDINATE_M:g} m from the origin:"
+            " corrupt data (or not metres)"
+        )
     cloud = Cloud(
         points_m=pts[finite], colors_rgb=None if colors is None else colors[finite], frame="file", source=str(p)
     )
