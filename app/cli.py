@@ -194,7 +194,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             raise InputError("--sensor-bar measures an executed run: add --execute")
         from app.sensors.sim_run import measure_run_with_sensor_bar
 
-        sensors = measure_run_with_sensor_bar(plan, result, seed=args.seed)
+        sensors = measure_run_with_sensor_bar(
+            plan.lamp, plan.region, result.executed_path, plan.required_dose_j_per_m2,
+            lamp_decay=plan.request.lamp_decay, seed=args.seed,
+        )  # fmt: skip
     report = write_report(args.out, plan, result, build_report(plan, result, sensors=sensors), images=True)
     if args.json:
         print(json.dumps(report, default=float))

@@ -90,7 +90,14 @@ def test_sensor_bar_measures_the_run(plan_and_half_run) -> None:
 
     run = ExecutionResult(executed=plan.predicted, duration_s=plan.planned_duration_s, stopped_early=False,
                           executed_path=plan.planned_path)  # fmt: skip
-    out = measure_run_with_sensor_bar(plan, run, seed=1)
+    out = measure_run_with_sensor_bar(
+        plan.lamp,
+        plan.region,
+        run.executed_path,
+        plan.required_dose_j_per_m2,
+        lamp_decay=plan.request.lamp_decay,
+        seed=1,
+    )
     assert len(out["sensors"]) == 15
     assert out["lines_bad"] == 0
     measured = np.array([s["measured_j_per_m2"] for s in out["sensors"]])

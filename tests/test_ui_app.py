@@ -14,6 +14,7 @@ import pytest
 from viser import _messages
 
 from app import job
+from app.sensors.sim_bar import sensor_bar_on_region
 from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp, start
 from app.ui.session import Phase, PreviewAhead
 from app.world.demo_scene import DemoSceneParams
@@ -139,8 +140,18 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
         assert len(heat) >= 5
         times = np.array([t for t, _ in watcher.frames])
         assert len(times) > 5
-        v = ui.session.result.executed.verdict
-        assert 0.0 <= v.coverage_fraction <= 1.0
+        maps = ui.session.result.executed
+        v = maps.verdict
+        # The fraction recomputed from the executed map's own arrays: the area of the region's samples ≥ D_req.
+        on_surface = maps.surface_verdict is not None
+        samples = maps.surface if on_surface else maps.grid
+        dose = maps.surface_dose_j_per_m2 if on_surface else maps.grid_dose_j_per_m2
+        assert samples is not None
+        assert dose is not None
+        m, area = samples.region_mask, samples.area_m2
+        covered = m & (dose >= plan.required_dose_j_per_m2)
+        assert v.coverage_fraction == pytest.approx(area[covered].sum() / area[m].sum(), rel=1e-12)
+        assert v.coverage_fraction == 1.0  # a whole run over the free patch between the mug and the box passes
         watcher.click_button(ui.panel.gui_approve)
         assert watcher.wait_for(lambda: ui.session.phase == Phase.APPROVED, timeout_s=20.0)
     finally:
@@ -279,16 +290,21 @@ def test_fault_mid_run_shows_the_dose_and_a_message(ui: UvApp, tab: WsTab, robot
 
 
 def test_simulated_sensor_bar_measures_the_run(ui: UvApp, tab: WsTab) -> None:
-    """Connected to the simulated bar, the sensors under the lamp's lanes record dose and the chart shows D_req."""
+    """Connected to the simulated bar on the planned region, every sensor records dose and the chart shows D_req."""
     tab.click_button(ui.panel.gui_rate, "90 %")
+    corners = np.array([[0.65, -0.12, 0.72], [0.85, -0.12, 0.72], [0.85, 0.12, 0.72], [0.65, 0.12, 0.72]])
+    ui.session.set_corners(corners)
+    tab.click_button(ui.panel.gui_plan)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
     tab.click_button(ui.sensors.gui_connect)
     assert tab.wait_for(lambda: ui.sensors.reader is not None, timeout_s=10.0), _notifications(tab)
     try:
-        # A region across the bar's middle sensors (the bar runs along y through the table's centre).
-        corners = np.array([[0.65, -0.12, 0.72], [0.85, -0.12, 0.72], [0.85, 0.12, 0.72], [0.65, 0.12, 0.72]])
-        ui.session.set_corners(corners)
-        tab.click_button(ui.panel.gui_plan)
-        assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+        bar = ui.sensors.positions_m
+        assert bar is not None
+        np.testing.assert_array_equal(bar, sensor_bar_on_region(ui.session.plan.region))
+        # The region's longest side is along y: the bar runs along y through its centre, over its 0.24 m.
+        np.testing.assert_allclose(bar[:, 0], 0.75, atol=1e-3)
+        np.testing.assert_allclose(np.sort(bar[:, 1])[[0, -1]], [-0.112, 0.112], atol=1e-3)
         ui.session.time_scale = ui.session.plan.planned_duration_s / 3.0
         tab.click_button(ui.panel.gui_execute)
         assert tab.wait_for(lambda: ui.session.phase == Phase.DONE, timeout_s=60.0)
@@ -298,9 +314,9 @@ def test_simulated_sensor_bar_measures_the_run(ui: UvApp, tab: WsTab) -> None:
         ui.sensors.refresh()
         cmp = ui.sensors.comparison
         assert cmp is not None
-        inside = np.abs(ui.sensors.positions_m[:, 1]) < 0.08  # sensors well inside the region's y span
+        inside = np.abs(bar[:, 1]) < 0.08  # sensors well inside the region's y span
         assert np.all(cmp.predicted_j_per_m2[inside] >= ui.session.settings.required_dose_j_per_m2 * 0.9)
-        assert np.all(cmp.measured_j_per_m2[inside] > 0)
+        assert np.all(cmp.measured_j_per_m2 > 0)
         assert "D_req" in str(ui.sensors.gui_plot.figure.to_dict())
     finally:
         tab.click_button(ui.sensors.gui_disconnect)

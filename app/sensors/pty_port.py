@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import os
 import select
+import threading
 import time
 import tty
+from typing import TYPE_CHECKING
 
 from app.exceptions import SensorStreamError
+
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self from Python 3.11
 
 
 class PtyPort:
@@ -77,3 +82,64 @@ class PtyPort:
                 os.close(fd)
             except OSError:
                 pass
+
+
+class PtyBoard:
+    """A board played on a :class:`PtyPort` by a background writer: start, wait until done, stop.
+
+    Subclasses write their lines in :meth:`_play`, returning early once ``_stop`` is set; ``done`` is set
+    when it returns. The pty exists from construction on, so a reader can open ``device_path`` before
+    ``start()``.
+    """
+
+    thread_name = "pty board"
+    """Name of the writer thread."""
+
+    def __init__(self) -> None:
+        """Create the pseudo-terminal.
+
+        Raises:
+            SensorStreamError: The system cannot create one.
+        """
+        self.port = PtyPort()
+        self.device_path = self.port.device_path
+        self.done = threading.Event()
+        """Set once the writer has finished (played everything, or was stopped)."""
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _play(self) -> None:
+        """Write the board's lines to ``self.port`` until done or ``self._stop`` is set."""
+        raise NotImplementedError
+
+    def _run(self) -> None:
+        try:
+            self._play()
+        finally:
+            self.done.set()
+
+    def start(self) -> Self:
+        """Start writing in a background thread."""
+        self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until the writer has finished; False on timeout."""
+        return self.done.wait(timeout_s)
+
+    def stop(self) -> None:
+        """Stop writing and close the pseudo-terminal (the reader sees a disconnect; idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self.port.close()
+
+    def __enter__(self) -> Self:
+        """Nothing to do: start explicitly once the reader is open."""
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Stop on leaving a ``with`` block."""
+        self.stop()

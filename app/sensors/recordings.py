@@ -5,7 +5,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.exceptions import InputError, SensorStreamError
-from app.sensors.pty_port import PtyPort
+from app.sensors.pty_port import PtyBoard
 from app.sensors.serial_reader import SensorArrayReader
 from app.sensors.stream import parse_numbers
 
@@ -157,12 +156,14 @@ def replay_chunks(recording: SensorRecording, *, period_s: float = BOARD_PERIOD_
     return [(float(ti), format_board_line(row)) for ti, row in zip(t, recording.dose_j_per_m2, strict=True)]
 
 
-class SensorReplay:
+class SensorReplay(PtyBoard):
     """Plays byte chunks on a pseudo-terminal at their times (divided by ``speed``), like the board would.
 
     Open a :class:`SensorArrayReader` on ``device_path`` first, then ``start()``: lines written before
     the reader opens the port are flushed by pyserial's open, as a real board's would be.
     """
+
+    thread_name = "uv-sensor replay"
 
     def __init__(self, chunks: Sequence[tuple[float, bytes]], *, speed: float = 1.0) -> None:
         """Prepare the replay (the pseudo-terminal exists from here on).
@@ -178,56 +179,26 @@ class SensorReplay:
             raise InputError(f"replay speed {speed} is not allowed: it must be > 0 (1 = recorded pace, 20 = faster)")
         if not chunks:
             raise InputError("nothing to replay: the recording is empty")
+        super().__init__()
         self._chunks = list(chunks)
         self.speed = float(speed)
-        self.port = PtyPort()
-        self.device_path = self.port.device_path
         data = b"".join(c for _, c in self._chunks)
         self.expected_lines = sum(1 for ln in data.split(b"\n")[:-1] if ln.strip())
         """Non-blank newline-terminated lines in the chunks: what a reader will count (good + bad)."""
-        self.done = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     @property
     def duration_s(self) -> float:
         """Wall time the replay takes [s]."""
         return (self._chunks[-1][0] - self._chunks[0][0]) / self.speed
 
-    def start(self) -> SensorReplay:
-        """Start writing in a background thread."""
-        self._thread = threading.Thread(target=self._run, name="uv-sensor replay", daemon=True)
-        self._thread.start()
-        return self
-
-    def _run(self) -> None:
+    def _play(self) -> None:
         t_first = self._chunks[0][0]
         wall0 = time.monotonic()
         for t, data in self._chunks:
             if self._stop.is_set():
-                break
+                return
             if math.isfinite(self.speed):
                 delay = wall0 + (t - t_first) / self.speed - time.monotonic()
                 if delay > 0 and self._stop.wait(delay):
-                    break
+                    return
             self.port.write_line(data, wait_s=1.0)
-        self.done.set()
-
-    def wait(self, timeout_s: float) -> bool:
-        """Block until every chunk was written; False on timeout."""
-        return self.done.wait(timeout_s)
-
-    def stop(self) -> None:
-        """Stop writing and close the pseudo-terminal (the reader sees a disconnect)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-        self.port.close()
-
-    def __enter__(self) -> SensorReplay:
-        """Nothing to do: start explicitly once the reader is open."""
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        """Stop on leaving a ``with`` block."""
-        self.stop()

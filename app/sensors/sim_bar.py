@@ -13,6 +13,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -22,7 +23,10 @@ from app.dose.lamp import Lamp
 from app.exceptions import InputError
 from app.lamp_path import LampPath
 from app.sensors.lamp_state import LampState, lamp_state_from_path
-from app.sensors.pty_port import PtyPort
+from app.sensors.pty_port import PtyBoard
+
+if TYPE_CHECKING:
+    from app.planning.region import Region
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -56,6 +60,27 @@ def default_sensor_bar(
         )
     s = ((np.arange(count) + 0.5) / count - 0.5) * length_m
     return c[None, :] + s[:, None] * (d / np.linalg.norm(d))[None, :]
+
+
+def sensor_bar_on_region(region: Region, *, length_m: float = 1.0, count: int = 15) -> FloatArray:
+    """Where the simulated bar lies on a marked region: through its centre, along the lanes, on its plane.
+
+    The bar runs along the plane's x axis (the region's longest direction, the lanes' direction) through
+    the centre of the polygon's bounding box, shortened to the region's extent along it, so every sensor
+    sits on the region. The CLI's ``--sensor-bar`` run and the web app's simulated bar both place it here.
+
+    Args:
+        region: The marked region.
+        length_m: Longest bar [m] (the paper's is 1 m).
+        count: Number of sensors.
+
+    Returns:
+        Sensor positions, shape (count, 3) [m], world frame.
+    """
+    u0, v0, u1, v1 = region.shape.bounds
+    centre = region.plane.to_world(np.array([[(u0 + u1) / 2, (v0 + v1) / 2]]))[0]
+    direction = region.plane.T_world_plane[:3, 0]
+    return default_sensor_bar(centre, direction, length_m=min(length_m, u1 - u0), count=count)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -132,8 +157,10 @@ def sensor_readings_w_per_m2(
     return np.where(r < quirks.noise_gate_w_per_m2, 0.0, r)
 
 
-class SimulatedSensorArray:
+class SimulatedSensorArray(PtyBoard):
     """Virtual sensors that print cumulative doses on a pseudo-terminal, one line per firmware loop."""
+
+    thread_name = "simulated UV sensors"
 
     def __init__(
         self,
@@ -184,6 +211,7 @@ class SimulatedSensorArray:
             raise InputError(f"simulated sensor output '{output}' is not one of ['dose', 'irradiance']")
         if not (loop_period_s > 0 and time_scale > 0):
             raise InputError(f"loop period {loop_period_s} s and time scale {time_scale} must be > 0")
+        super().__init__()
         self.lamp = lamp
         self.positions_m = x
         self.normals = n / np.linalg.norm(n, axis=1, keepdims=True)
@@ -198,12 +226,7 @@ class SimulatedSensorArray:
         self.apply_decay = apply_decay
         self.decimals = decimals
         self.output = output
-        self.port = PtyPort()
-        self.device_path = self.port.device_path
-        self.done = threading.Event()
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._dose = np.zeros(x.shape[0])
         self._t: float | None = None
         self.loops = 0
@@ -267,18 +290,11 @@ class SimulatedSensorArray:
             lines.append((", ".join(f"{v:.{self.decimals}f}" for v in values) + "\r\n").encode())
         return lines
 
-    def start(self) -> SimulatedSensorArray:
-        """Start the firmware loop in a background thread."""
-        self._thread = threading.Thread(target=self._run, name="simulated UV sensors", daemon=True)
-        self._thread.start()
-        return self
-
-    def _run(self) -> None:
+    def _play(self) -> None:
         if self.clock is not None:
             self._follow_clock(self.clock)
         else:
             self._paced()
-        self.done.set()
 
     def _paced(self) -> None:
         """Internal clock: batches of loops (64 when unpaced, ~0.1 s of simulated time when paced)."""
@@ -323,23 +339,3 @@ class SimulatedSensorArray:
                     return
                 continue
             self._stop.wait(poll_s)
-
-    def wait(self, timeout_s: float) -> bool:
-        """Block until ``duration_s`` of simulated time was printed; False on timeout."""
-        return self.done.wait(timeout_s)
-
-    def stop(self) -> None:
-        """Stop the loop and close the pseudo-terminal (idempotent)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-        self.port.close()
-
-    def __enter__(self) -> SimulatedSensorArray:
-        """Nothing to do: start once the reader is open."""
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        """Stop on leaving a ``with`` block."""
-        self.stop()

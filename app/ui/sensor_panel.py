@@ -1,10 +1,12 @@
 """UV sensor panel: connect to the sensor bar (or the demo's simulated one), live measured vs model bars, CSV export.
 
-The simulated bar (port "simulated") prints the board's protocol on a pseudo-terminal and is read through
-pyserial like the real board. It sees the planned lamp path at the executing robot's clock (the
-simulator's joint-state stream is not exposed pose by pose); the model's bars come from the same
-accumulator as the dose map (``predicted_sensor_dose_j_per_m2``), fed the planned path up to the robot's time,
-and the executed path at the end.
+The bar lies on the planned region where ``sensor_bar_on_region`` puts it (through the region's centre along
+the lanes; the CLI's ``--sensor-bar`` run places it the same way), fixed at "Connect". The simulated bar
+(port "simulated") prints the board's protocol on a pseudo-terminal and is read through pyserial like the
+real board; it sees the lamp where the executing robot actually put it (FK of the simulated joint states)
+at the robot's clock. The model's bars come from the same accumulator as the dose map
+(``predicted_sensor_dose_j_per_m2``), fed the executed lamp path so far, and the whole executed path at
+the end.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import logging
 import tempfile
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -24,9 +26,13 @@ from app.dose.sensor_compare import SensorComparison, compare_sensors, predicted
 from app.exceptions import InputError
 from app.sensors.recordings import recording_from_reader, write_sensor_csv
 from app.sensors.serial_reader import SensorArrayReader
-from app.sensors.sim_bar import SimulatedSensorArray, default_sensor_bar
+from app.sensors.sim_bar import SimulatedSensorArray, sensor_bar_on_region
 from app.ui.panel import wire
 from app.ui.session import Phase, Session
+
+if TYPE_CHECKING:
+    from app.dose.lamp import Lamp
+    from app.job import JobExecution
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +47,7 @@ class _RobotClock:
     def __init__(self, session: Session) -> None:
         self.session = session
         self.offset_s = 0.0
-        self._seen: Any = None
+        self._seen: JobExecution | None = None
 
     def __call__(self) -> float:
         ex = self.session.execution
@@ -64,10 +70,12 @@ class _RobotClock:
 class SensorPanel:
     """The "UV sensors" folder and its live bar chart."""
 
-    def __init__(self, server: viser.ViserServer, session: Session, *, bar_center_m: npt.ArrayLike) -> None:
-        """Build the folder; the simulated bar lies along y through ``bar_center_m`` (the demo table's centre)."""
+    def __init__(self, server: viser.ViserServer, session: Session) -> None:
+        """Build the folder; the bar is placed on the planned region at "Connect"."""
         self.server, self.session = server, session
-        self.positions_m = default_sensor_bar(center_m=bar_center_m, direction=(0.0, 1.0, 0.0))
+        self.positions_m: FloatArray | None = None
+        """Where the bar lies, shape (N, 3) [m], world frame; None while connected without a plan (no model)."""
+        self._markers: viser.PointCloudHandle | None = None
         self.reader: SensorArrayReader | None = None
         self.sim: SimulatedSensorArray | None = None
         self.clock = _RobotClock(session)
@@ -88,10 +96,6 @@ class SensorPanel:
         wire(self.gui_connect, "Connect sensors", self.connect)
         wire(self.gui_disconnect, "Disconnect sensors", self.disconnect)
         self.gui_export.on_click(self._export)
-        self.markers = server.scene.add_point_cloud(
-            "/sensors/bar", self.positions_m.astype(np.float32) + np.array([0, 0, 0.004], np.float32), (255, 140, 0),
-            point_size=0.015, visible=False,
-        )  # fmt: skip
         self._thread = threading.Thread(target=self._refresh_loop, name="uvbot-sensors", daemon=True)
         self._thread.start()
 
@@ -102,18 +106,22 @@ class SensorPanel:
             raise InputError("already connected: disconnect first")
         port = self.gui_port.value.strip()
         count = int(self.gui_count.value)
+        plan = self.session.plan
+        if port == SIMULATED and plan is None:
+            raise InputError("plan a region first: the simulated bar lies on the planned region")
+        self.positions_m = None if plan is None else sensor_bar_on_region(plan.region, count=count)
         if port == SIMULATED:
-            if count != len(self.positions_m):
-                raise InputError(f"the simulated bar has {len(self.positions_m)} sensors; set Sensors to that")
-            lamp = self._lamp()
-            self.sim = SimulatedSensorArray(lamp, self.positions_m, self.clock.lamp_state, clock=self.clock).start()
+            assert self.positions_m is not None
+            self.sim = SimulatedSensorArray(
+                self._lamp(), self.positions_m, self.clock.lamp_state, clock=self.clock
+            ).start()
             port = self.sim.device_path
         try:
             self.reader = SensorArrayReader(port, baud=int(self.gui_baud.value), count=count).start()
         except Exception:
             self._close_sim()
             raise
-        self.markers.visible = self.sim is not None
+        self._show_markers()
         self.gui_connect.disabled, self.gui_disconnect.disabled, self.gui_export.disabled = True, False, False
 
     def disconnect(self) -> None:
@@ -122,7 +130,9 @@ class SensorPanel:
             self.reader.stop()
         self.reader = None
         self._close_sim()
-        self.markers.visible = False
+        if self._markers is not None:
+            self._markers.remove()
+            self._markers = None
         self.gui_connect.disabled, self.gui_disconnect.disabled = False, True
         self.gui_status.content = "not connected"
 
@@ -136,26 +146,35 @@ class SensorPanel:
             self.sim.stop()
         self.sim = None
 
-    def _lamp(self) -> Any:
+    def _lamp(self) -> Lamp:
         from app.formats.lamp_files import load_lamp
 
         return load_lamp(self.session.settings.lamp)
 
+    def _show_markers(self) -> None:
+        """The bar's sensors as orange points just above the surface."""
+        if self.positions_m is None:
+            return
+        self._markers = self.server.scene.add_point_cloud(
+            "/sensors/bar", self.positions_m.astype(np.float32) + np.array([0, 0, 0.004], np.float32), (255, 140, 0),
+            point_size=0.015,
+        )  # fmt: skip
+
     # ---- live chart -----------------------------------------------------------------------------
     def predicted_j_per_m2(self, count: int) -> FloatArray:
         """The model at the sensors, from the lamp poses the robot actually made (so far, or the whole run)."""
-        s = self.session
-        if count != len(self.positions_m) or s.plan is None:
+        s, bar = self.session, self.positions_m
+        if bar is None or count != len(bar) or s.plan is None:
             return np.zeros(count)
         plan = s.plan
         if s.result is not None:
-            return predicted_sensor_dose_j_per_m2(plan.lamp, s.result.executed_path, self.positions_m)
+            return predicted_sensor_dose_j_per_m2(plan.lamp, s.result.executed_path, bar)
         if s.phase != Phase.EXECUTING or s.execution is None:
             return np.zeros(count)
         so_far = s.execution.executed_path_so_far()
         if so_far is None or so_far.times_s.size < 2:
             return np.zeros(count)
-        return predicted_sensor_dose_j_per_m2(plan.lamp, so_far, self.positions_m)
+        return predicted_sensor_dose_j_per_m2(plan.lamp, so_far, bar)
 
     def _refresh_loop(self) -> None:
         while not self._stop.wait(1.0 / REFRESH_HZ):

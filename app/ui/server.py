@@ -96,10 +96,7 @@ class UvApp:
         self.editor = RegionEditor(server, scene.cloud.points_m)
         self.panel = Panel(server, has_voxels=True)
         self.heatmap = HeatmapLayer(server)
-        bar_center = (
-            scene.demo.table_top_corners_m.mean(axis=0) if scene.demo is not None else np.median(cloud.points_m, axis=0)
-        )
-        self.sensors = SensorPanel(server, self.session, bar_center_m=bar_center)
+        self.sensors = SensorPanel(server, self.session)
         self._path_nodes: list[Any] = []
         self._lanes_drawn = 0
         self._q = np.asarray(INITIAL_POSE, dtype=np.float64)
