@@ -27,14 +27,14 @@ def test_first_order_decay_inverts() -> None:
         assert math.exp(-0.2 * d) == pytest.approx(survival_fraction(pct), rel=1e-12)
 
 
-@pytest.mark.parametrize("bad", [0, -0.1, "abc", float("nan"), float("inf")])
+@pytest.mark.parametrize("bad", [0, -0.1, "abc", float("nan"), float("inf"), 1e308, 5e-324])
 def test_bad_k_names_the_value(bad: object) -> None:
-    """K ≤ 0 or not a number is refused with a message naming it and the allowed range."""
-    with pytest.raises(InputError, match=r"k = .*> 0"):
+    """K ≤ 0, outside [1e-5, 100] m²/J or not a number is refused with a message naming it and the allowed range."""
+    with pytest.raises(InputError, match=r"k = .*\[1e-05, 100\] m²/J"):
         dose_for_reduction(bad, 90)
 
 
-@pytest.mark.parametrize("bad", [0, 100, -5, 120, "x"])
+@pytest.mark.parametrize("bad", [0, 100, -5, 120, "x", 1e-320, 99.99999999999999])
 def test_bad_reduction(bad: object) -> None:
     """A reduction outside (0, 100) % is refused."""
     with pytest.raises(InputError, match="reduction"):
@@ -61,8 +61,40 @@ def test_staph_aureus_surface_254_is_a_published_order_of_magnitude() -> None:
 
 def test_unknown_pathogen_suggests_close_names() -> None:
     """A misspelt name is refused with close suggestions."""
-    with pytest.raises(InputError, match="Escherichia coli"):
-        find_pathogen("E. coli")
+    with pytest.raises(InputError, match=r"'Ebloa'.*did you mean 'Ebola Sudan \(seed paper\)'"):
+        find_pathogen("Ebloa")
+
+
+@pytest.mark.parametrize(
+    ("name", "species"),
+    [
+        ("SARS-CoV-2", "SARS-CoV-2"),
+        ("covid", "SARS-CoV-2"),
+        ("E. coli", "Escherichia coli"),
+        ("ecoli", "Escherichia coli"),
+        ("MRSA", "Staphylococcus aureus"),
+        ("C. diff", "Clostridioides difficile spores"),
+        ("staphylococcus AUREUS", "Staphylococcus aureus"),
+    ],
+)
+def test_common_names_find_their_organism(name: str, species: str) -> None:
+    """Common names and abbreviations resolve to the organism they stand for."""
+    assert find_pathogen(name).name.split(" · ")[0] == species
+
+
+@pytest.mark.parametrize(("name", "listed"), [("virus", "Vaccinia virus"), ("staph", "Staphylococcus epidermis")])
+def test_ambiguous_names_list_the_candidates(name: str, listed: str) -> None:
+    """A name that fits several organisms is refused with the candidates, never taken as one of them."""
+    with pytest.raises(InputError, match=rf"{name!r} is ambiguous.*{listed}"):
+        find_pathogen(name)
+
+
+def test_sars_cov_2_entries_hold_only_its_strains() -> None:
+    """The SARS-CoV-2 entries are built from the SARS-CoV-2 rows of guv-calcs' Human coronavirus."""
+    lib = pathogen_library()
+    sars = [p for n, p in lib.items() if n.startswith("SARS-CoV-2 · ")]
+    assert sars
+    assert all(p.measurements >= 1 for p in sars)
 
 
 def test_wavelength_mismatch_warns() -> None:

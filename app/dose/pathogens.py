@@ -7,13 +7,13 @@ measurements with their references), plus the seed paper's Ebola Sudan figure.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import functools
 import math
 import warnings
 
 import numpy as np
 
+from app.dose.pathogen_names import resolve_species
 from app.exceptions import InputError
 
 STANDARD_REDUCTIONS_PERCENT = (90.0, 99.0, 99.9, 99.99, 99.999)
@@ -22,6 +22,8 @@ WAVELENGTH_MISMATCH_NM = 10.0
 """A rate constant measured this far from the lamp's wavelength no longer describes that lamp [nm]."""
 
 SEED_PATHOGEN = "Ebola Sudan (seed paper)"
+SARS_COV_2 = "SARS-CoV-2"
+"""The SARS-CoV-2 strains of guv-calcs' "Human coronavirus" rows, as an organism of their own."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -63,31 +65,47 @@ class Pathogen:
         return out
 
 
+K_RANGE_M2_PER_J = (1e-5, 100.0)
+"""Rate constants allowed [m²/J]: the library spans 0.001–2.8; outside this range a k is a typo (or a
+unit slip) and the dose it gives (0.0 or inf J/m² at the extremes of a float) means nothing."""
+REDUCTION_RANGE_PERCENT = (1e-3, 100.0 - 1e-10)
+"""Reductions allowed [%]: 0.001 % up to a 10-log (99.99999999 %) and a little beyond; closer to 0 or 100 %
+a float cannot tell the survival fraction from 1 or 0."""
+
+
 def check_k(k_m2_per_j: object) -> float:
-    """A rate constant as a float, or InputError naming the bad value."""
+    """A rate constant as a float, or InputError naming the bad value and the allowed range."""
+    lo, hi = K_RANGE_M2_PER_J
     try:
         k = float(k_m2_per_j)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        raise InputError(f"k = {k_m2_per_j!r} is not a number: k must be a number > 0 m²/J") from None
-    if not (math.isfinite(k) and k > 0):
-        raise InputError(f"k = {k_m2_per_j} m²/J is not allowed: k must be a finite number > 0 m²/J")
+        raise InputError(f"k = {k_m2_per_j!r} is not a number: k must be a number in [{lo:g}, {hi:g}] m²/J") from None
+    if not (math.isfinite(k) and lo <= k <= hi):
+        raise InputError(f"k = {k_m2_per_j} m²/J is not allowed: k must lie in [{lo:g}, {hi:g}] m²/J")
     return k
 
 
 def survival_fraction(reduction_percent: object) -> float:
-    """Reduction [%] in (0, 100) → survival fraction S = 1 − percent/100."""
+    """Reduction [%] in the allowed range → survival fraction S = 1 − percent/100."""
+    lo, hi = REDUCTION_RANGE_PERCENT
     try:
         pct = float(reduction_percent)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        raise InputError(f"reduction {reduction_percent!r} is not a number: give a percentage in (0, 100)") from None
-    if not (math.isfinite(pct) and 0.0 < pct < 100.0):
-        raise InputError(f"reduction {reduction_percent} % is not allowed: it must lie strictly between 0 and 100 %")
+        raise InputError(
+            f"reduction {reduction_percent!r} is not a number: give a percentage in [{lo:g}, {hi:.10f}] %"
+        ) from None
+    if not (math.isfinite(pct) and lo <= pct <= hi):
+        raise InputError(
+            f"reduction {reduction_percent} % is not allowed: it must lie in [{lo:g}, {hi:.10f}] % (above 0, below 100)"
+        )
     return 1.0 - pct / 100.0
 
 
 def dose_for_reduction(k_m2_per_j: object, reduction_percent: object) -> float:
-    """D = −ln(S)/k [J/m²] for first-order decay S = exp(−k·D)."""
-    return -math.log(survival_fraction(reduction_percent)) / check_k(k_m2_per_j)
+    """D = −ln(S)/k [J/m²] for first-order decay S = exp(−k·D); finite and > 0 over the allowed ranges."""
+    survival_fraction(reduction_percent)
+    pct = float(reduction_percent)  # type: ignore[arg-type]
+    return -math.log1p(-pct / 100.0) / check_k(k_m2_per_j)
 
 
 @functools.cache
@@ -100,6 +118,7 @@ def pathogen_library() -> dict[str, Pathogen]:
     with warnings.catch_warnings():
         # guv-calcs sets a pandas option that pandas 3 deprecates; nothing for our users to act on.
         warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
+        import pandas as pd
         from guv_calcs.efficacy.data import InactivationData  # pandas-heavy: imported on first use
 
         df = InactivationData.get_full()
@@ -113,6 +132,9 @@ def pathogen_library() -> dict[str, Pathogen]:
             reference="Seed paper (UV disinfection with a mobile manipulator): Ebola Sudan, k = 0.0867 m²/J",
         )
     }
+    # guv-calcs files SARS-CoV-2 under "Human coronavirus" (with 229E, OC43, NL63): its strains get their own entries.
+    sars = df[(df["Species"] == "Human coronavirus") & df["Strain"].astype(str).str.contains("SARS-CoV-2", regex=False)]
+    df = pd.concat([df, sars.assign(Species=SARS_COV_2)])
     for (species, medium, wl), group in df.groupby(["Species", "Medium", "wavelength [nm]"]):  # pyright: ignore[reportGeneralTypeIssues]
         k = group["k1 [cm2/mJ]"].astype(float).to_numpy() * 0.1  # pyright: ignore[reportAttributeAccessIssue]
         k_med = float(np.median(k))
@@ -138,22 +160,25 @@ def pathogen_library() -> dict[str, Pathogen]:
 
 
 def find_pathogen(name: str, *, lamp_wavelength_nm: float | None = None) -> Pathogen:
-    """An entry by exact name, or by species (preferring surface data at the lamp's wavelength).
+    """An entry by its exact name, or by organism (preferring surface data at the lamp's wavelength).
+
+    The organism is the species' own name, a common name (``covid``, ``E. coli``, ``MRSA``, ``C. diff``)
+    or the words of exactly one species' name; see :func:`app.dose.pathogen_names.resolve_species`.
 
     Raises:
-        InputError: no entry matches; the message suggests close names.
+        InputError: no organism or several fit the name; the message lists them or suggests close names.
     """
     lib = pathogen_library()
     key = name.strip().lower()
     for entry_name, entry in lib.items():
         if entry_name.lower() == key:
             return entry
-    matches = [p for p in lib.values() if key and key in p.name.lower()]
-    if matches:
-        target_wl = 254.0 if lamp_wavelength_nm is None else lamp_wavelength_nm
-        return min(matches, key=lambda p: (p.medium != "surface", abs(p.wavelength_nm - target_wl), p.name))
-    close = difflib.get_close_matches(name, list(lib), n=3, cutoff=0.4)
-    species = sorted({n.split(" · ")[0] for n in lib})
-    close += [s for s in difflib.get_close_matches(name, species, n=3, cutoff=0.5) if s not in close]
-    hint = f"; did you mean {', '.join(repr(c) for c in close[:4])}?" if close else "; use --k for a custom constant"
-    raise InputError(f"unknown pathogen {name!r} (the library has {len(lib)} entries){hint}")
+    species = resolve_species(name, {species_of(n) for n in lib})
+    matches = [p for n, p in lib.items() if species_of(n) == species]
+    target_wl = 254.0 if lamp_wavelength_nm is None else lamp_wavelength_nm
+    return min(matches, key=lambda p: (p.medium != "surface", abs(p.wavelength_nm - target_wl), p.name))
+
+
+def species_of(entry_name: str) -> str:
+    """The organism of a library entry's name ("Escherichia coli · surface · 254 nm" → "Escherichia coli")."""
+    return entry_name.split(" · ", maxsplit=1)[0]
