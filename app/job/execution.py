@@ -21,6 +21,7 @@ from app.robot.backend import MeasuredState, RobotBackend
 from app.robot.fetch import kinematics
 
 if TYPE_CHECKING:
+    from app.job.interlocks import InterlockGuard
     from app.robot.sim_backend import SimulatedFetch
 
 FloatArray = npt.NDArray[np.float64]
@@ -51,11 +52,15 @@ class JobExecution:
         on_state: Callable[[ExecState], None] | None = None,
         scene: Scene | None = None,
         backend: RobotBackend | None = None,
+        interlocks: InterlockGuard | None = None,
     ) -> None:
         """Prepare (not start) an execution of ``plan`` on ``backend`` (default: the simulated Fetch).
 
         ``time_scale`` > 1 runs the simulator faster than real time (a real robot always runs at ×1).
+        ``interlocks``: run under the UV-C interlocks (arming countdown, presence, lamp-on limit); None runs
+        the plan straight through (tests, benchmarks).
         """
+        self.interlocks = interlocks
         if not time_scale > 0:
             raise InputError(f"time scale must be > 0; got {time_scale}")
         self.plan = plan
@@ -157,7 +162,12 @@ class JobExecution:
 
     def _run(self) -> None:
         try:
-            duration, notes = execute_robot(self.plan, self.backend, stop_event=self._stop, on_samples=self._on_samples)
+            if self.interlocks is not None:
+                duration, notes = self.interlocks.run(
+                    self.plan, self.backend, stop_event=self._stop, on_samples=self._on_samples, execute=execute_robot
+                )
+            else:
+                duration, notes = execute_robot(self.plan, self.backend, stop_event=self._stop, on_samples=self._on_samples)
             self._finish(duration, notes, stopped_early=self._stop.is_set())
         except Exception as exc:  # a fault mid-run: the dose delivered so far is still the run's result
             self.error = exc
@@ -199,9 +209,12 @@ def execute_job(
     on_state: Callable[[ExecState], None] | None = None,
     scene: Scene | None = None,
     backend: RobotBackend | None = None,
+    interlocks: InterlockGuard | None = None,
 ) -> JobExecution:
     """Start executing a plan on a robot backend (default: the simulated Fetch); returns the running execution."""
-    return JobExecution(plan, time_scale=time_scale, on_state=on_state, scene=scene, backend=backend).start()
+    return JobExecution(
+        plan, time_scale=time_scale, on_state=on_state, scene=scene, backend=backend, interlocks=interlocks
+    ).start()
 
 
 def simulated_backend(plan: JobPlan, *, time_scale: float = 1.0) -> SimulatedFetch:
