@@ -12,13 +12,16 @@ import viser
 from app.dose.pathogens import SEED_PATHOGEN, STANDARD_REDUCTIONS_PERCENT, Pathogen, pathogen_library
 from app.exceptions import UvAppError
 from app.formats.lamp_files import BUILTIN_LAMPS
-from app.ui.session import JobSettings, Phase
+from app.ui.session import SPEED_CHOICES, JobSettings, Phase
 
 log = logging.getLogger(__name__)
 
 SPEED_RULES = ("optimal", "paper")
 RATE_LABELS = tuple(f"{p:g} %" for p in STANDARD_REDUCTIONS_PERCENT)
 K_RANGE_M2_PER_J = (0.0005, 3.0)
+SPEED_LABELS = tuple(f"×{c:g}" for c in SPEED_CHOICES)
+PLAN_HINT_NO_CORNERS = 'Mark the surface first: click "Suggested corners" (or click at least 3 corners on it)'
+PLAN_HINT = "Plan lanes, speed, the base and the arm's motion for the marked surface, with the predicted dose"
 
 
 def notify_error(client: viser.ClientHandle | None, title: str, exc: BaseException) -> None:
@@ -69,10 +72,13 @@ class Panel:
         self.server = server
         self.library = pathogen_library()
         defaults = JobSettings()
+        self._paced = False
         with gui.add_folder("Surface"):
             self.gui_click_mode = gui.add_checkbox("Click adds corners", initial_value=True)
             self.gui_region_text = gui.add_markdown("0 corner(s): click on the surface to add at least 3")
-            self.gui_suggest = gui.add_button("Suggested corners")
+            self.gui_suggest = gui.add_button(
+                "Suggested corners", color="blue", hint="Start here: corners on the table the camera sees"
+            )
             self.gui_snap = gui.add_button("Snap to surface")
             self.gui_remove_last = gui.add_button("Remove last corner")
             self.gui_clear = gui.add_button("Clear corners")
@@ -96,8 +102,11 @@ class Panel:
             self.gui_initial_pose = gui.add_button("Initial pose")
             self.gui_tuck = gui.add_button("Tuck arm")
         with gui.add_folder("Job"):
-            self.gui_plan = gui.add_button("Plan path", color="blue")
+            self.gui_plan = gui.add_button("Plan path", color="blue", disabled=True, hint=PLAN_HINT_NO_CORNERS)
+            self.gui_plan_hint = gui.add_markdown(f"<small>{PLAN_HINT_NO_CORNERS}</small>")
             self.gui_execute = gui.add_button("Execute path", color="green", disabled=True)
+            self.gui_speed = gui.add_dropdown("Simulation speed", SPEED_LABELS, initial_value=SPEED_LABELS[0])
+            self.gui_speed_text = gui.add_markdown("")
             self.gui_stop = gui.add_button("Stop", color="red", disabled=True)
             self.gui_progress = gui.add_progress_bar(0.0)
             self.gui_phase_text = gui.add_markdown("**idle**")
@@ -107,6 +116,25 @@ class Panel:
             self.gui_touch_up = gui.add_button("Touch up", disabled=True)
             self.gui_approve = gui.add_button("Approve", color="green", disabled=True)
             self.gui_reject = gui.add_button("Reject", color="red", disabled=True)
+
+    def speed_factor(self) -> float:
+        """The simulation speed chosen in the dropdown (×1, ×5, ×20)."""
+        return float(self.gui_speed.value.lstrip("×"))
+
+    def show_speed(self, time_scale: float, *, paced: bool) -> None:
+        """Which speed the next run goes at; a paced (real) robot offers only ×1."""
+        self._paced = paced
+        label = f"×{time_scale:g}"
+        with self.server.atomic():
+            if label in SPEED_LABELS and self.gui_speed.value != label:
+                self.gui_speed.value = label
+            self.gui_speed.disabled = paced
+            self.gui_speed_text.content = (
+                "<small>a real robot runs at ×1</small>"
+                if paced
+                else f"<small>the next run: **×{time_scale:g}**"
+                " (same motion, same dose; the simulator's clock runs faster)</small>"
+            )
 
     def rate_percent(self) -> float:
         """The disinfection rate of the button group's last click [%]."""
@@ -131,6 +159,10 @@ class Panel:
         with self.server.atomic():
             self.gui_phase_text.content = f"**{phase.value}**"
             self.gui_plan.disabled = executing or corners < 3
+            hint = PLAN_HINT_NO_CORNERS if corners < 3 else "" if executing else PLAN_HINT
+            self.gui_plan.hint = hint or "The robot is executing: stop it first"
+            self.gui_plan_hint.content = f"<small>{PLAN_HINT_NO_CORNERS}</small>" if corners < 3 else ""
+            self.gui_speed.disabled = executing or self._paced
             self.gui_execute.disabled = phase != Phase.PLANNED or not has_plan
             self.gui_stop.disabled = not executing
             self.gui_touch_up.disabled = phase != Phase.DONE

@@ -33,6 +33,33 @@ need a matte material: the URDF's meshes carry colours only, which a glTF loader
 metal, black without an environment to reflect."""
 
 
+FIRST_VIEW_OFFSET = np.array([-1.1, -1.3, 1.2])
+"""Where the page's first camera stands relative to the middle of robot and table, per metre of their extent:
+behind the robot, to its right and above, so both fill the view and the table's top is seen."""
+
+
+def first_view(
+    surface_corners_m: npt.ArrayLike | None, T_world_base: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """(camera position, look-at point) [m] of the page's first view: the robot and the surface to mark.
+
+    Args:
+        surface_corners_m: The suggested corners of the surface in front of the robot, shape (P, 3), or None
+            (then a point 0.8 m ahead of the robot at table height stands for it).
+        T_world_base: The robot's base pose (4, 4); the identity by default.
+    """
+    T = np.eye(4) if T_world_base is None else np.asarray(T_world_base, dtype=np.float64)
+    robot = T[:3, 3] + np.array([0.0, 0.0, 0.6])
+    if surface_corners_m is None:
+        pts = np.array([T[:3, :3] @ [0.8, 0.0, 0.0] + T[:3, 3] + [0.0, 0.0, 0.72]])
+    else:
+        pts = np.asarray(surface_corners_m, dtype=np.float64).reshape(-1, 3)
+    both = np.vstack([pts, robot])
+    look_at = 0.5 * (both.min(axis=0) + both.max(axis=0))
+    extent = max(float(np.linalg.norm(both.max(axis=0) - both.min(axis=0))), 0.8)
+    return look_at + FIRST_VIEW_OFFSET * extent, look_at
+
+
 def cone_mesh(radius_m: float, length_m: float, segments: int = CONE_SEGMENTS) -> tuple[FloatArray, np.ndarray]:
     """An open cone with its apex at the origin, opening along +z to a circle of ``radius_m`` at ``length_m``.
 

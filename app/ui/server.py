@@ -23,7 +23,7 @@ from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
 from app.ui.region_editor import RegionEditor, pick_cloud_point
-from app.ui.scene_view import SceneView
+from app.ui.scene_view import SceneView, first_view
 from app.ui.sensor_panel import SensorPanel
 from app.ui.session import Phase, Session, Topic
 from app.world.cloud_io import voxel_downsample
@@ -93,6 +93,7 @@ class UvApp:
             voxel_centers_m=scene.voxels.voxel_centers_m(),
             voxel_size_m=scene.voxel_resolution_m,
         )
+        self._first_view()
         self.editor = RegionEditor(server, scene.cloud.points_m)
         self.panel = Panel(server, has_voxels=True)
         self.heatmap = HeatmapLayer(server)
@@ -126,6 +127,7 @@ class UvApp:
         wire(p.gui_speed_rule, "Speed rule", lambda: s.update_settings(speed_rule=p.gui_speed_rule.value))
         wire(p.gui_pathogen, "Pathogen", self._pick_pathogen)
         wire(p.gui_plan, "Plan path", self._plan)
+        wire(p.gui_speed, "Simulation speed", lambda: s.set_time_scale(p.speed_factor()))
         wire(p.gui_execute, "Execute path", s.execute)
         wire(p.gui_stop, "Stop", s.stop)
         wire(p.gui_touch_up, "Touch up", s.touch_up)
@@ -141,6 +143,16 @@ class UvApp:
         """Stop the run, the sensors and the timers (the server itself is stopped by its owner)."""
         self.sensors.close()
         self.session.close()
+
+    def _first_view(self) -> None:
+        """A new tab opens looking at the robot and the surface it would disinfect (not the whole room)."""
+        try:
+            corners = auto_corners(self.scene.cloud)
+        except UvAppError:  # no table in front of the robot: look ahead of it
+            corners = None
+        position, look_at = first_view(corners)
+        camera = self.server.initial_camera
+        camera.position, camera.look_at, camera.up = tuple(position), tuple(look_at), (0.0, 0.0, 1.0)
 
     def _suggest(self) -> None:
         self.session.set_corners(auto_corners(self.scene.cloud))
@@ -199,6 +211,7 @@ class UvApp:
             _, status = self.editor.render(list(s.corners))
             self.panel.gui_region_text.content = status
         elif topic == Topic.SETTINGS:
+            self.panel.show_speed(s.time_scale, paced=s.paced)
             lamp = self._lamp(s.settings.lamp)
             self.panel.show_settings(s.settings, None if lamp is None else lamp.wavelength_nm)
             if lamp is not None:

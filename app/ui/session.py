@@ -27,6 +27,9 @@ from app.io.report import build_report, write_report_folder
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
 
+SPEED_CHOICES = (1.0, 5.0, 20.0)
+"""The simulated robot's speed-ups a supervisor may pick to watch a job (a real robot always runs at ×1)."""
+
 
 def _request_key(request: job.JobRequest) -> tuple:
     """A hashable value equal for equal requests (arrays by shape and bytes)."""
@@ -183,6 +186,8 @@ class Session:
         self.scene = scene
         self.report_root = Path(report_root)
         self.time_scale = float(time_scale)
+        self.paced = False
+        """True when the robot runs in real time whatever is asked (a real robot, ``RobotBackend.paced``)."""
         self.live_period_s = 1.0 / live_rate_hz
         self._lock = threading.RLock()
         self._listeners: list[Callable[[Topic], None]] = []
@@ -291,6 +296,23 @@ class Session:
         self._publish(Topic.PHASE)
         self._look_ahead()
 
+    def set_time_scale(self, time_scale: float) -> None:
+        """Run the next execution ``time_scale`` times faster than real time (one of SPEED_CHOICES).
+
+        Only the simulated robot's clock changes: it samples the same motion, so the executed dose is the
+        same at every speed. A paced (real) robot runs at ×1 whatever is chosen.
+        """
+        scale = float(time_scale)
+        if scale not in SPEED_CHOICES:
+            offered = ", ".join(f"×{c:g}" for c in SPEED_CHOICES)
+            raise InputError(f"speed ×{scale:g} not offered: choose one of {offered}")
+        with self._lock:
+            self._require_editable()
+            if self.paced and scale != 1.0:
+                raise InputError("a real robot runs at ×1 only: the speed choice is for the simulated robot")
+            self.time_scale = scale
+        self._publish(Topic.SETTINGS)
+
     def _require_editable(self) -> None:
         if self.phase == Phase.EXECUTING:
             raise InputError("the robot is executing: stop it before changing the job")
@@ -365,7 +387,8 @@ class Session:
         with self._lock:
             if self.phase != Phase.PLANNED or self.plan is None:
                 raise InputError(f"nothing to execute: plan a path first (the session is {self.phase.value})")
-            self.execution = job.execute_job(self.plan, time_scale=self.time_scale, scene=self.scene)
+            scale = 1.0 if self.paced else self.time_scale
+            self.execution = job.execute_job(self.plan, time_scale=scale, scene=self.scene)
             self.executed_between_s = (time.monotonic(), float("nan"))
             self.phase = Phase.EXECUTING
             execution = self.execution
