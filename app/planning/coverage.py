@@ -30,6 +30,7 @@ from app.planning.surface_grid import SurfaceOffset
 from app.planning.timing import time_waypoints
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
 SpeedRule = Literal["optimal", "paper"]
 
 
@@ -199,7 +200,7 @@ def _run_up_m(params: CoverageParams, speed_m_per_s: float) -> float:
 def _optimal_layout(
     lamp: Lamp, params: CoverageParams, target_dose_j_per_m2: float, width_m: float, length_m: float
 ) -> tuple[int, float, float, float]:
-    """(lanes, spacing [m], speed [m/s], overshoot [m]) minimising the estimated time with min dose ≥ target_dose_j_per_m2."""
+    """(lanes, spacing [m], speed [m/s], overshoot [m]) of the least estimated time with every dose ≥ the target."""
     c, e = _perpendicular_map(lamp, params.height_m, 0.002)
     g = np.trapezoid(e, c, axis=0)
     # F[o, y]: dose at 1 m/s collected from a pass that stops o beyond the point (cumulative in x).
@@ -245,8 +246,8 @@ def _optimal_layout(
                     best = (total, n, s, v, float(o))
     if best is None:
         raise InputError(
-            f"no lane layout reaches {target_dose_j_per_m2:.1f} J/m² at ≥ {params.min_speed_m_per_s} m/s: lower the dose or the"
-            " height, or allow a slower minimum speed"
+            f"no lane layout reaches {target_dose_j_per_m2:.1f} J/m² at ≥ {params.min_speed_m_per_s} m/s: lower the"
+            " dose or the height, or allow a slower minimum speed"
         )
     return best[1], best[2], best[3], best[4]
 
@@ -429,7 +430,180 @@ def _check_cells(surface: SurfaceSamples, region: Region, *, stride: int = 4, ba
     return SurfaceSamples(points_m=surface.points_m[keep], normals=surface.normals[keep], area_m2=surface.area_m2[keep])
 
 
-def plan_coverage(  # noqa: PLR0912, PLR0915 - one rule-by-rule recipe, kept in one place
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Rows:
+    """A speed rule's lane layout across the region: where the rows of lanes run and how fast."""
+
+    offsets_m: FloatArray
+    """Each row's v in the plane frame [m]."""
+    speeds_m_per_s: FloatArray
+    """Each row's speed [m/s]."""
+    spacing_m: float
+    overshoot_m: float
+    run_up_m: float
+    notes: tuple[str, ...] = ()
+
+    @property
+    def speed_m_per_s(self) -> float:
+        """The fastest row's speed [m/s]."""
+        return float(self.speeds_m_per_s.max())
+
+
+def _paper_rows(region: Region, lamp: Lamp, required_dose_j_per_m2: float, params: CoverageParams) -> _Rows:
+    """The paper's rule: one speed from Algorithm 1, rows one kernel row apart, centred on the region."""
+    _, v0, _, v1 = region.shape.bounds
+    ps = paper_speed(lamp, params.height_m, required_dose_j_per_m2, params)
+    spacing = params.paper_row_cells * params.paper_cell_m
+    n = max(1, int(np.ceil((v1 - v0) / spacing - 1e-9)))
+    offsets = v0 + spacing / 2 + spacing * np.arange(n)
+    offsets += (v1 - offsets[-1] - spacing / 2) / 2 if n > 1 else (v0 + v1) / 2 - offsets[0]
+    return _Rows(
+        offsets_m=offsets,
+        speeds_m_per_s=np.full(n, ps.speed_m_per_s),
+        spacing_m=spacing,
+        overshoot_m=0.0,
+        run_up_m=0.0,
+        notes=(f"paper rule: D_min = {ps.d_min_j_per_m2:.2f} J/m² at V_max, SF = {ps.scale_factor:.3f}",),
+    )
+
+
+def _optimal_rows(region: Region, lamp: Lamp, required_dose_j_per_m2: float, params: CoverageParams) -> _Rows:
+    """The optimal rule: the fastest layout (per-lane speeds) with the whole region ≥ D_req x margin."""
+    u0, v0, u1, v1 = region.shape.bounds
+    layout = _weighted_layout(lamp, params, required_dose_j_per_m2 * params.safety_margin, v1 - v0, u1 - u0)
+    offsets = (v0 + v1) / 2 + layout.offsets_m
+    speed = float(layout.speeds_m_per_s.max())
+    return _Rows(
+        offsets_m=offsets,
+        speeds_m_per_s=layout.speeds_m_per_s,
+        spacing_m=float(np.min(np.diff(offsets))) if offsets.size > 1 else 0.0,
+        overshoot_m=layout.overshoot_m,
+        run_up_m=_run_up_m(params, speed),
+    )
+
+
+def _lanes_on_rows(
+    region: Region, rows: _Rows, params: CoverageParams, surface_offset: SurfaceOffset | None
+) -> tuple[list[Lane], IntArray]:
+    """Each row's lanes (one per piece of the polygon along it, at its working height), and each lane's row.
+
+    Raises:
+        InputError: No lane crosses the region.
+    """
+    _, v0, _, v1 = region.shape.bounds
+    n, overshoot, run_up = rows.offsets_m.size, rows.overshoot_m, rows.run_up_m
+    half_band = max(rows.spacing_m / 2, 1e-3) if n > 1 else (v1 - v0) / 2 + 1e-6
+    lanes: list[Lane] = []
+    for v_lane, v_speed in zip(rows.offsets_m, rows.speeds_m_per_s, strict=True):
+        for a, b in _merge(_lane_intervals(region, float(v_lane), half_band), 2 * (overshoot + run_up)):
+            h = _lane_height(region, float(v_lane), a, b, params, surface_offset, half_band)
+            lanes.append(
+                Lane(v_m=float(v_lane), u_start_m=a - overshoot, u_end_m=b + overshoot, lamp_height_m=h,
+                     speed_m_per_s=float(v_speed))
+            )  # fmt: skip
+    if not lanes:
+        raise InputError("the region is empty: no lane crosses it")
+    row_of_lane = np.array([int(np.argmin(np.abs(rows.offsets_m - ln.v_m))) for ln in lanes])
+    return lanes, row_of_lane
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Timed:
+    """Lanes at their final speeds, their waypoints and the timed lamp path."""
+
+    lanes: list[Lane]
+    waypoints: LampWaypoints
+    path: LampPath
+
+
+def _timed_lanes(
+    region: Region,
+    base_lanes: list[Lane],
+    row_of_lane: IntArray,
+    f_rows: FloatArray,
+    run_up_m: float,
+    params: CoverageParams,
+) -> _Timed:
+    """Lanes, waypoints and timed path with each row of lanes' speed scaled by its factor.
+
+    Raises:
+        InputError: A lane would have to run below the minimum speed.
+    """
+    v_cap = params.max_speed_m_per_s
+    scaled = [
+        dataclasses.replace(ln, speed_m_per_s=min(ln.speed_m_per_s * f_rows[row_of_lane[i]], v_cap))
+        for i, ln in enumerate(base_lanes)
+    ]
+    slowest = min(ln.speed_m_per_s for ln in scaled)
+    if slowest < params.min_speed_m_per_s:
+        raise InputError(
+            f"the region needs a lamp speed of {slowest:.4f} m/s, below the minimum {params.min_speed_m_per_s} m/s"
+        )
+    wp = build_waypoints(region, scaled, run_up_m, min(params.turn_speed_m_per_s, params.max_speed_m_per_s))
+    return _Timed(lanes=scaled, waypoints=wp, path=time_waypoints(wp, accel_m_per_s2=params.accel_m_per_s2))
+
+
+def _refine_speeds(
+    region: Region,
+    lamp: Lamp,
+    required_dose_j_per_m2: float,
+    params: CoverageParams,
+    rows: _Rows,
+    base_lanes: list[Lane],
+    row_of_lane: IntArray,
+    timed: _Timed,
+    *,
+    surface: SurfaceSamples,
+    occluder: Occluder | None,
+    max_refinements: int,
+    notes: list[str],
+) -> _Timed:
+    """Check the predicted dose on the region and slow the rows of lanes that fall short (appends to ``notes``)."""
+    n = rows.offsets_m.size
+    f_rows = np.ones(n)
+    target = required_dose_j_per_m2 * params.safety_margin
+    cells = _check_cells(surface, region)
+    v_cells = region.plane.to_plane(cells.points_m)[:, 1]
+    row_of_cell = np.argmin(np.abs(v_cells[:, None] - rows.offsets_m[None, :]), axis=1)
+    for it in range(max_refinements):
+        acc = DoseAccumulator(lamp, cells, occluder=occluder)
+        acc.add_path(timed.path)
+        d = acc.dose_j_per_m2
+        dmin = float(d.min())
+        fastest = max(ln.speed_m_per_s for ln in timed.lanes)
+        if target * (1 - 1e-3) <= dmin <= target * 1.02 or (dmin > target and fastest >= params.max_speed_m_per_s):
+            break
+        if dmin <= 0:
+            notes.append("part of the region gets no light from the planned path (shadowed or out of the cone)")
+            break
+        row_ratio = np.full(n, np.inf)
+        np.minimum.at(row_ratio, row_of_cell, d / target)
+        row_ratio[~np.isfinite(row_ratio)] = dmin / target  # rows with no cell of their own
+        if row_ratio.max() / row_ratio.min() > 1.03 and it < max_refinements - 1:
+            # Some lanes fall short more than others (raised over an object, or the polygon's shape):
+            # slow those lanes alone, then check again.
+            f_rows = f_rows * np.clip(row_ratio / 1.005, 0.5, 2.0)
+            notes.append(
+                f"predicted minimum {dmin:.1f} J/m² vs {target:.1f}: lane speeds set row by row"
+                f" ({min(ln.speed_m_per_s for ln in timed.lanes):.3f} … {fastest:.3f} m/s before)"
+            )
+            timed = _timed_lanes(region, base_lanes, row_of_lane, f_rows, rows.run_up_m, params)
+            continue
+        # Dose scales as 1/speed when every lane scales alike: aim 0.5 % above the target.
+        ratio = dmin / (target * 1.005)
+        if dmin < target:
+            notes.append(f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: every lane {1 / ratio:.3f}x slower")
+        f_rows = f_rows * ratio
+        timed = _timed_lanes(region, base_lanes, row_of_lane, f_rows, rows.run_up_m, params)
+        # Every cell of the region is dosed at its lanes' speed (run-ups lie outside it and only slow
+        # down), so its dose scales exactly as 1/speed: a small correction needs no second check.
+        # The job's predicted map, computed from the final path, is the verdict's anyway.
+        if abs(ratio - 1.0) <= 0.10:
+            break
+    return timed
+
+
+def plan_coverage(
     region: Region,
     lamp: Lamp,
     required_dose_j_per_m2: float,
@@ -440,7 +614,7 @@ def plan_coverage(  # noqa: PLR0912, PLR0915 - one rule-by-rule recipe, kept in 
     occluder: Occluder | None = None,
     max_refinements: int = 4,
 ) -> CoveragePlan:
-    """Plan lanes, speed and the timed lamp path for a region.
+    """Plan lanes, speed and the timed lamp path for a region: the rule's layout, its lanes, the dose check.
 
     Args:
         region: The region (its plane frame's u axis is the lane direction).
@@ -452,108 +626,32 @@ def plan_coverage(  # noqa: PLR0912, PLR0915 - one rule-by-rule recipe, kept in 
         surface_offset: World-model query putting lanes at working height above the real surface.
         occluder: World-model ray caster used for that check.
         max_refinements: How often the check may lower the speed.
+
+    Raises:
+        InputError: D_req ≤ 0, no layout reaches it, or no lane crosses the region.
     """
     if not required_dose_j_per_m2 > 0:
         raise InputError(f"required dose must be > 0 J/m²; got {required_dose_j_per_m2}")
-    u0, v0, u1, v1 = region.shape.bounds
-    width, length = v1 - v0, u1 - u0
-    notes: list[str] = []
-    if params.speed_rule == "paper":
-        ps = paper_speed(lamp, params.height_m, required_dose_j_per_m2, params)
-        speed, spacing, overshoot, run_up = ps.speed_m_per_s, params.paper_row_cells * params.paper_cell_m, 0.0, 0.0
-        n = max(1, int(np.ceil(width / spacing - 1e-9)))
-        notes.append(f"paper rule: D_min = {ps.d_min_j_per_m2:.2f} J/m² at V_max, SF = {ps.scale_factor:.3f}")
-        offsets = v0 + spacing / 2 + spacing * np.arange(n)
-        offsets += (v1 - offsets[-1] - spacing / 2) / 2 if n > 1 else (v0 + v1) / 2 - offsets[0]
-        lane_speeds = np.full(n, speed)
-    else:
-        layout = _weighted_layout(lamp, params, required_dose_j_per_m2 * params.safety_margin, width, length)
-        offsets = (v0 + v1) / 2 + layout.offsets_m
-        lane_speeds, overshoot = layout.speeds_m_per_s, layout.overshoot_m
-        n = offsets.size
-        spacing = float(np.min(np.diff(offsets))) if n > 1 else 0.0
-        speed = float(lane_speeds.max())
-        run_up = _run_up_m(params, speed)
-    half_band = max(spacing / 2, 1e-3) if n > 1 else width / 2 + 1e-6
-    lanes: list[Lane] = []
-    for v_lane, v_speed in zip(offsets, lane_speeds, strict=True):
-        for a, b in _merge(_lane_intervals(region, float(v_lane), half_band), 2 * (overshoot + run_up)):
-            h = _lane_height(region, float(v_lane), a, b, params, surface_offset, half_band)
-            lanes.append(
-                Lane(v_m=float(v_lane), u_start_m=a - overshoot, u_end_m=b + overshoot, lamp_height_m=h,
-                     speed_m_per_s=float(v_speed))
-            )  # fmt: skip
-    if not lanes:
-        raise InputError("the region is empty: no lane crosses it")
-    base_lanes = lanes
-    row_of_lane = np.array([int(np.argmin(np.abs(offsets - ln.v_m))) for ln in base_lanes])
-
-    def build(f_rows: FloatArray) -> tuple[list[Lane], LampWaypoints, LampPath]:
-        """Lanes, waypoints and timed path with each row of lanes' speed scaled by its factor."""
-        v_cap = params.max_speed_m_per_s
-        scaled = [
-            dataclasses.replace(ln, speed_m_per_s=min(ln.speed_m_per_s * f_rows[row_of_lane[i]], v_cap))
-            for i, ln in enumerate(base_lanes)
-        ]
-        slowest = min(ln.speed_m_per_s for ln in scaled)
-        if slowest < params.min_speed_m_per_s:
-            raise InputError(
-                f"the region needs a lamp speed of {slowest:.4f} m/s, below the minimum {params.min_speed_m_per_s} m/s"
-            )
-        wp = build_waypoints(region, scaled, run_up, min(params.turn_speed_m_per_s, params.max_speed_m_per_s))
-        return scaled, wp, time_waypoints(wp, accel_m_per_s2=params.accel_m_per_s2)
-
-    f_rows = np.ones(n)
-    lanes, waypoints, path = build(f_rows)
+    layout = _paper_rows if params.speed_rule == "paper" else _optimal_rows
+    rows = layout(region, lamp, required_dose_j_per_m2, params)
+    notes = list(rows.notes)
+    base_lanes, row_of_lane = _lanes_on_rows(region, rows, params, surface_offset)
+    timed = _timed_lanes(region, base_lanes, row_of_lane, np.ones(rows.offsets_m.size), rows.run_up_m, params)
+    speed = rows.speed_m_per_s
     if params.speed_rule == "optimal" and surface is not None:
-        target = required_dose_j_per_m2 * params.safety_margin
-        cells = _check_cells(surface, region)
-        v_cells = region.plane.to_plane(cells.points_m)[:, 1]
-        row_of_cell = np.argmin(np.abs(v_cells[:, None] - offsets[None, :]), axis=1)
-        for it in range(max_refinements):
-            acc = DoseAccumulator(lamp, cells, occluder=occluder)
-            acc.add_path(path)
-            d = acc.dose_j_per_m2
-            dmin = float(d.min())
-            fastest = max(ln.speed_m_per_s for ln in lanes)
-            if target * (1 - 1e-3) <= dmin <= target * 1.02 or (dmin > target and fastest >= params.max_speed_m_per_s):
-                break
-            if dmin <= 0:
-                notes.append("part of the region gets no light from the planned path (shadowed or out of the cone)")
-                break
-            row_ratio = np.full(n, np.inf)
-            np.minimum.at(row_ratio, row_of_cell, d / target)
-            row_ratio[~np.isfinite(row_ratio)] = dmin / target  # rows with no cell of their own
-            if row_ratio.max() / row_ratio.min() > 1.03 and it < max_refinements - 1:
-                # Some lanes fall short more than others (raised over an object, or the polygon's shape):
-                # slow those lanes alone, then check again.
-                f_rows = f_rows * np.clip(row_ratio / 1.005, 0.5, 2.0)
-                notes.append(
-                    f"predicted minimum {dmin:.1f} J/m² vs {target:.1f}: lane speeds set row by row"
-                    f" ({min(ln.speed_m_per_s for ln in lanes):.3f} … {fastest:.3f} m/s before)"
-                )
-                lanes, waypoints, path = build(f_rows)
-                continue
-            # Dose scales as 1/speed when every lane scales alike: aim 0.5 % above the target.
-            ratio = dmin / (target * 1.005)
-            if dmin < target:
-                notes.append(f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: every lane {1 / ratio:.3f}x slower")
-            f_rows = f_rows * ratio
-            lanes, waypoints, path = build(f_rows)
-            # Every cell of the region is dosed at its lanes' speed (run-ups lie outside it and only slow
-            # down), so its dose scales exactly as 1/speed: a small correction needs no second check.
-            # The job's predicted map, computed from the final path, is the verdict's anyway.
-            if abs(ratio - 1.0) <= 0.10:
-                break
-        speed = max(ln.speed_m_per_s for ln in lanes)
+        timed = _refine_speeds(
+            region, lamp, required_dose_j_per_m2, params, rows, base_lanes, row_of_lane, timed,
+            surface=surface, occluder=occluder, max_refinements=max_refinements, notes=notes,
+        )  # fmt: skip
+        speed = max(ln.speed_m_per_s for ln in timed.lanes)
     return CoveragePlan(
         rule=params.speed_rule,
         speed_m_per_s=speed,
-        lane_spacing_m=spacing,
-        overshoot_m=overshoot,
-        run_up_m=run_up,
-        lanes=tuple(lanes),
-        waypoints=waypoints,
-        path=path,
+        lane_spacing_m=rows.spacing_m,
+        overshoot_m=rows.overshoot_m,
+        run_up_m=rows.run_up_m,
+        lanes=tuple(timed.lanes),
+        waypoints=timed.waypoints,
+        path=timed.path,
         speed_notes=tuple(notes),
     )
