@@ -19,6 +19,15 @@ FloatArray = npt.NDArray[np.float64]
 _LUT_SIZE = 8193
 
 
+MAX_PROFILE_RADIUS_M = 1.0
+"""A lamp profile's last radius at most [m]: hand-held UV lamps light ≤ 0.2 m at 0.3 m; a larger last
+radius is a unit slip (mm) whose footprint would make the planner's dose tables gigabytes large."""
+MAX_PROFILE_SPREAD = 4.0
+"""Last radius over measuring height at most (a beam cone of ≤ 76° half-angle)."""
+MAX_PROFILE_HEIGHT_M = 3.0
+"""A profile's measuring distance at most [m]."""
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class RadialProfile:
     """One measured profile: irradiance against radius on a plane perpendicular to the axis."""
@@ -47,8 +56,16 @@ class RadialProfile:
             raise LampFileError(f"lamp profile radii must increase strictly; radius {r[bad]} m follows {r[bad - 1]} m")
         if np.any(e < 0):
             raise LampFileError(f"irradiance must be ≥ 0; the profile holds {e.min()} W/m²")
-        if not self.height_m > 0:
-            raise LampFileError(f"a profile's height must be > 0 m; got {self.height_m} m")
+        if not (np.isfinite(self.height_m) and 0 < self.height_m <= MAX_PROFILE_HEIGHT_M):
+            raise LampFileError(
+                f"a profile's height {self.height_m} m is not allowed: it must lie in (0, {MAX_PROFILE_HEIGHT_M:g}] m"
+            )
+        if r[-1] > MAX_PROFILE_RADIUS_M or r[-1] > MAX_PROFILE_SPREAD * self.height_m:
+            raise LampFileError(
+                f"a lamp profile's last radius {r[-1]:g} m (measured at {self.height_m:g} m) is not allowed: radii must"
+                f" lie in [0, {min(MAX_PROFILE_RADIUS_M, MAX_PROFILE_SPREAD * self.height_m):g}] m (at most"
+                f" {MAX_PROFILE_RADIUS_M:g} m and {MAX_PROFILE_SPREAD:g}× the height; radii in mm by mistake?)"
+            )
         r.setflags(write=False)
         e.setflags(write=False)
         object.__setattr__(self, "radius_m", r)

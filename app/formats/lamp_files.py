@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.dose.lamp import Lamp, RadialProfile
+from app.dose.lamp import MAX_PROFILE_SPREAD, Lamp, RadialProfile
 from app.exceptions import LampFileError
 
 MW_PER_CM2_TO_W_PER_M2 = 10.0
@@ -84,13 +84,16 @@ def lamp_from_profile_csv(text: str, *, name: str, wavelength_nm: float | None =
     profiles = []
     for h in np.unique(heights):
         sel = rows[heights == h]
-        profiles.append(
-            RadialProfile(
-                height_m=float(h),
-                radius_m=sel[:, ir],
-                irradiance_w_per_m2=sel[:, ie] * MW_PER_CM2_TO_W_PER_M2,
+        try:
+            profiles.append(
+                RadialProfile(
+                    height_m=float(h),
+                    radius_m=sel[:, ir],
+                    irradiance_w_per_m2=sel[:, ie] * MW_PER_CM2_TO_W_PER_M2,
+                )
             )
-        )
+        except LampFileError as exc:
+            raise LampFileError(f"{name}: {exc}") from None
     if wavelength_nm is None:
         for c in comments:
             m = re.search(r"wavelength_nm\s*[:=]\s*([0-9.]+)", c) or re.search(r"\b([0-9]{3})\s*nm\b", c)
@@ -116,7 +119,7 @@ def decay_from_csv(
     return t, e / e[0]
 
 
-def lamp_from_ies(path: Path, *, reference_height_m: float = 1.0, wavelength_nm: float | None = None) -> Lamp:
+def lamp_from_ies(path: Path, *, reference_height_m: float = 0.25, wavelength_nm: float | None = None) -> Lamp:
     """An IES file (read by photompy) as an axially symmetric lamp pointing along its nadir (θ = 0).
 
     The intensity I(θ) (averaged over the horizontal angles) gives, on a plane perpendicular to the
@@ -145,7 +148,9 @@ def lamp_from_ies(path: Path, *, reference_height_m: float = 1.0, wavelength_nm:
     if wavelength_nm is None:
         m = re.search(r"([0-9]{3})", kw.get("_RADIATIONTYPE", "") + " " + kw.get("LAMP", ""))
         wavelength_nm = float(m.group(1)) if m else 254.0
-    front = thetas < 89.0
+    # The profile's radius at the reference height is h·tan θ: keep the cone the profile may describe
+    # (MAX_PROFILE_SPREAD, 76°: beyond it a perpendicular plane gets < 1.5 % of the axis' cos³θ share).
+    front = np.deg2rad(thetas) <= np.arctan(MAX_PROFILE_SPREAD) + 1e-9
     th = np.deg2rad(thetas[front])
     if th.size < 2:
         raise LampFileError(f"{path}: needs ≥ 2 vertical angles below 90°; has {th.size}")

@@ -170,8 +170,8 @@ def write_report(
 ) -> dict[str, Any]:
     """Write a job's report files into ``out_dir``, each replaced atomically, report.json last.
 
-    The files: report.json, dose_predicted.npz (+ dose_executed.npz), and with ``images`` a heat-map
-    PNG and a CSV of cells.
+    The files: report.json, dose_predicted.npz (+ dose_executed.npz), and with ``images`` a CSV of cells,
+    the dose certificate (certificate.pdf, the same page as heatmap.png) and SHA256SUMS.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -182,9 +182,12 @@ def write_report(
     if result is not None:
         _atomic_write_bytes(out_dir / "dose_executed.npz", _npz_bytes(result.executed))
     if images:
-        _atomic_write_bytes(out_dir / "heatmap.png", _heatmap_png(final, required_dose_j_per_m2))
         _atomic_write_bytes(out_dir / "cells.csv", _cells_csv(final, required_dose_j_per_m2))
     _atomic_write_bytes(out_dir / "report.json", json.dumps(report, indent=2, default=float).encode())
+    if images:  # the certificate (PDF) and its picture (heatmap.png) are drawn from the files just written
+        from app.io.certificate import write_certificate
+
+        write_certificate(out_dir)
     return report
 
 
