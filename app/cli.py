@@ -87,7 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--adaptive-speed", action="store_true", help="slow down as the lamp fades (with --lamp-decay)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors")
-    p.add_argument("--out", type=Path, default=Path("out"), help="report folder")
+    p.add_argument("--out", type=Path, default=None, help="report folder (default: a new one under --reports)")
+    from app.history.commands import add_history_parsers, add_plan_args
+
+    add_plan_args(p)
 
     s = sub.add_parser("serve", help="start the supervisor web app")
     s.add_argument("--scene", default="demo")
@@ -103,6 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     from app.sensors.cli import add_sensors_parser
 
     add_sensors_parser(sub)
+    add_history_parsers(sub)
     return parser
 
 
@@ -180,8 +184,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if args.execute and args.no_robot:
         raise InputError("--execute needs the robot: drop --no-robot")
     run_error: Exception | None = None
+    execution = None
     if args.execute:
-        execution = execute_job(plan, time_scale=math.inf, scene=scene)
+        from app.history.commands import guard_for
+
+        execution = execute_job(plan, time_scale=math.inf, scene=scene, interlocks=guard_for(args))
         try:
             result = execution.wait()
         except Exception as exc:  # a fault mid-run: report the dose delivered so far, then the error
@@ -198,11 +205,19 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             plan.lamp, plan.region, result.executed_path, plan.required_dose_j_per_m2,
             lamp_decay=plan.request.lamp_decay, seed=args.seed,
         )  # fmt: skip
-    report = write_report(args.out, plan, result, build_report(plan, result, sensors=sensors), images=True)
+    from app.history import JobHistory
+    from app.history.commands import annotate, record, report_dir_for
+
+    history, out = JobHistory(args.db), report_dir_for(args)
+    report = annotate(build_report(plan, result, sensors=sensors), args, execution, history)
+    report = write_report(out, plan, result, report, images=True)
+    job_id = record(history, report, out) if execution is not None else None
     if args.json:
         print(json.dumps(report, default=float))
     else:
-        print(_summary(report, args.out))
+        print(_summary(report, out))
+        if job_id is not None:
+            print(f"history        job {job_id} in {history.safe_url} (not approved: sign it off in the web app)")
     if run_error is not None:
         print(f"uvbot plan: error: the run stopped on an error: {run_error}", file=sys.stderr)
         return 1
@@ -274,7 +289,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        command = {"dose": _cmd_dose, "plan": _cmd_plan, "serve": _cmd_serve, "warm-up": _cmd_warm_up}.get(args.command)
+        from app.history.commands import run_history, run_verify
+
+        commands = {"dose": _cmd_dose, "plan": _cmd_plan, "serve": _cmd_serve, "warm-up": _cmd_warm_up,
+                    "history": run_history, "verify": run_verify}  # fmt: skip
+        command = commands.get(args.command)
         if command is not None:
             return command(args)
         from app.sensors.cli import run_sensors

@@ -66,7 +66,8 @@ def test_report_folder_is_atomic(plan_and_half_run, tmp_path: Path, monkeypatch:
     rep = report_io.build_report(plan, run, supervisor="rejected")
     first = report_io.write_report_folder(tmp_path, plan, run, rep)
     assert {p.name for p in first.iterdir()} == {
-        "report.json", "dose_predicted.npz", "dose_executed.npz", "heatmap.png", "cells.csv"
+        "report.json", "dose_predicted.npz", "dose_executed.npz", "heatmap.png", "cells.csv", "certificate.pdf",
+        "SHA256SUMS",
     }  # fmt: skip
     saved = json.loads((first / "report.json").read_text())
     assert saved["verdict"] == "fail"

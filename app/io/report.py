@@ -182,9 +182,10 @@ def write_report(
     if result is not None:
         _atomic_write_bytes(out_dir / "dose_executed.npz", _npz_bytes(result.executed))
     if images:
+        _atomic_write_bytes(out_dir / "heatmap.png", _heatmap_png(final, required_dose_j_per_m2))
         _atomic_write_bytes(out_dir / "cells.csv", _cells_csv(final, required_dose_j_per_m2))
     _atomic_write_bytes(out_dir / "report.json", json.dumps(report, indent=2, default=float).encode())
-    if images:  # the certificate (PDF) and its picture (heatmap.png) are drawn from the files just written
+    if images:  # the certificate (PDF) and its picture (replacing heatmap.png) are drawn from the files written
         from app.io.certificate import write_certificate
 
         write_certificate(out_dir)
