@@ -12,6 +12,17 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 
 
+@pytest.fixture(autouse=True)
+def uvbot_data_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Every test's history database and report folders live in a temporary data directory, never the user's;
+    the UV-C arming countdown is short (0.2 s instead of 10 s) unless a test sets it."""
+    path = tmp_path_factory.mktemp("uvbot-data")
+    monkeypatch.setenv("UVBOT_DATA_DIR", str(path))
+    monkeypatch.delenv("UVBOT_DB", raising=False)
+    monkeypatch.setenv("UVBOT_ARMING_DELAY", "0.2")
+    return path
+
+
 @pytest.fixture
 def shared_dir() -> Path:
     """The ../shared folder of real measurements; the test is skipped when it is absent."""
