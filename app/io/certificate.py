@@ -97,10 +97,8 @@ def _draw_map(ax: Any, fig: Any, report: dict[str, Any], npz: Any) -> None:
     ax.set_aspect("equal")
     ax.set_facecolor("#f4f4f4")
     bar = fig.colorbar(img, ax=ax, fraction=0.046, pad=0.03)
-    bar.set_label("dose [J/m²]")
-    bar.ax.axhline(d_req, color="red", lw=2)
-    bar.ax.text(1.6, d_req, f" D_req\n {d_req:.1f}", transform=bar.ax.get_yaxis_transform(), va="center",
-                fontsize=7, color="red")  # fmt: skip
+    bar.set_label(f"dose [J/m²]   (red line: D_req = {d_req:.1f} J/m²)")
+    bar.ax.axhline(d_req, color="red", lw=2.5)
     ax.legend(loc="upper right", fontsize=6, framealpha=0.8, facecolor="#bbbbbb")
 
 

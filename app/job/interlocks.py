@@ -294,7 +294,11 @@ class InterlockGuard:
                 seg_plan = dc.replace(plan, robot=dc.replace(plan.robot, trajectory=seg))
                 relay = self._relay(on_samples, offset_s, lead_in_s, plan_from_s, full_s, last, rec)
                 if self._trip is None:
-                    _, seg_notes = execute(seg_plan, rec, stop_event=stop_event, on_samples=relay)
+                    try:
+                        _, seg_notes = execute(seg_plan, rec, stop_event=stop_event, on_samples=relay)
+                    except Exception as exc:
+                        self._event("fault", f"the run stopped on an error: {exc}", robot_time_s=last["t"])
+                        raise
                     notes += [n for n in seg_notes if not n.startswith("stopped after")]
                 offset_s = (last["t"] if last["t"] is not None else offset_s) + 0.01
                 trip = self._trip
