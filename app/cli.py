@@ -7,10 +7,14 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from app.exceptions import InputError, UvAppError
+
+if TYPE_CHECKING:
+    from app.cli_progress import CliProgress
 
 
 class _Parser(argparse.ArgumentParser):
@@ -151,12 +155,21 @@ def _parse_base(text: str | None) -> tuple[float, float, float] | None:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
+    from app.cli_progress import CliProgress
+
+    reduction = _reduction(args.reduction)
+    # A progress bar on a terminal only: --json and a pipe get the output alone.
+    with CliProgress(enabled=not args.json and sys.stdout.isatty()) as progress:
+        return _plan_steps(args, reduction, progress)
+
+
+def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgress) -> int:
     from app.io.report import build_report, write_report
     from app.job import JobRequest, execute_job, plan_job
     from app.job.scene import load_scene
 
-    reduction = _reduction(args.reduction)
-    scene = load_scene(args.scene, cloud_to_base=args.cloud_to_base, seed=args.seed)
+    with progress.step(f"loading the scene ({args.scene})"):
+        scene = load_scene(args.scene, cloud_to_base=args.cloud_to_base, seed=args.seed)
     if args.corners.strip().lower() == "auto":
         from app.world.surface_helpers import auto_corners
 
@@ -179,7 +192,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         lamp_decay=args.lamp_decay,
         adaptive_speed=args.adaptive_speed,
     )
-    plan = plan_job(scene, request)
+    with progress.step("planning: lanes, speed, base, arm, predicted dose"):
+        plan = plan_job(scene, request)
     result = None
     if args.execute and args.no_robot:
         raise InputError("--execute needs the robot: drop --no-robot")
@@ -189,6 +203,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         from app.history.commands import guard_for
 
         execution = execute_job(plan, time_scale=math.inf, scene=scene, interlocks=guard_for(args))
+        progress.watch(execution, planned_s=plan.planned_duration_s, required_dose_j_per_m2=plan.required_dose_j_per_m2)
         try:
             result = execution.wait()
         except Exception as exc:  # a fault mid-run: report the dose delivered so far, then the error
@@ -210,7 +225,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
     history, out = JobHistory(args.db), report_dir_for(args)
     report = annotate(build_report(plan, result, sensors=sensors), args, execution, history)
-    report = write_report(out, plan, result, report, images=True)
+    with progress.step(f"writing the report to {out}"):
+        report = write_report(out, plan, result, report, images=True)
+    progress.close()
     job_id = record(history, report, out) if execution is not None else None
     if args.json:
         print(json.dumps(report, default=float))

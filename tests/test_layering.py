@@ -4,7 +4,7 @@ Dependency order, lowest first (a module imports only from its own layer or belo
 each other, directly or round a circle):
 
     exceptions, compiled, geometry, lamp_path  <  dose  <  world, formats  <  planning
-    <  robot, sensors, ros  <  job  <  io, history  <  ui, cli
+    <  robot, sensors, ros  <  job  <  io, history  <  ui, cli (and its progress bar, cli_progress)
 
 app/dose is pure maths (no viser, serial, robot, open3d or file I/O); app/planning is pure too but may use
 Open3D's geometry (normals of the real surface's points), never its file readers.
@@ -38,6 +38,7 @@ LAYERS: dict[str, int] = {
     "app.history": 6,
     "app.ui": 7,
     "app.cli": 7,
+    "app.cli_progress": 7,
     "app.__main__": 7,
 }
 PURE: dict[str, tuple[str, ...]] = {
