@@ -15,7 +15,7 @@ from app.lamp_path import LampWaypoints
 from app.robot.ik import LampIk
 from app.robot.kinematics import FetchKinematics
 from app.robot.sim_backend import SimulatedFetch
-from app.robot.timing import time_lamp_path
+from app.robot.lamp_timing import time_lamp_path
 
 
 def _lanes(xs=(0.5, 0.55, 0.6), half=0.25, run_up=0.2, speed=0.19) -> LampWaypoints:

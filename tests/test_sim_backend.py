@@ -11,7 +11,7 @@ from app.dose.lamp import Lamp, RadialProfile
 from app.robot.ik import LampIk
 from app.robot.kinematics import FetchKinematics
 from app.robot.sim_backend import SimParams, SimulatedFetch
-from app.robot.timing import time_lamp_path
+from app.robot.lamp_timing import time_lamp_path
 from tests.test_timing import _boustrophedon
 
 
@@ -35,7 +35,7 @@ def test_lag_is_first_order(planned):
 def test_base_lags_like_a_first_order_loop(planned):
     """A base driven at a steady 0.2 m/s trails its reference by v·τ = 60 mm, and stops where it was sent."""
     from app.geometry import planar_pose
-    from app.robot.timing import JointTrajectory
+    from app.robot.trajectory import JointTrajectory
 
     kin, tr = planned
     t = np.arange(0.0, 6.0 + 1e-9, 0.01)
@@ -56,9 +56,9 @@ def test_base_lags_like_a_first_order_loop(planned):
 def test_commanding_tau_ahead_cancels_the_lag(planned):
     """With each pose commanded τ ahead, the lagging lamp crosses mid-lane when the plan does.
 
-    The poses are led by app.robot.timing.lead; the crossing is within 20 ms instead of τ = 0.3 s late.
+    The poses are led by app.robot.trajectory.lead; the crossing is within 20 ms instead of τ = 0.3 s late.
     """
-    from app.robot.timing import lead
+    from app.robot.trajectory import lead
 
     kin, tr = planned
     res = SimulatedFetch(kin).execute(lead(tr, SimParams().controller_lag_s))

@@ -6,18 +6,13 @@ import numpy as np
 import pytest
 
 from app.exceptions import UnreachableError
+from app.geometry import planar_pose
 from app.lamp_path import LampWaypoints
 from app.robot.ik import LampIk
 from app.robot.kinematics import INITIAL_POSE, FetchKinematics
-from app.robot.timing import (
-    ACCELERATION_LIMITS,
-    JointTrajectory,
-    TimingParams,
-    base_drive,
-    planar_pose,
-    time_lamp_path,
-    transfer,
-)
+from app.robot.lamp_timing import time_lamp_path
+from app.robot.trajectory import ACCELERATION_LIMITS, JointTrajectory, TimingParams
+from app.robot.transfers import base_drive, transfer
 
 
 @pytest.fixture(scope="module")

@@ -250,7 +250,7 @@ def execute_robot(
     Raises:
         RobotFaultError: the backend reported a fault that ended the run (what was measured is kept).
     """
-    from app.robot.timing import lead
+    from app.robot.trajectory import lead
 
     robot = plan.robot
     if robot is None:

@@ -218,8 +218,9 @@ def warm_up(scene: Scene | None = None) -> None:
     That is the pathogen table, the robot model and IK, the compiled beam kernel and, for a scene,
     its world model.
     """
+    import app.robot.lamp_timing  # TOPP-RA loads on import
     import app.robot.sweep
-    import app.robot.timing  # noqa: F401 - TOPP-RA and ruckig load on import
+    import app.robot.transfers  # noqa: F401 - ruckig loads on import
     from app.dose.pathogens import pathogen_library
     from app.job.robot_plan import kinematics, lamp_ik
 

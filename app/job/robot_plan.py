@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -17,13 +17,15 @@ from app.job.scene import Scene
 from app.lamp_path import LampPath
 from app.planning.coverage import CoverageParams, CoveragePlan, plan_coverage
 from app.planning.region import MIN_CORNER_SEPARATION_M, Region, make_region
-from app.planning.surface_grid import region_grid
+from app.planning.surface_grid import SurfaceOffset, region_grid
 from app.robot.base_route import base_route
 from app.robot.fetch import kinematics, lamp_ik, lamp_path_from_trajectory
 from app.world.obstacles import ObstacleBox, floor_free_from, obstacle_boxes
 
 if TYPE_CHECKING:  # the robot modules load pinocchio, TOPP-RA and ruckig: imported where first needed
-    from app.robot.timing import JointTrajectory, TimedPath
+    from app.robot.base_placement import BasePart
+    from app.robot.lamp_timing import TimedPath
+    from app.robot.trajectory import JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -77,16 +79,33 @@ def _clean_outline(polygon_world_m: FloatArray) -> FloatArray:
     return polygon_world_m[keep]
 
 
-def _plan_part(
-    part: object,
-    lamp: Lamp,
-    required_dose_j_per_m2: float,
-    params: CoverageParams,
-    *,
-    boxes: list[ObstacleBox],
-    offset: object,
-    cell_m: float,
-) -> tuple[Region, CoveragePlan, object, list[str]]:
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _PartContext:
+    """What every part of a part-by-part plan is planned with."""
+
+    lamp: Lamp
+    required_dose_j_per_m2: float
+    params: CoverageParams
+    boxes: list[ObstacleBox]
+    offset: SurfaceOffset | None
+    cell_m: float
+
+    def check(self, part: BasePart) -> _VerifiedPart:
+        """The part's plan; base placement calls this to verify a candidate (raising when it fails)."""
+        return _plan_part(part, self)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _VerifiedPart:
+    """A part's own region, coverage and timed arm motion, as ``BasePart.verified``."""
+
+    region: Region
+    coverage: CoveragePlan
+    timed: TimedPath
+    notes: list[str]
+
+
+def _plan_part(part: BasePart, ctx: _PartContext) -> _VerifiedPart:
     """One part's coverage plan and timed arm motion from its base pose (IK with box collision).
 
     Where the arm cannot hold the planned speed, the part is re-planned at the speed it can hold.
@@ -96,21 +115,22 @@ def _plan_part(
     """
     from app.robot.base_placement import make_box_collision_checker
     from app.robot.ik import LampIk
-    from app.robot.timing import time_lamp_path
+    from app.robot.lamp_timing import time_lamp_path
 
-    T = part.T_world_base  # type: ignore[attr-defined]
-    # One speed for all of a part's lanes: on the lagging simulator, per-lane speeds on these short arm-driven
-    # lanes saved nothing (demo table: 235 s vs 234 s) and lost dose at the outer lanes' turn-arounds
-    # (executed minimum 77.0 vs 80.6 J/m² for D_req 79.7).
-    params = dataclasses.replace(params, per_lane_speeds=False)
-    sub = make_region(_clean_outline(part.polygon_world_m), lane_direction=part.lane_direction_world)  # type: ignore[attr-defined]
-    sub_grid = region_grid(sub, cell_m=max(cell_m, 0.01), surface_offset=offset)  # type: ignore[arg-type]
+    T = part.T_world_base
+    # Rule: a part's arm-driven lanes run at one speed. Per-lane speeds save no time on these short lanes and
+    # lose dose at the outer lanes' turn-arounds on the lagging simulator; bench/bench_ik.py's part-by-part
+    # plan measures the executed minimum dose this keeps ≥ D_req.
+    params = dataclasses.replace(ctx.params, per_lane_speeds=False)
+    sub = make_region(_clean_outline(part.polygon_world_m), lane_direction=part.lane_direction_world)
+    sub_grid = region_grid(sub, cell_m=max(ctx.cell_m, 0.01), surface_offset=ctx.offset)
+    boxes = ctx.boxes
     ik = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
     notes: list[str] = []
     prm = params
     replanned = False
     while True:  # at most one re-plan at a lower speed
-        cov = plan_coverage(sub, lamp, required_dose_j_per_m2, prm, surface=sub_grid, surface_offset=offset)  # type: ignore[arg-type]
+        cov = plan_coverage(sub, ctx.lamp, ctx.required_dose_j_per_m2, prm, surface=sub_grid, surface_offset=ctx.offset)
         timed = time_lamp_path(ik, cov.waypoints, T)
         if not timed.speed_changes:
             break
@@ -126,7 +146,7 @@ def _plan_part(
         )
         prm = dataclasses.replace(prm, max_speed_m_per_s=max(slowest * 0.98, prm.min_speed_m_per_s))
         replanned = True
-    return sub, cov, timed, notes
+    return _VerifiedPart(region=sub, coverage=cov, timed=timed, notes=notes)
 
 
 SETTLE_S = 1.0
@@ -134,23 +154,7 @@ SETTLE_S = 1.0
 constants), so the lamp starts the path from rest at its first waypoint instead of still catching up."""
 
 
-def _hold(q: FloatArray, T_world_base: FloatArray, duration_s: float, *, part_index: int, dt_s: float = 0.01) -> object:
-    """A joint trajectory that stands still at q for duration_s, lamp off."""
-    from app.robot.timing import JointTrajectory
-
-    n = round(duration_s / dt_s) + 1
-    return JointTrajectory(
-        times_s=np.linspace(0.0, duration_s, n),
-        q=np.tile(np.asarray(q, float), (n, 1)),
-        qd=np.zeros((n, 8)),
-        Ts_world_base=np.broadcast_to(T_world_base, (n, 4, 4)).copy(),
-        lamp_on=np.zeros(n, dtype=bool),
-        lamp_speed_m_per_s=np.zeros(n),
-        part_index=np.full(n, part_index, dtype=np.int64),
-    )
-
-
-def _join_motions(motions: list[object], boxes: list[ObstacleBox]) -> JointTrajectory:
+def _join_motions(motions: list[JointTrajectory], boxes: list[ObstacleBox]) -> JointTrajectory:
     """The whole job's joint trajectory from the parts' (or sides') lamp-on motions, in order.
 
     From the initial pose the arm moves to each motion's first configuration and settles (SETTLE_S) before
@@ -158,33 +162,45 @@ def _join_motions(motions: list[object], boxes: list[ObstacleBox]) -> JointTraje
     around the boxes.
     """
     from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
-    from app.robot.timing import JointTrajectory, transfer
+    from app.robot.trajectory import JointTrajectory, hold
+    from app.robot.transfers import transfer
 
     vlim = kinematics().velocity_limit
-    trajs: list[object] = []
+    trajs: list[JointTrajectory] = []
     q_prev = np.asarray(INITIAL_POSE, dtype=np.float64)
-    T_prev = motions[0].Ts_world_base[0]  # type: ignore[attr-defined]
+    T_prev = motions[0].Ts_world_base[0]
     for k, tr in enumerate(motions):
-        T0 = tr.Ts_world_base[0]  # type: ignore[attr-defined]
+        T0 = tr.Ts_world_base[0]
         if k > 0 and not np.allclose(T0, T_prev):
             trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, part_index=-1))
             trajs.append(_drive(TUCK_POSE, T_prev, T0, boxes))
             q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
-        q0 = tr.q[0]  # type: ignore[attr-defined]
+        q0 = tr.q[0]
         trajs.append(transfer(q_prev, q0, T0, velocity_limit=vlim, part_index=k))
-        trajs.append(_hold(q0, T0, SETTLE_S, part_index=k))  # arrive before the lamp goes on
+        trajs.append(hold(q0, T0, SETTLE_S, part_index=k))  # arrive before the lamp goes on
         trajs.append(tr)
-        q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]  # type: ignore[attr-defined]
-    return JointTrajectory.concatenate(trajs)  # type: ignore[arg-type]
+        q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]
+    return JointTrajectory.concatenate(trajs)
 
 
-def _drive(q: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[ObstacleBox]) -> object:
+def _drive(q: npt.ArrayLike, T_from: FloatArray, T_to: FloatArray, boxes: list[ObstacleBox]) -> JointTrajectory:
     """The base's drive between two poses around the boxes, arm held at q, lamp off."""
-    from app.robot.timing import base_drive
+    from app.robot.transfers import base_drive
 
     legs = base_route(T_from, T_to, boxes)
     via = [b[:2, 3] for _, b in legs[:-1]]
     return base_drive(np.asarray(q, float), T_from, T_to, via_xy_m=np.array(via) if via else None)
+
+
+class RobotPlanning(NamedTuple):
+    """What the robot side of planning hands the job: coverage per part, the robot plan, paths, notes."""
+
+    coverage: list[CoveragePlan]
+    robot: RobotPlan | None
+    """None when the lamp path is flown without the robot."""
+    paths: list[LampPath]
+    """The planned lamp paths the predicted dose is accumulated from."""
+    notes: list[str]
 
 
 def _plan_sweeps(
@@ -196,19 +212,20 @@ def _plan_sweeps(
     grid: SurfaceSamples,
     scene: Scene | None,
     boxes: list[ObstacleBox],
-    offset: object,
-) -> tuple[RobotPlan, LampPath]:
+    offset: SurfaceOffset | None,
+) -> RobotPlanning:
     """The whole region as one lane layout, driven along by the base from one or both sides of the table.
 
     Returns:
-        The robot plan and the planned lamp path of the whole job (forward kinematics of its trajectory).
+        The sides' coverage, the robot plan and the planned lamp path of the whole job (forward kinematics of
+        its trajectory).
 
     Raises:
         UnreachableError: The region cannot be swept (too deep, tilted, blocked); the caller falls back to parts.
     """
     from app.robot.base_placement import make_box_collision_checker
+    from app.robot.lamp_timing import TimedPath
     from app.robot.sweep import SideChecks, SweepParams, assign_sides, plan_side
-    from app.robot.timing import TimedPath
 
     sp = SweepParams()
     kin = kinematics()
@@ -229,7 +246,7 @@ def _plan_sweeps(
         if direction is not None:
             region = make_region(region.corners_world_m, lane_direction=direction)
         try:
-            cov = plan_coverage(region, lamp, required_dose_j_per_m2, params, surface=grid, surface_offset=offset)  # type: ignore[arg-type]
+            cov = plan_coverage(region, lamp, required_dose_j_per_m2, params, surface=grid, surface_offset=offset)
             sides = [
                 plan_side(
                     region, cov, lanes, heading_sign=sign, base_v_m=v_base, ik=ik,
@@ -250,7 +267,7 @@ def _plan_sweeps(
         tr = side.trajectory
         timed = TimedPath(trajectory=tr, ik=side.ik, sample_segment=np.arange(len(side.lanes)), speed_changes=(),
                           max_path_deviation_m=0.0)  # fmt: skip
-        on = (trajectory.part_index == k) & trajectory.lamp_on  # type: ignore[attr-defined]
+        on = (trajectory.part_index == k) & trajectory.lamp_on
         side_path = LampPath(times_s=lamp_path.times_s[on], positions_m=lamp_path.positions_m[on],
                              axes=lamp_path.axes[on])  # fmt: skip
         side_cov = dataclasses.replace(cov, lanes=side.lanes, waypoints=side.waypoints,
@@ -269,7 +286,76 @@ def _plan_sweeps(
     plan = RobotPlan(
         parts=tuple(parts), trajectory=trajectory, reachable_fraction=1.0, notes=tuple(notes), mode="drive_along"
     )
-    return plan, lamp_path
+    return RobotPlanning([p.coverage for p in parts], plan, [lamp_path], notes)
+
+
+def _hand_placed_part(region: Region, base_pose_xy_yaw: tuple[float, float, float], ctx: _PartContext) -> BasePart:
+    """The whole region as one part from the base pose given by hand, lanes along the base's y axis.
+
+    Raises:
+        UnreachableError: The region cannot be covered from there (why, and what to do).
+    """
+    from app.robot.base_placement import BasePart
+
+    T = planar_pose(*base_pose_xy_yaw)
+    part = BasePart(
+        T_world_base=T,
+        polygon_world_m=region.polygon_world_m,
+        lane_direction_world=T[:3, 1].copy(),
+        area_m2=region.area_m2,
+    )
+    try:
+        return dataclasses.replace(part, verified=ctx.check(part))
+    except UnreachableError as exc:
+        raise UnreachableError(
+            f"from the base pose given by hand (x = {T[0, 3]:.2f}, y = {T[1, 3]:.2f} m, yaw ="
+            f" {math.degrees(base_pose_xy_yaw[2]):.0f}°): {exc}; move the base or let the"
+            " planner place it"
+        ) from None
+
+
+def _placed_parts(region: Region, scene: Scene | None, ctx: _PartContext) -> list[BasePart]:
+    """Base poses placed by the planner, each covering a part of the region (verified by ``ctx.check``).
+
+    Raises:
+        UnreachableError: No layout of parts covers the region.
+    """
+    from app.robot.base_placement import plan_base_parts
+
+    params = ctx.params
+    probe = plan_coverage(region, ctx.lamp, ctx.required_dose_j_per_m2, params)  # lanes run past each part by
+    return plan_base_parts(  # overshoot + run-up
+        region.polygon_world_m,
+        region.plane.normal,
+        params.height_m,
+        ctx.lamp.footprint_radius_m(params.height_m),
+        ik=lamp_ik(),
+        obstacles=ctx.boxes,
+        floor_free=(floor_free_from(scene.cloud.points_m) if scene is not None else None),
+        run_up_m=params.run_up_m,
+        lane_extension_m=probe.overshoot_m + probe.run_up_m,
+        check_part=ctx.check,
+    )
+
+
+def _plan_from_parts(parts: list[BasePart], boxes: list[ObstacleBox], notes: list[str]) -> RobotPlanning:
+    """The robot plan of verified parts: their arm motions joined by transfers and base drives."""
+    robot_parts: list[RobotPart] = []
+    motions = []
+    for k, part in enumerate(parts):
+        verified = part.verified
+        assert isinstance(verified, _VerifiedPart)  # placed parts are all verified by _PartContext.check
+        notes += [f"part {k + 1}: {n}" for n in verified.notes]
+        tr = verified.timed.trajectory
+        motions.append(dataclasses.replace(tr, part_index=np.full(tr.times_s.size, k)))
+        robot_parts.append(
+            RobotPart(T_world_base=part.T_world_base, region=verified.region, coverage=verified.coverage,
+                      timed=verified.timed)
+        )  # fmt: skip
+    trajectory = _join_motions(motions, boxes)
+    reach = float(np.mean([p.timed.ik.reachable_fraction for p in robot_parts]))
+    plan = RobotPlan(parts=tuple(robot_parts), trajectory=trajectory, reachable_fraction=reach, notes=tuple(notes))
+    return RobotPlanning([p.coverage for p in robot_parts], plan, [lamp_path_from_trajectory(trajectory)], notes)
 
 
 def plan_robot(
@@ -284,86 +370,49 @@ def plan_robot(
     base_pose_xy_yaw: tuple[float, float, float] | None,
     cell_m: float,
     sweep: bool = True,
-) -> tuple[list[CoveragePlan], RobotPlan | None, list[LampPath], list[str]]:
-    """(coverage per part, robot plan, planned lamp paths for the predicted dose, warnings)."""
-    offset = scene.surface_offset if scene is not None else None
-    occluder = None  # the plane-grid check: occlusion is judged on the real-surface map
-    if not use_robot:
-        cov = plan_coverage(
-            region, lamp, required_dose_j_per_m2, params, surface=grid, surface_offset=offset, occluder=occluder
-        )
-        return [cov], None, [cov.path], []
+) -> RobotPlanning:
+    """The robot side of a plan, by mode: lamp path only, drive-along sweep, hand-placed base, or placed parts.
 
-    from app.robot.base_placement import BasePart, plan_base_parts
+    A sweep that cannot be planned falls back to parts placed by the planner.
+
+    Raises:
+        UnreachableError: No mode covers the region (the message says why for each one tried).
+    """
+    offset = scene.surface_offset if scene is not None else None
+    if not use_robot:
+        # The plane-grid check: occlusion is judged on the real-surface map.
+        cov = plan_coverage(region, lamp, required_dose_j_per_m2, params, surface=grid, surface_offset=offset)
+        return RobotPlanning([cov], None, [cov.path], [])
+
     from app.robot.sim_backend import SimParams
 
-    # The arm's controller lags by τ and cuts turn-around corners by about speed·τ: run up for 2τ so the
-    # lane ends are still dosed by the lamp on the lane line (seen in execution, not in the plan).
-    sweep_params = params
-    params = dataclasses.replace(params, run_up_time_s=max(params.run_up_time_s, 2 * SimParams().controller_lag_s))
     boxes = obstacle_boxes(scene.cloud.points_m, region.polygon_world_m) if scene is not None else []
     notes: list[str] = []
-
-    def check_part(part: BasePart) -> tuple[Region, CoveragePlan, object, list[str]]:
-        return _plan_part(part, lamp, required_dose_j_per_m2, params, boxes=boxes, offset=offset, cell_m=cell_m)
-
     sweep_failure: str | None = None
     if base_pose_xy_yaw is None and sweep:
         try:
             # A sweep's lane ends are the base braking on the lane line and its lane changes happen at rest, so
-            # the controller's lag does not cut them short: no extra run-up (checked on the lagging simulator).
-            plan, path = _plan_sweeps(
-                region, lamp, required_dose_j_per_m2, sweep_params, grid=grid, scene=scene, boxes=boxes, offset=offset
+            # the controller's lag does not cut them short: no extra run-up (tests/test_sweep.py executes the
+            # demo table and a small patch on the lagging simulator and checks their lane ends).
+            return _plan_sweeps(
+                region, lamp, required_dose_j_per_m2, params, grid=grid, scene=scene, boxes=boxes, offset=offset
             )
-            return [p.coverage for p in plan.parts], plan, [path], list(plan.notes)
         except UnreachableError as exc:
             sweep_failure = f"no drive-along sweep: {exc}"
             notes.append(f"{sweep_failure}; the region is covered part by part")
+    # The arm's controller lags by τ and cuts turn-around corners by about speed·τ: arm-driven lanes run up
+    # for 2τ so their ends are still dosed by the lamp on the lane line.
+    params = dataclasses.replace(params, run_up_time_s=max(params.run_up_time_s, 2 * SimParams().controller_lag_s))
+    ctx = _PartContext(
+        lamp=lamp, required_dose_j_per_m2=required_dose_j_per_m2, params=params, boxes=boxes, offset=offset,
+        cell_m=cell_m,
+    )  # fmt: skip
     if base_pose_xy_yaw is not None:
-        T = planar_pose(*base_pose_xy_yaw)
-        part = BasePart(
-            T_world_base=T,
-            polygon_world_m=region.polygon_world_m,
-            lane_direction_world=T[:3, 1].copy(),
-            area_m2=region.area_m2,
-        )
-        try:
-            parts = [dataclasses.replace(part, verified=check_part(part))]
-        except UnreachableError as exc:
-            raise UnreachableError(
-                f"from the base pose given by hand (x = {T[0, 3]:.2f}, y = {T[1, 3]:.2f} m, yaw ="
-                f" {math.degrees(base_pose_xy_yaw[2]):.0f}°): {exc}; move the base or let the"
-                " planner place it"
-            ) from None
-    else:
-        probe = plan_coverage(
-            region, lamp, required_dose_j_per_m2, params
-        )  # lanes run past each part by overshoot + run-up
-        try:
-            parts = plan_base_parts(
-                region.polygon_world_m,
-                region.plane.normal,
-                params.height_m,
-                lamp.footprint_radius_m(params.height_m),
-                ik=lamp_ik(),
-                obstacles=boxes,
-                floor_free=(floor_free_from(scene.cloud.points_m) if scene is not None else None),
-                run_up_m=params.run_up_m,
-                lane_extension_m=probe.overshoot_m + probe.run_up_m,
-                check_part=check_part,
-            )
-        except UnreachableError as exc:
-            if sweep_failure is None:
-                raise
-            raise UnreachableError(f"{sweep_failure}; and part by part: {exc}") from None
-    robot_parts: list[RobotPart] = []
-    motions = []
-    for k, part in enumerate(parts):
-        sub, cov, timed, part_notes = part.verified  # type: ignore[misc]
-        notes += [f"part {k + 1}: {n}" for n in part_notes]
-        motions.append(dataclasses.replace(timed.trajectory, part_index=np.full(timed.trajectory.times_s.size, k)))
-        robot_parts.append(RobotPart(T_world_base=part.T_world_base, region=sub, coverage=cov, timed=timed))
-    trajectory = _join_motions(motions, boxes)
-    reach = float(np.mean([p.timed.ik.reachable_fraction for p in robot_parts]))  # type: ignore[attr-defined]
-    plan = RobotPlan(parts=tuple(robot_parts), trajectory=trajectory, reachable_fraction=reach, notes=tuple(notes))
-    return [p.coverage for p in robot_parts], plan, [lamp_path_from_trajectory(trajectory)], notes
+        return _plan_from_parts([_hand_placed_part(region, base_pose_xy_yaw, ctx)], boxes, notes)
+    try:
+        parts = _placed_parts(region, scene, ctx)
+    except UnreachableError as exc:
+        if sweep_failure is None:
+            raise
+        raise UnreachableError(f"{sweep_failure}; and part by part: {exc}") from None
+    return _plan_from_parts(parts, boxes, notes)

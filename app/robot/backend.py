@@ -1,7 +1,7 @@
 """The robot-backend interface: what the job layer needs from any robot (the simulated Fetch, a Fetch on ROS).
 
 A backend runs one timed job — the whole job's joint trajectory (torso + arm), its base motion and its lamp
-on/off, all in one :class:`~app.robot.timing.JointTrajectory` — and streams what the robot *measured* while
+on/off, all in one :class:`~app.robot.trajectory.JointTrajectory` — and streams what the robot *measured* while
 doing it: joint positions, the base pose and the lamp state, each with its timestamp. The job layer turns
 those into lamp poses (forward kinematics of our URDF) and dose; a backend never computes dose.
 """
@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from app.robot.timing import JointTrajectory
+from app.robot.trajectory import JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -12,7 +12,7 @@ from app.lamp_path import LampPath
 if TYPE_CHECKING:
     from app.robot.ik import LampIk
     from app.robot.kinematics import FetchKinematics
-    from app.robot.timing import JointTrajectory
+    from app.robot.trajectory import JointTrajectory
 
 
 @functools.cache

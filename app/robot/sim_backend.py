@@ -16,7 +16,7 @@ from app.geometry import planar_pose
 from app.lamp_path import LampPath
 from app.robot.backend import MeasuredState, RunOutcome, StateCallback
 from app.robot.kinematics import FetchKinematics
-from app.robot.timing import ACCELERATION_LIMITS, JointTrajectory
+from app.robot.trajectory import ACCELERATION_LIMITS, JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 

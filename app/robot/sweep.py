@@ -31,7 +31,8 @@ from app.planning.coverage import CoveragePlan, Lane
 from app.planning.region import Region
 from app.planning.timing import time_waypoints
 from app.robot.ik import IkResult, LampIk
-from app.robot.timing import JointTrajectory, transfer
+from app.robot.trajectory import JointTrajectory
+from app.robot.transfers import transfer
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -1,0 +1,135 @@
+"""Lamp-off moves: jerk-limited joint-space transfers (ruckig) and the base's drives between poses."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import numpy.typing as npt
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from app.exceptions import InputError
+from app.geometry import planar_pose, wrap_angle, xy_yaw
+from app.robot.trajectory import JointTrajectory, TimingParams
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def transfer(
+    q_from: npt.ArrayLike,
+    q_to: npt.ArrayLike,
+    T_world_base: FloatArray,
+    *,
+    velocity_limit: FloatArray,
+    params: TimingParams | None = None,
+    part_index: int = 0,
+) -> JointTrajectory:
+    """A jerk-limited joint-space move from rest to rest (ruckig), lamp off, base standing still."""
+    prm = params or TimingParams()
+    a, b = np.asarray(q_from, np.float64).reshape(8), np.asarray(q_to, np.float64).reshape(8)
+    otg = Ruckig(8)
+    inp = InputParameter(8)
+    inp.current_position, inp.target_position = a.tolist(), b.tolist()
+    inp.current_velocity = inp.current_acceleration = [0.0] * 8
+    inp.target_velocity = inp.target_acceleration = [0.0] * 8
+    acc = prm.acceleration_limits * prm.acceleration_scale
+    inp.max_velocity = (np.asarray(velocity_limit) * prm.velocity_scale).tolist()
+    inp.max_acceleration = acc.tolist()
+    inp.max_jerk = (acc * prm.jerk_factor_per_s).tolist()
+    traj = Trajectory(8)
+    if otg.calculate(inp, traj) not in (Result.Working, Result.Finished):
+        raise InputError(f"ruckig could not plan a transfer from {a} to {b}")
+    n = max(2, int(np.ceil(traj.duration / prm.sample_dt_s)) + 1)
+    ts = np.linspace(0.0, max(traj.duration, prm.sample_dt_s), n)
+    states = [traj.at_time(float(t)) for t in ts]
+    q = np.array([s[0] for s in states])
+    qd = np.array([s[1] for s in states])
+    return JointTrajectory(
+        times_s=ts,
+        q=q,
+        qd=qd,
+        Ts_world_base=np.broadcast_to(np.asarray(T_world_base, float), (n, 4, 4)).copy(),
+        lamp_on=np.zeros(n, dtype=bool),
+        lamp_speed_m_per_s=np.zeros(n),
+        part_index=np.full(n, part_index),
+    )
+
+
+def _trapezoid_s(distance: float, v_max: float, a_max: float, dt: float) -> FloatArray:
+    """Samples of s(t), 0 → distance, at rest at both ends, |v| ≤ v_max, |a| ≤ a_max, every dt."""
+    if distance <= 1e-12:
+        return np.zeros(1)
+    v_peak = min(v_max, math.sqrt(distance * a_max))
+    t_acc = v_peak / a_max
+    t_flat = max(0.0, (distance - v_peak * t_acc) / v_peak)
+    total = 2 * t_acc + t_flat
+    t = np.append(np.arange(0.0, total, dt), total)
+    s = np.where(
+        t < t_acc,
+        0.5 * a_max * t**2,
+        np.where(
+            t < t_acc + t_flat,
+            0.5 * a_max * t_acc**2 + v_peak * (t - t_acc),
+            distance - 0.5 * a_max * np.maximum(total - t, 0.0) ** 2,
+        ),
+    )
+    return np.clip(s, 0.0, distance)
+
+
+def base_drive(
+    q: npt.ArrayLike,
+    T_world_from: FloatArray,
+    T_world_to: FloatArray,
+    *,
+    via_xy_m: npt.ArrayLike | None = None,
+    params: TimingParams | None = None,
+) -> JointTrajectory:
+    """The base drives from one pose to the next, arm still, lamp off.
+
+    A differential drive's turn on the spot, straight leg, turn ... through the ``via_xy_m`` points, then a
+    turn to the final heading. Every turn and leg starts and ends at rest within the base's speed and
+    acceleration limits (trapezoidal profiles).
+    """
+    prm = params or TimingParams()
+    x0, y0, yaw0 = xy_yaw(T_world_from)
+    x1, y1, yaw1 = xy_yaw(T_world_to)
+    z = float(np.asarray(T_world_from)[2, 3])
+    pts = [np.array([x0, y0])]
+    if via_xy_m is not None:
+        pts += [np.asarray(p, float).reshape(2) for p in np.asarray(via_xy_m, float).reshape(-1, 2)]
+    pts.append(np.array([x1, y1]))
+    dt = prm.sample_dt_s
+    poses: list[tuple[float, float, float]] = [(x0, y0, yaw0)]
+
+    def turn_to(yaw_target: float) -> None:
+        x, y, yaw = poses[-1]
+        d = wrap_angle(yaw_target - yaw)
+        for s in _trapezoid_s(abs(d), prm.base_yaw_rate_rad_per_s, prm.base_yaw_accel_rad_per_s2, dt)[1:]:
+            poses.append((x, y, yaw + math.copysign(s, d)))
+
+    for a, b in itertools.pairwise(pts):
+        dist = float(np.linalg.norm(b - a))
+        if dist < 1e-6:
+            continue
+        turn_to(float(np.arctan2(b[1] - a[1], b[0] - a[0])))
+        yaw = poses[-1][2]
+        for s in _trapezoid_s(dist, prm.base_speed_m_per_s, prm.base_accel_m_per_s2, dt)[1:]:
+            p = a + (b - a) * (s / dist)
+            poses.append((float(p[0]), float(p[1]), yaw))
+    turn_to(yaw1)
+    if len(poses) == 1:
+        poses.append(poses[0])
+    n = len(poses)
+    Ts = np.array([planar_pose(x, y, yaw, z=z) for x, y, yaw in poses])
+    Ts[-1] = planar_pose(x1, y1, yaw1, z=z)
+    qq = np.broadcast_to(np.asarray(q, float).reshape(8), (n, 8)).copy()
+    return JointTrajectory(
+        times_s=np.arange(n, dtype=np.float64) * dt,
+        q=qq,
+        qd=np.zeros((n, 8)),
+        Ts_world_base=Ts,
+        lamp_on=np.zeros(n, bool),
+        lamp_speed_m_per_s=np.zeros(n),
+        part_index=np.full(n, -1),
+    )
