@@ -22,7 +22,8 @@ import numpy.typing as npt
 from app import job
 from app.dose.pathogens import dose_for_reduction, pathogen_library
 from app.exceptions import InputError
-from app.io.report import build_report, write_report_folder
+from app.history.station import Station
+from app.job.interlocks import AreaMonitor, InterlockGuard, InterlockParams
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -172,12 +173,21 @@ def base_xy_yaw(T_world_base: FloatArray) -> tuple[float, float, float]:
 class Session:
     """Shared state of every tab, guarded by one lock; callbacks call its methods, views subscribe to it."""
 
-    def __init__(self, scene: Any, *, report_root: Path, time_scale: float = 1.0, live_rate_hz: float = 10.0) -> None:
+    def __init__(
+        self,
+        scene: Any,
+        *,
+        report_root: Path,
+        time_scale: float = 1.0,
+        live_rate_hz: float = 10.0,
+        history: Any = None,
+    ) -> None:
         """Create an idle session on a loaded scene.
 
         Args:
             scene: The result of ``app.job.load_scene``.
             report_root: Approved/rejected runs are written under this folder.
+            history: The job history (``app.history.JobHistory``) runs and decisions go into (None: none).
             time_scale: Execution speed-up (1 = real time).
             live_rate_hz: Rate of the live updates (heat map, robot, progress) while executing [Hz].
         """
@@ -185,6 +195,15 @@ class Session:
             raise InputError(f"live update rate must be > 0 Hz; got {live_rate_hz}")
         self.scene = scene
         self.report_root = Path(report_root)
+        self.station = Station(history, self.report_root)
+        self.surface = ""
+        """The supervisor's name for the surface (history, certificate)."""
+        self.interlock_params = InterlockParams()
+        self.area = AreaMonitor()
+        """Presence in the treated area; the web app's button and a ROS presence topic report to it."""
+        self.run_report: dict[str, Any] | None = None
+        self.job_id: int | None = None
+        """The finished run's job in the history."""
         self.time_scale = float(time_scale)
         self.paced = False
         """True when the robot runs in real time whatever is asked (a real robot, ``RobotBackend.paced``)."""
@@ -388,7 +407,10 @@ class Session:
             if self.phase != Phase.PLANNED or self.plan is None:
                 raise InputError(f"nothing to execute: plan a path first (the session is {self.phase.value})")
             scale = 1.0 if self.paced else self.time_scale
-            self.execution = job.execute_job(self.plan, time_scale=scale, scene=self.scene)
+            self.execution = job.execute_job(
+                self.plan, time_scale=scale, scene=self.scene,
+                interlocks=InterlockGuard(self.interlock_params, monitor=self.area),
+            )  # fmt: skip
             self.executed_between_s = (time.monotonic(), float("nan"))
             self.phase = Phase.EXECUTING
             execution = self.execution
@@ -406,6 +428,7 @@ class Session:
             if self.execution is not execution:
                 return
             self.result = execution.result
+            self.run_report, self.job_id = self._record(execution) if self.result is not None else (None, None)
             self.last_error = error
             if self.executed_between_s is not None:
                 self.executed_between_s = (self.executed_between_s[0], time.monotonic())
@@ -451,16 +474,53 @@ class Session:
             next_t = max(next_t, time.monotonic() - self.live_period_s)
 
     # ---- verdict ------------------------------------------------------------------------------
-    def decide(self, verdict: str) -> Decision:
-        """Record "approved" or "rejected" with a timestamp and write the report folder atomically."""
-        if verdict not in ("approved", "rejected"):
-            raise InputError(f"verdict {verdict!r} unknown; use 'approved' or 'rejected'")
+    def decide(self, verdict: str, *, operator: str | None = None, reason: str | None = None) -> Decision:
+        """Sign off "approved" or "rejected": the signed report folder (certificate included), the history.
+
+        Raises:
+            InputError: no finished run, no operator name, or a FAIL approved without a written reason.
+        """
         with self._lock:
             if self.phase != Phase.DONE or self.result is None:
                 raise InputError(f"approve/reject needs a finished run; the session is {self.phase.value}")
-            report = build_report(self.plan, self.result, supervisor=verdict)
-            out = write_report_folder(self.report_root, self.plan, self.result, report)
-            self.decision = Decision(verdict=verdict, timestamp=report["supervisor"]["at_utc"], report_dir=out)
-            self.phase = Phase.APPROVED if verdict == "approved" else Phase.REJECTED
+            if self.run_report is None:
+                self.run_report = self.station.run_report(self.plan, self.result, self.execution, surface=self.surface)
+            signed, out = self.station.sign(self.plan, self.result, self.run_report, self.job_id, verdict,
+                                            operator=operator, reason=reason)  # fmt: skip
+            self.decision = Decision(verdict=signed.decision, timestamp=signed.at_utc, report_dir=out)
+            self.phase = Phase.APPROVED if signed.approved else Phase.REJECTED
         self._publish(Topic.RESULT, Topic.PHASE)
         return self.decision
+
+    def _record(self, execution: Any) -> tuple[dict[str, Any] | None, int | None]:
+        """The finished run's report and its job in the history (a history failure is logged, not fatal)."""
+        try:
+            report = self.station.run_report(self.plan, self.result, execution, surface=self.surface)
+            return report, self.station.record_run(report)
+        except Exception:
+            log.exception("could not record the run in the history")
+            return None, None
+
+    # ---- interlocks and labels ----------------------------------------------------------------
+    def set_surface(self, name: str) -> None:
+        """The surface's name for the history and the certificate."""
+        self.surface = str(name)[:200]
+
+    def set_arming_delay(self, seconds: float) -> None:
+        """The arming countdown of the next runs [s]."""
+        with self._lock:
+            self.interlock_params = dataclasses.replace(self.interlock_params, arming_delay_s=float(seconds))
+        self._publish(Topic.SETTINGS)
+
+    def person_in_area(self, present: bool, *, source: str = "web app") -> None:
+        """A person entered (True) or left (False) the treated area: the lamp goes off, the run is held."""
+        self.area.report(source, "person in the area (reported in the web app)" if present else None)
+        self._publish(Topic.LIVE)
+
+    def resume(self) -> None:
+        """Resume a run held by an interlock once the area is clear (the countdown runs again)."""
+        with self._lock:
+            execution = self.execution if self.phase == Phase.EXECUTING else None
+        if execution is None or execution.interlocks is None:
+            raise InputError("nothing to resume: no run is held")
+        execution.interlocks.resume()
