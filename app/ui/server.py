@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -21,8 +20,10 @@ from app.geometry import rotation_to_wxyz
 from app.job.scene import load_scene
 from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
+from app.ui.history_panel import HistoryPanel
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
 from app.ui.region_editor import RegionEditor, pick_cloud_point
+from app.ui.safety_panel import SafetyPanel
 from app.ui.scene_view import SceneView, first_view
 from app.ui.sensor_panel import SensorPanel
 from app.ui.session import Phase, Session, Topic
@@ -76,11 +77,13 @@ class PlanTiming:
 class UvApp:
     """The web app on a running viser server: builds the page, keeps it in step with the session."""
 
-    def __init__(self, server: viser.ViserServer, scene: Any, *, report_root: Path, time_scale: float = 1.0) -> None:
-        """Build the page for a loaded scene (``app.job.load_scene``)."""
+    def __init__(
+        self, server: viser.ViserServer, scene: Any, *, report_root: Path, time_scale: float = 1.0, history: Any = None
+    ) -> None:
+        """Build the page for a loaded scene (``app.job.load_scene``); runs go into ``history`` (a JobHistory)."""
         self.server = server
         self.scene = scene
-        self.session = Session(scene, report_root=report_root, time_scale=time_scale)
+        self.session = Session(scene, report_root=report_root, time_scale=time_scale, history=history)
         cloud, voxel_m = display_cloud(scene.cloud)  # what the browser draws; picking uses the full cloud
         colors = cloud.colors_rgb if cloud.colors_rgb is not None else np.full(cloud.points_m.shape, 160, np.uint8)
         # The first plan should not wait for the pathogen table, the robot model or the world model.
@@ -95,9 +98,11 @@ class UvApp:
         )
         self._first_view()
         self.editor = RegionEditor(server, scene.cloud.points_m)
+        self.safety = SafetyPanel(server, self.session)  # first: its banner heads the menu
         self.panel = Panel(server, has_voxels=True)
         self.heatmap = HeatmapLayer(server)
         self.sensors = SensorPanel(server, self.session)
+        self.history = HistoryPanel(server, self.session.station)
         self._path_nodes: list[Any] = []
         self._lanes_drawn = 0
         self._q = np.asarray(INITIAL_POSE, dtype=np.float64)
@@ -108,7 +113,7 @@ class UvApp:
         self.session.subscribe(self._render)
         self.view.set_robot(self._q, np.eye(4))
         self.view.set_base_handle(np.eye(4))
-        for topic in (Topic.SETTINGS, Topic.CORNERS, Topic.PHASE):
+        for topic in (Topic.SETTINGS, Topic.CORNERS, Topic.PHASE, Topic.RESULT):
             self._render(topic)
 
     # ---- wiring (each callback calls the session or a view in 1–3 lines) -----------------------
@@ -131,8 +136,8 @@ class UvApp:
         wire(p.gui_execute, "Execute path", s.execute)
         wire(p.gui_stop, "Stop", s.stop)
         wire(p.gui_touch_up, "Touch up", s.touch_up)
-        wire(p.gui_approve, "Approve", lambda: s.decide("approved"))
-        wire(p.gui_reject, "Reject", lambda: s.decide("rejected"))
+        p.gui_approve.on_click(self.safety.on_decision("approved"))  # asks the operator (and a FAIL's reason)
+        p.gui_reject.on_click(self.safety.on_decision("rejected"))
         wire(p.gui_initial_pose, "Initial pose", lambda: self._pose(INITIAL_POSE))
         wire(p.gui_tuck, "Tuck arm", lambda: self._pose(TUCK_POSE))
         self.editor.on_corner_moved = self._corner_moved
@@ -207,6 +212,7 @@ class UvApp:
     # ---- rendering (from the session only) ----------------------------------------------------
     def _render(self, topic: Topic) -> None:
         s = self.session
+        self._render_safety(topic)
         if topic == Topic.CORNERS:
             _, status = self.editor.render(list(s.corners))
             self.panel.gui_region_text.content = status
@@ -234,6 +240,15 @@ class UvApp:
         elif topic == Topic.ERROR and s.last_error is not None:
             for client in self.server.get_clients().values():
                 notify_error(client, "Execution", s.last_error)
+
+    def _render_safety(self, topic: Topic) -> None:
+        """The banner and Resume (live), the lamp's hours (settings), the history's list (results)."""
+        if topic in (Topic.LIVE, Topic.PHASE):
+            self.safety.show()
+        if topic in (Topic.SETTINGS, Topic.RESULT):
+            self.safety.show_lamp_hours(self.session.settings.lamp)
+        if topic == Topic.RESULT:
+            self.history.refresh()
 
     def _lamp(self, name: str) -> Any:
         if name not in self._lamp_cache:
@@ -373,13 +388,20 @@ def start(
     port: int = 8080,
     report_root: Path | None = None,
     time_scale: float = 1.0,
+    db: str | None = None,
 ) -> tuple[viser.ViserServer, UvApp]:
-    """Load the scene, start the viser server and build the page; returns at once (for tests and the bench)."""
+    """Load the scene, start the viser server and build the page; returns at once (for tests and the bench).
+
+    Report folders go under ``report_root`` (default: the data directory's ``reports``, never /tmp); the jobs
+    into the history at ``db`` (default: $UVBOT_DB, else SQLite in the data directory).
+    """
+    from app.history import JobHistory, reports_dir
+
     scene = load_scene(scene_spec, cloud_to_base=cloud_to_base)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     server.gui.configure_theme(control_width="large", dark_mode=False)
-    root = Path(report_root) if report_root is not None else Path(tempfile.gettempdir()) / "uvbot-reports"
-    app = UvApp(server, scene, report_root=root, time_scale=time_scale)
+    root = Path(report_root) if report_root is not None else reports_dir()
+    app = UvApp(server, scene, report_root=root, time_scale=time_scale, history=JobHistory(db))
     return server, app
 
 
@@ -390,11 +412,12 @@ def serve(
     host: str = "127.0.0.1",
     port: int = 8080,
     report_root: Path | None = None,
+    db: str | None = None,
 ) -> None:
     """`uvbot serve`: start the app and block until Ctrl-C. Binds localhost unless another host is asked for."""
     if host not in LOCALHOST:
         print(f"warning: serving on {host}: anyone who can reach this address can drive the robot")
-    server, app = start(scene_spec, cloud_to_base=cloud_to_base, host=host, port=port, report_root=report_root)
+    server, app = start(scene_spec, cloud_to_base=cloud_to_base, host=host, port=port, report_root=report_root, db=db)
     print(f"uvbot: open http://{'127.0.0.1' if host in LOCALHOST else host}:{server.get_port()} in a browser")
     try:
         while True:
