@@ -77,7 +77,7 @@ def test_report_folder_is_atomic(plan_and_half_run, tmp_path: Path, monkeypatch:
     def broken(*_a, **_k) -> bytes:
         raise OSError("disk full")
 
-    monkeypatch.setattr(report_io, "_heatmap_png", broken)
+    monkeypatch.setattr(report_io, "_cells_csv", broken)
     with pytest.raises(OSError, match="disk full"):
         report_io.write_report_folder(tmp_path, plan, run, rep)
     assert [p.name for p in tmp_path.iterdir()] == [first.name]

@@ -1,4 +1,4 @@
-"""Run reports at the edge: report.json, dose maps (.npz), a heat-map PNG and a CSV of cells, written atomically."""
+"""Run reports at the edge: report.json, dose maps (.npz), a heat-map PNG and a CSV of cells, one whole folder."""
 
 from __future__ import annotations
 
@@ -6,15 +6,15 @@ import csv
 import datetime as dt
 import io
 import json
+import math
 import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from app.formats.lamp_files import lamp_to_dict
+from app.io.report_folder import check_out_dir, staged_folder
 
 
 def _verdict_block(maps: Any) -> dict[str, Any]:
@@ -104,17 +104,32 @@ def build_report(
     return report
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def _write_bytes(path: Path, data: bytes) -> None:
+    """Write a file of a stage folder and make it reach the disk (a full disk raises here, not later)."""
+    with path.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays as Python ones and non-finite floats as None (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def report_json(report: dict[str, Any], *, indent: int | None = None) -> str:
+    """The report as strict JSON: never ``Infinity`` or ``NaN`` (a non-finite figure is ``null``)."""
+    return json.dumps(json_safe(report), indent=indent, allow_nan=False)
 
 
 def _npz_bytes(maps: Any) -> bytes:
@@ -165,45 +180,49 @@ def _heatmap_png(maps: Any, required_dose_j_per_m2: float) -> bytes:
     )
 
 
+def _write_files(folder: Path, plan: Any, result: Any, report: dict[str, Any], *, images: bool) -> None:
+    required_dose_j_per_m2 = plan.required_dose_j_per_m2
+    _write_bytes(folder / "dose_predicted.npz", _npz_bytes(plan.predicted))
+    final = result.executed if result is not None else plan.predicted
+    if result is not None:
+        _write_bytes(folder / "dose_executed.npz", _npz_bytes(result.executed))
+    if images:
+        _write_bytes(folder / "cells.csv", _cells_csv(final, required_dose_j_per_m2))
+    _write_bytes(folder / "report.json", report_json(report, indent=2).encode())
+    if images:  # the certificate (PDF) and its picture (heatmap.png) are drawn from the files just written
+        from app.io.certificate import write_certificate
+
+        write_certificate(folder)
+
+
 def write_report(
     out_dir: Path, plan: Any, result: Any = None, report: dict[str, Any] | None = None, *, images: bool = True
 ) -> dict[str, Any]:
-    """Write a job's report files into ``out_dir``, each replaced atomically, report.json last.
+    """Write a job's report folder ``out_dir`` whole: built beside it, then swapped in (see app.io.report_folder).
 
     The files: report.json, dose_predicted.npz (+ dose_executed.npz), and with ``images`` a CSV of cells,
-    the dose certificate (certificate.pdf, the same page as heatmap.png) and SHA256SUMS.
-    """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    report = build_report(plan, result) if report is None else report
-    required_dose_j_per_m2 = plan.required_dose_j_per_m2
-    _atomic_write_bytes(out_dir / "dose_predicted.npz", _npz_bytes(plan.predicted))
-    final = result.executed if result is not None else plan.predicted
-    if result is not None:
-        _atomic_write_bytes(out_dir / "dose_executed.npz", _npz_bytes(result.executed))
-    if images:
-        _atomic_write_bytes(out_dir / "heatmap.png", _heatmap_png(final, required_dose_j_per_m2))
-        _atomic_write_bytes(out_dir / "cells.csv", _cells_csv(final, required_dose_j_per_m2))
-    _atomic_write_bytes(out_dir / "report.json", json.dumps(report, indent=2, default=float).encode())
-    if images:  # the certificate (PDF) and its picture (replacing heatmap.png) are drawn from the files written
-        from app.io.certificate import write_certificate
+    the dose certificate (certificate.pdf, the same page as heatmap.png) and SHA256SUMS. An earlier
+    report in ``out_dir`` is replaced as a whole (no stale dose_executed.npz beside a plan-only report).
 
-        write_certificate(out_dir)
-    return report
+    Returns:
+        The report as written (strict JSON values: a non-finite figure is None).
+
+    Raises:
+        InputError: ``out_dir`` cannot take a report (see :func:`check_out_dir`).
+    """
+    check_out_dir(Path(out_dir))
+    report = build_report(plan, result) if report is None else report
+    with staged_folder(Path(out_dir)) as stage:
+        _write_files(stage, plan, result, report, images=images)
+    return json_safe(report)
 
 
 def write_report_folder(parent: Path, plan: Any, result: Any, report: dict[str, Any]) -> Path:
     """A new report folder ``parent/<UTC time>_<decision>``, published atomically (built aside, then renamed)."""
     parent = Path(parent)
-    parent.mkdir(parents=True, exist_ok=True)
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%S_%fZ")
     decision = report.get("supervisor", {}).get("decision", "report")
-    tmp = Path(tempfile.mkdtemp(dir=parent, prefix=".incomplete-"))
-    try:
-        write_report(tmp, plan, result, report)
-        final = parent / f"{stamp}_{decision}"
-        os.rename(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    final = parent / f"{stamp}_{decision}"
+    with staged_folder(final) as stage:
+        _write_files(stage, plan, result, report, images=True)
     return final

@@ -15,6 +15,7 @@ from app.dose.pathogens import Pathogen
 from app.dose.surface import SurfaceSamples
 from app.exceptions import CloudError, InputError
 from app.formats.lamp_files import load_lamp
+from app.job.budget import check_job_size
 from app.job.maps import DoseMaps, dose_maps, surface_samples_3d
 from app.job.request import JobRequest, resolve_dose
 from app.job.scene import Scene
@@ -88,6 +89,7 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     pathogen, k, required_dose_j_per_m2, warnings = resolve_dose(request, lamp)
     region = make_region(request.corners_world_m)
     params = request.coverage_params()
+    check_job_size(region, lamp, height_m=request.height_m, cell_m=request.cell_m)  # refused now, not in minutes
     surface_offset = scene.surface_offset if scene is not None else None
     if scene is not None:
         probe = region.plane.to_world(region.polygon_uv_m)
