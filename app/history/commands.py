@@ -37,7 +37,7 @@ def add_plan_args(p: argparse.ArgumentParser) -> None:
     """The plan command's options for the history, the report folder and the interlocks."""
     p.add_argument("--surface", default=None, help="the surface's name for the history, e.g. 'ward 3, bed table 2'")
     p.add_argument("--reports", type=Path, default=None,
-                   help="parent of new report folders when --out is not given (default: the data directory)")  # fmt: skip
+                   help="parent of new report folders without --out (default: the data directory)")  # fmt: skip
     add_db_arg(p)
     p.add_argument("--arming-delay", type=_seconds, default=None,
                    help="countdown before the lamp comes on [s] (default 10, or $UVBOT_ARMING_DELAY)")  # fmt: skip
@@ -130,7 +130,8 @@ def run_history(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, default=str))
         return 0
-    print(f"{'job':>4}  {'created (UTC)':<19}  {'surface':<24} {'verdict':<7} {'min J/m²':>8}  {'decision':<22} operator")
+    head = f"{'job':>4}  {'created (UTC)':<19}  {'surface':<24} {'verdict':<7} {'min J/m²':>8}"
+    print(f"{head}  {'decision':<22} operator")
     for r in rows:
         fig = r.get("figures") or {}
         print(f"{r['id']:>4}  {r['created_utc'][:19]:<19}  {r['surface'][:24]:<24} {(r['verdict'] or '—').upper():<7}"

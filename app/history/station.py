@@ -6,6 +6,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from app.exceptions import InputError
 from app.history.decision import SignOff, sign_off
 from app.history.record import add_sign_off, job_block, record_decision, record_run
 from app.history.store import JobHistory
@@ -72,3 +73,19 @@ class Station:
                 job_id = record_run(self.history, report, out)
             record_decision(self.history, job_id, decision, out)
         return decision, out
+
+    def jobs(self, *, limit: int = 15) -> list[dict[str, Any]]:
+        """The latest recorded jobs, newest first (none without a history)."""
+        return [] if self.history is None else self.history.jobs(limit=limit)
+
+    def job(self, job_id: int) -> dict[str, Any]:
+        """One recorded job with its events."""
+        if self.history is None:
+            raise InputError("this station keeps no history")
+        return self.history.job(job_id)
+
+    def job_file(self, job_id: int, name: str) -> bytes | None:
+        """A file of the job's report folder (``certificate.pdf``, ``heatmap.png``); None when it has none."""
+        folder = self.job(job_id).get("report_dir")
+        path = Path(folder) / name if folder else None
+        return path.read_bytes() if path is not None and path.is_file() else None

@@ -244,7 +244,7 @@ class InterlockGuard:
         self._resume.set()
 
     # ---- the run ------------------------------------------------------------------------------
-    def run(  # noqa: PLR0915 -- one loop over segments reads better than its pieces spread out
+    def run(  # noqa: PLR0912, PLR0915 -- one loop over the segments reads better than pieces spread out
         self,
         plan: Any,
         backend: RobotBackend,
