@@ -6,6 +6,7 @@ import pytest
 from app.dose.accumulator import DoseAccumulator
 from app.dose.pathogens import dose_for_reduction
 from app.dose.verdict import judge
+from app.exceptions import InputError
 from app.formats.lamp_files import load_lamp
 from app.planning.coverage import CoverageParams, cross_track_profile, paper_speed, plan_coverage
 from app.planning.region import make_region
@@ -33,6 +34,20 @@ def test_paper_speeds(percent: float, paper_v: float) -> None:
     """Ebola Sudan at 90 / 99.9 / 99.999 %: v ≈ 0.571 / 0.190 / 0.114 m/s (the paper's 0.57 / 0.19 / 0.11)."""
     ps = paper_speed(LAMP, 0.30, dose_for_reduction(0.0867, percent), CoverageParams())
     assert ps.speed_m_per_s == pytest.approx(paper_v, abs=0.0015)
+
+
+def test_paper_lane_spacing_override() -> None:
+    """The seed sweep's 2 cm lanes: 30 lanes 2 cm apart over a 0.6 m-wide region at the paper's speed; 0 m refused."""
+    region = make_region(TABLE)  # 1.0 m along the lanes, 0.6 m across
+    params = CoverageParams(speed_rule="paper", paper_lane_spacing_m=0.02)
+    plan = plan_coverage(region, LAMP, dose_for_reduction(0.0867, 99.9), params)
+    v = np.array(sorted({round(ln.v_m, 6) for ln in plan.lanes}))
+    assert len(v) == 30
+    assert np.diff(v) == pytest.approx(0.02, abs=1e-9)
+    assert plan.lane_spacing_m == pytest.approx(0.02)
+    assert plan.speed_m_per_s == pytest.approx(0.190, abs=0.0015)
+    with pytest.raises(InputError, match="paper lane spacing 0"):
+        CoverageParams(speed_rule="paper", paper_lane_spacing_m=0.0)
 
 
 def test_cross_track_profile_integrates_to_flux() -> None:

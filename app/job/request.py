@@ -47,6 +47,8 @@ class JobRequest:
     False commands the plan as is (the seed paper's robot, whose lane ends the lag overdosed)."""
     real_surface_dose: bool = True
     """Also accumulate dose on the real surface points (cloud) with occlusion, when a scene exists."""
+    paper_lane_spacing_m: float | None = None
+    """With the paper's speed rule: lanes this far apart [m] (None: one kernel row, 11 cm)."""
 
     def __post_init__(self) -> None:
         if (self.k_m2_per_j is None) == (self.pathogen is None):
@@ -59,7 +61,10 @@ class JobRequest:
 
     def coverage_params(self) -> CoverageParams:
         """The coverage planner's knobs this request sets."""
-        return CoverageParams(height_m=self.height_m, speed_rule=self.speed_rule, safety_margin=self.safety_margin)
+        return CoverageParams(
+            height_m=self.height_m, speed_rule=self.speed_rule, safety_margin=self.safety_margin,
+            paper_lane_spacing_m=self.paper_lane_spacing_m,
+        )  # fmt: skip
 
 
 def resolve_dose(request: JobRequest, lamp: Lamp) -> tuple[Pathogen | None, float, float, list[str]]:

@@ -70,6 +70,9 @@ class CoverageParams:
     paper_cell_m: float = 0.01
     paper_radius_cells: float = 9.0
     paper_row_cells: int = 11
+    paper_lane_spacing_m: float | None = None
+    """The paper rule's lane spacing [m]; None: one kernel row apart, paper_row_cells x paper_cell_m (11 cm).
+    The seed system's own waypoint generator swept lanes 2 cm apart (``bench/bench_seed.py`` runs it so)."""
 
     def __post_init__(self) -> None:
         if not 0.02 <= self.height_m <= 2.0:
@@ -84,6 +87,8 @@ class CoverageParams:
             )
         if self.run_up_m < 0 or self.run_up_time_s < 0 or not self.accel_m_per_s2 > 0:
             raise InputError("run-up must be ≥ 0 m and acceleration > 0 m/s²")
+        if self.paper_lane_spacing_m is not None and not 0.001 <= self.paper_lane_spacing_m <= 1.0:
+            raise InputError(f"paper lane spacing {self.paper_lane_spacing_m} m is not allowed: use 0.001 … 1.0 m")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -450,10 +455,12 @@ class _Rows:
 
 
 def _paper_rows(region: Region, lamp: Lamp, required_dose_j_per_m2: float, params: CoverageParams) -> _Rows:
-    """The paper's rule: one speed from Algorithm 1, rows one kernel row apart, centred on the region."""
+    """The paper's rule: one speed from Algorithm 1, rows one kernel row (or paper_lane_spacing_m) apart, centred."""
     _, v0, _, v1 = region.shape.bounds
     ps = paper_speed(lamp, params.height_m, required_dose_j_per_m2, params)
     spacing = params.paper_row_cells * params.paper_cell_m
+    if params.paper_lane_spacing_m is not None:
+        spacing = params.paper_lane_spacing_m
     n = max(1, int(np.ceil((v1 - v0) / spacing - 1e-9)))
     offsets = v0 + spacing / 2 + spacing * np.arange(n)
     offsets += (v1 - offsets[-1] - spacing / 2) / 2 if n > 1 else (v0 + v1) / 2 - offsets[0]
