@@ -153,6 +153,10 @@ def test_plan_execute_with_tab_closed_midway_then_approve(ui: UvApp, tab: WsTab,
         assert v.coverage_fraction == pytest.approx(area[covered].sum() / area[m].sum(), rel=1e-12)
         assert v.coverage_fraction == 1.0  # a whole run over the free patch between the mug and the box passes
         watcher.click_button(ui.panel.gui_approve)
+        # The tab's first decision asks the operator's name (app/ui/safety_panel.py), as the page would show it.
+        assert watcher.wait_for(lambda: ui.safety.dialog is not None and ui.safety.dialog["kind"] == "operator")
+        watcher.set_value(ui.safety.dialog["text"], "A. Supervisor")
+        watcher.click_button(ui.safety.dialog["ok"])
         assert watcher.wait_for(lambda: ui.session.phase == Phase.APPROVED, timeout_s=20.0)
     finally:
         watcher.close()
