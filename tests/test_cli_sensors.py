@@ -40,12 +40,12 @@ def test_replay_json_equals_last_line(shared_dir: Path, capsys: pytest.CaptureFi
 
 
 def test_replay_table_fail_and_csv(shared_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """Against 40 J/m² the D90 table marks exactly the sensors below 40 as FAIL, exits 1, and exports the run."""
+    """Against 40 J/m² the D90 table marks exactly the sensors below 40 as FAIL, exits 3, and exports the run."""
     path = shared_dir / "data" / "seed_sensor_runs" / "D90.csv"
     out_csv = tmp_path / "run.csv"
     code, out, _ = _run(capsys, "--replay", str(path), "--speed", "50", "--required", "40", "--csv", str(out_csv))
     last = _last_line(path)
-    assert code == 1
+    assert code == 3
     assert out.count("FAIL") == sum(d < 40 for d in last) + 1  # one per sensor, one in the summary
     assert f"{max(last):9.2f}  pass" in out
     rec = read_sensor_csv(out_csv)

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +21,8 @@ from app.sensors.serial_reader import PORT_HELP, SensorArrayReader, SensorSnapsh
 from app.sensors.stream import MODES
 
 PROG = "uvbot sensors"
+EXIT_FAIL = 3
+"""Exit code of a run that read fine but failed --required (as ``uvbot plan``'s FAIL verdict)."""
 
 
 def add_sensors_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
@@ -25,7 +31,8 @@ def add_sensors_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         "sensors",
         help="read the UV sensor array (or replay a recording) and print each sensor's dose",
         description="Read the UV sensor array's line stream and print each sensor's final dose, with pass/fail "
-        "against --required. Exit code 0: read (and passed), 1: a sensor is below --required, 2: bad input.",
+        "against --required. Exit code 0: read (and passed), 3: a sensor is below --required, 2: bad input,"
+        " 1: a fault (the CSV could not be written).",
     )
     src = p.add_argument_group("source")
     src.add_argument("--port", help=f"serial port: {PORT_HELP}")
@@ -69,25 +76,45 @@ def _read(args: argparse.Namespace) -> tuple[SensorArrayReader, str]:
     reader = SensorArrayReader(url, baud=args.baud, count=args.count, mode=args.mode, unit=args.unit, label=source)
     try:
         reader.start()
-        if replay is not None:
-            replay.start()
-            limit = args.duration if args.duration is not None else replay.duration_s + 5.0
-            replay.wait(limit)
-            reader.wait_for_lines(replay.expected_lines, max(0.0, limit - replay.duration_s) + 1.0)
-        else:
-            if args.duration is None and not args.json:
-                print(f"{PROG}: reading {args.port} until Ctrl-C ...", file=sys.stderr)
-            deadline = time.monotonic() + (args.duration if args.duration is not None else math.inf)
-            try:
-                while time.monotonic() < deadline:
-                    time.sleep(min(0.1, max(0.0, deadline - time.monotonic())))
-            except KeyboardInterrupt:
-                pass
+        with contextlib.suppress(KeyboardInterrupt), _sigterm_as_interrupt():  # Ctrl-C or SIGTERM: stop, report
+            _wait(args, replay, reader)
     finally:
         reader.stop()
         if replay is not None:
             replay.stop()
     return reader, source
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt as Ctrl-C does (main thread only), so the result is still printed."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _wait(args: argparse.Namespace, replay: SensorReplay | None, reader: SensorArrayReader) -> None:
+    """Until the replay's end, the duration, or (raised from here) Ctrl-C / SIGTERM."""
+    if replay is not None:
+        replay.start()
+        limit = args.duration if args.duration is not None else replay.duration_s + 5.0
+        replay.wait(limit)
+        reader.wait_for_lines(replay.expected_lines, max(0.0, limit - replay.duration_s) + 1.0)
+    else:
+        if args.duration is None and not args.json:
+            print(f"{PROG}: reading {args.port} until Ctrl-C ...", file=sys.stderr)
+        deadline = time.monotonic() + (args.duration if args.duration is not None else math.inf)
+        while time.monotonic() < deadline:
+            time.sleep(min(0.1, max(0.0, deadline - time.monotonic())))
 
 
 def _result(args: argparse.Namespace, snap: SensorSnapshot, source: str) -> dict[str, object]:
@@ -141,23 +168,30 @@ def _print_table(res: dict[str, object]) -> None:
 
 
 def run_sensors(args: argparse.Namespace) -> int:
-    """Run ``uvbot sensors``; returns the exit code (0 ok/passed, 1 below --required, 2 bad input)."""
+    """Run ``uvbot sensors``; returns the exit code (0 ok/passed, 3 below --required, 2 bad input, 1 fault)."""
     try:
         _check_args(args)
         reader, source = _read(args)
         snap = reader.snapshot()
         snap.raise_if_unusable()
-        if args.csv is not None:
-            write_sensor_csv(args.csv, recording_from_reader(reader), comment=f"{PROG} {source}")
         res = _result(args, snap, source)
     except UvAppError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    csv_error = None
+    if args.csv is not None:
+        try:
+            write_sensor_csv(args.csv, recording_from_reader(reader), comment=f"{PROG} {source}")
+        except UvAppError as exc:  # the doses were read: print them all the same
+            csv_error, res["csv"] = exc, None
     if args.json:
         print(json.dumps(res))
     else:
         _print_table(res)
-    return 1 if res["passed"] is False else 0
+    if csv_error is not None:
+        print(f"{PROG}: error: {csv_error}", file=sys.stderr)
+        return 1
+    return EXIT_FAIL if res["passed"] is False else 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import os
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -35,6 +37,9 @@ class SensorRecording:
     """Where it came from (file path or port URL)."""
     lines_bad: int = 0
     """Lines of the source that were skipped (not N numbers)."""
+    bad_lines: tuple[tuple[int, bytes], ...] = ()
+    """The skipped lines as read, each with the number of good lines before it: a replay sends them where
+    they were, so that it reports the same bad-line count as the same bytes over a port."""
 
     def __post_init__(self) -> None:
         """Validate and normalise the fields."""
@@ -100,7 +105,12 @@ def read_sensor_csv(path: str | Path, *, count: int | None = None) -> SensorReco
                 " stream ('56.37, 46.34, ...') or a uvbot export (time_s, dose_01_j_per_m2, ...)"
             )
         width = counts.most_common(1)[0][0]
-    good = [r for r in rows if r is not None and len(r) == width]
+    good, bad = [], []
+    for ln, r in zip(lines, rows, strict=True):
+        if r is not None and len(r) == width:
+            good.append(r)
+        else:
+            bad.append((len(good), ln))
     if not good:
         raise SensorStreamError(f"'{p}' holds no line of {width - timed} sensor values (count={count})")
     a = np.array(good)
@@ -108,7 +118,8 @@ def read_sensor_csv(path: str | Path, *, count: int | None = None) -> SensorReco
         dose_j_per_m2=a[:, 1:] if timed else a,
         times_s=a[:, 0] if timed else None,
         source=str(p),
-        lines_bad=len(rows) - len(good),
+        lines_bad=len(bad),
+        bad_lines=tuple(bad),
     )
 
 
@@ -126,10 +137,23 @@ def write_sensor_csv(path: str | Path, recording: SensorRecording, *, comment: s
     body = [
         f"{ti:.4f}," + ",".join(f"{x:.4f}" for x in row) for ti, row in zip(t, recording.dose_j_per_m2, strict=True)
     ]
-    try:
-        Path(path).write_text("\n".join([*head, f"time_s,{names}", *body]) + "\n")
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:  # written aside and renamed over: a full disk leaves the old export whole, never a file cut mid-row
+        with os.fdopen(fd, "w") as f:
+            f.write("\n".join([*head, f"time_s,{names}", *body]) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        mask = os.umask(0o022)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
+        os.replace(tmp, target)
     except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
         raise SensorStreamError(f"cannot write sensor CSV '{path}': {exc.strerror or exc}") from exc
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def recording_from_reader(reader: SensorArrayReader) -> SensorRecording:
@@ -153,7 +177,17 @@ def format_board_line(dose_j_per_m2: npt.ArrayLike, *, decimals: int = 2) -> byt
 def replay_chunks(recording: SensorRecording, *, period_s: float = BOARD_PERIOD_S) -> list[tuple[float, bytes]]:
     """The recording as (time [s], board line) chunks, ready for :class:`SensorReplay`."""
     t = recording.line_times_s(period_s)
-    return [(float(ti), format_board_line(row)) for ti, row in zip(t, recording.dose_j_per_m2, strict=True)]
+    good = [(float(ti), format_board_line(row)) for ti, row in zip(t, recording.dose_j_per_m2, strict=True)]
+    bad = collections.defaultdict(list)
+    for at, line in recording.bad_lines:  # each skipped line where it was: just before the next good one
+        bad[at].append(line.rstrip(b"\r\n") + b"\r\n")
+    chunks: list[tuple[float, bytes]] = []
+    for k in range(len(good) + 1):
+        when = good[min(k, len(good) - 1)][0]
+        chunks += [(when, line) for line in bad.get(k, ())]
+        if k < len(good):
+            chunks.append(good[k])
+    return chunks
 
 
 class SensorReplay(PtyBoard):
