@@ -378,9 +378,10 @@ class InterlockGuard:
 
         def each(s: MeasuredState) -> None:
             self._last_robot_t = offset_s + s.t_s
-            self._set(lamp_on=bool(s.lamp_on))
             if self._trip is not None and self._rec is not None:  # a stop that came before the run began
                 self._rec.stop()
+            else:  # once tripped, the lamp has been switched off (stop() is the backend's lamp-off)
+                self._set(lamp_on=bool(s.lamp_on))
             for src in self.sources:
                 src.on_robot_time(self._last_robot_t, self.monitor)
 

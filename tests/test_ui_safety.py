@@ -1,0 +1,126 @@
+"""The web app's interlocks and sign-off over the websocket: countdown, person in the area, resume, history."""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.ui.server import UvApp, start
+from app.ui.session import Phase
+from tests.viser_ws import WsTab
+
+REGION_M = np.array([[0.55, -0.10, 0.72], [0.85, -0.10, 0.72], [0.85, 0.10, 0.72], [0.55, 0.10, 0.72]])
+"""The 30 × 20 cm patch of the demo table of the UI tests."""
+
+
+@pytest.fixture(scope="module")
+def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UvApp]:
+    """One app on the demo scene, its history in a temporary SQLite file."""
+    db = tmp_path_factory.mktemp("db") / "history.sqlite3"
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
+        server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path_factory.mktemp("reports"),
+                            db=f"sqlite:///{db}")  # fmt: skip
+    yield app
+    app.close()
+    server.stop()
+
+
+def _banner(ui: UvApp) -> str:
+    return ui.safety.gui_banner.content
+
+
+def test_person_in_area_holds_the_run_then_resume_passes(ui: UvApp) -> None:
+    """Countdown, lamp on, a person walks in: lamp off (< 100 ms), held; clear + Resume → PASS, interruption kept."""
+    tab = WsTab(ui.server.get_port())
+    try:
+        assert tab.wait_for(lambda: len(tab.of_type("GuiButtonMessage")) > 5)
+        tab.set_value(ui.safety.gui_surface, "ward 3, bed table 2")
+        tab.set_value(ui.safety.gui_arming, 1.0)
+        assert tab.wait_for(lambda: ui.session.interlock_params.arming_delay_s == 1.0)
+        ui.session.set_corners(REGION_M)
+        tab.click_button(ui.panel.gui_plan)
+        assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0)
+        plan = ui.session.plan
+        ui.session.time_scale = 5.0
+        tab.click_button(ui.panel.gui_execute)
+        assert tab.wait_for(lambda: "ARMING" in _banner(ui), timeout_s=5.0), _banner(ui)
+        execution = ui.session.execution
+        assert tab.wait_for(lambda: execution.interlocks.status.lamp_on, timeout_s=30.0)
+        assert tab.wait_for(lambda: "LAMP ON" in _banner(ui), timeout_s=2.0), _banner(ui)
+        time.sleep(0.5)
+        tab.set_value(ui.safety.gui_person, True)
+        assert tab.wait_for(lambda: execution.interlocks.status.state == "held", timeout_s=2.0)
+        assert not execution.interlocks.status.lamp_on
+        assert execution.interlocks.lamp_off_latencies_s[0] < 0.1
+        assert tab.wait_for(lambda: "HELD" in _banner(ui), timeout_s=2.0)
+        assert ui.safety.gui_resume.disabled  # not while the person is there
+        tab.set_value(ui.safety.gui_person, False)
+        assert tab.wait_for(lambda: not ui.safety.gui_resume.disabled, timeout_s=2.0)
+        tab.click_button(ui.safety.gui_resume)
+        assert tab.wait_for(lambda: ui.session.phase == Phase.DONE, timeout_s=120.0)
+        result = ui.session.result
+        assert not result.stopped_early
+        assert result.executed.verdict.passed, result.executed.verdict.min_dose_j_per_m2
+        kinds = [e.kind for e in execution.interlocks.events]
+        assert kinds.count("interruption") == 1
+        assert kinds.count("resume") == 1
+        assert kinds.count("arming") == 2  # the countdown ran again before the lamp came back on
+        assert ui.session.run_report["job"]["interruptions"] == 1
+        assert ui.session.job_id is not None
+        # Approve: the operator's name is asked once for this tab.
+        tab.click_button(ui.panel.gui_approve)
+        assert tab.wait_for(lambda: ui.safety.dialog is not None and ui.safety.dialog["kind"] == "operator")
+        tab.set_value(ui.safety.dialog["text"], "A. Supervisor")
+        tab.click_button(ui.safety.dialog["ok"])
+        assert tab.wait_for(lambda: ui.session.phase == Phase.APPROVED, timeout_s=20.0)
+    finally:
+        tab.close()
+    out: Path = ui.session.decision.report_dir
+    report = json.loads((out / "report.json").read_text())
+    assert report["sign_off"]["operator"] == "A. Supervisor"
+    assert report["sign_off"]["decision"] == "approved"
+    assert report["job"]["surface"] == "ward 3, bed table 2"
+    assert report["verdict"] == "pass"
+    assert (out / "certificate.pdf").stat().st_size > 10_000
+    job = ui.session.station.job(ui.session.job_id)
+    assert job["decision"] == "approved"
+    assert job["operator"] == "A. Supervisor"
+    assert job["report_dir"] == str(out.resolve())
+    assert [e["kind"] for e in job["events"]].count("interruption") == 1
+    assert set(job["files_sha256"]) >= {"report.json", "certificate.pdf", "dose_executed.npz"}
+    assert job["lamp_on_s"] > 0.5 * float(np.sum(np.diff(plan.robot.trajectory.times_s)
+                                                 * plan.robot.trajectory.lamp_on[:-1]))  # fmt: skip
+    # The History panel lists the job; opening it shows its certificate's picture.
+    assert f"#{ui.session.job_id}" in "".join(ui.history.gui_job.options)
+    ui.history.open(ui.session.job_id)
+    assert ui.history.gui_image.visible
+    assert not ui.history.gui_download.disabled
+    assert "Lamp **seed-flashlight**" in ui.safety.gui_lamp_hours.content
+
+
+def test_stop_during_the_countdown_cancels(ui: UvApp) -> None:
+    """Stop while the arming countdown runs: the lamp never comes on, the run ends stopped early."""
+    if ui.session.phase not in (Phase.IDLE, Phase.PLANNED):
+        ui.session.set_corners(np.zeros((0, 3)))
+    ui.session.set_arming_delay(30.0)
+    ui.session.set_corners(REGION_M)
+    ui.session.make_plan()
+    ui.session.execute()
+    execution = ui.session.execution
+    deadline = time.monotonic() + 5.0
+    while execution.interlocks.status.state != "arming" and time.monotonic() < deadline:
+        time.sleep(0.02)
+    ui.session.stop()
+    assert ui.session.wait_idle(5.0)
+    assert ui.session.result is not None
+    assert ui.session.result.stopped_early
+    assert execution.interlocks.lamp_on_s == 0.0
+    assert [e.kind for e in execution.interlocks.events][-1] == "cancelled"
+    assert ui.session.result.executed.verdict.max_dose_j_per_m2 == 0.0
