@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -136,7 +141,7 @@ def _cmd_dose(args: argparse.Namespace) -> int:
         "warnings": warnings,
     }
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(out, allow_nan=False))
     else:
         print(f"{name}: k = {k:.4g} m²/J, {reduction:g} % reduction needs D = {dose:.1f} J/m² ({dose / 10:.2f} mJ/cm²)")
         for w in warnings:
@@ -151,6 +156,8 @@ def _parse_base(text: str | None) -> tuple[float, float, float] | None:
         x, y, yaw = (float(v) for v in text.replace(",", " ").split())
     except ValueError:
         raise InputError(f"--base {text!r} must be three numbers 'x y yaw' [m, m, rad]") from None
+    if not all(math.isfinite(v) for v in (x, y, yaw)):
+        raise InputError(f"--base {text!r} must be three finite numbers 'x y yaw' [m, m, rad]")
     return (x, y, yaw)
 
 
@@ -164,7 +171,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 
 def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgress) -> int:
-    from app.io.report import build_report, write_report
+    from app.io.report import build_report, report_json, write_report
     from app.job import JobRequest, execute_job, plan_job
     from app.job.scene import load_scene
 
@@ -230,15 +237,15 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
     progress.close()
     job_id = record(history, report, out) if execution is not None else None
     if args.json:
-        print(json.dumps(report, default=float))
+        print(report_json(report))
     else:
         print(_summary(report, out))
         if job_id is not None:
             print(f"history        job {job_id} in {history.safe_url} (not approved: sign it off in the web app)")
     if run_error is not None:
         print(f"uvbot plan: error: the run stopped on an error: {run_error}", file=sys.stderr)
-        return 1
-    return 0
+        return EXIT_FAULT
+    return EXIT_FAIL if report["verdict"] != "pass" else 0
 
 
 def _k(text: str) -> float:
@@ -301,11 +308,82 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+EXIT_FAULT, EXIT_BAD_INPUT, EXIT_FAIL = 1, 2, 3
+"""Exit codes: 0 done (and, for a verdict, PASS); 1 a fault (the robot, the disk, a bug); 2 bad input (one line
+naming the value); 3 done, verdict FAIL (``plan``; ``sensors`` below --required); 130 interrupted."""
+
+
+def _check_plan_args(args: argparse.Namespace) -> None:
+    """What needs no plan, checked before the scene is loaded and the job planned (a late refusal loses the run)."""
+    from app.io.report_folder import check_out_dir
+
+    if args.execute and args.no_robot:
+        raise InputError("--execute needs the robot: drop --no-robot")
+    if args.sensor_bar and not args.execute:
+        raise InputError("--sensor-bar measures an executed run: add --execute")
+    _parse_base(args.base)
+    if args.corners.strip().lower() != "auto":
+        parse_corners(args.corners)
+    check_out_dir(args.out)
+
+
+@contextlib.contextmanager
+def _stdout_for_results() -> Iterator[None]:
+    """Point file descriptor 1 at stderr while a command runs, keeping ``sys.stdout`` for our results.
+
+    Libraries that write to the C-level stdout (Open3D's coloured warnings, viser's banner) then cannot
+    break ``--json`` output. In-process callers whose stdout is not descriptor 1 (pytest's capsys) are left as is.
+    """
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        fd = -1
+    if fd != 1:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    real = sys.stdout
+    sys.stdout = open(saved, "w", encoding=real.encoding, errors=real.errors, buffering=1, closefd=False)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stdout = real
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM stops a command as Ctrl-C does (a report being written is dropped whole, a server stops cleanly)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``uvbot``; returns the exit code (2 for bad input)."""
+    """Entry point of ``uvbot``; returns the exit code (see ``EXIT_FAIL``; 2 for bad input)."""
+    with _stdout_for_results(), _sigterm_as_interrupt():
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if args.command == "plan":
+            _check_plan_args(args)
         from app.history.commands import run_history, run_verify
 
         commands = {"dose": _cmd_dose, "plan": _cmd_plan, "serve": _cmd_serve, "warm-up": _cmd_warm_up,
@@ -322,6 +400,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"uvbot {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a fault: one line, no traceback (UVBOT_TRACEBACK=1 shows it)
+        if os.environ.get("UVBOT_TRACEBACK"):
+            raise
+        print(f"uvbot {args.command}: fault: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_FAULT
 
 
 if __name__ == "__main__":

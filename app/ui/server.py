@@ -21,6 +21,7 @@ from app.job.scene import load_scene
 from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
 from app.ui.history_panel import HistoryPanel
+from app.ui.listen import check_listen_address, moved_port_note
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
 from app.ui.region_editor import RegionEditor, pick_cloud_point
 from app.ui.safety_panel import SafetyPanel
@@ -380,6 +381,12 @@ def display_samples(positions_m: npt.NDArray[np.float64], lamp_on: npt.NDArray[n
     return np.unique(np.concatenate([keep, switches, switches + 1, [len(arc) - 1]]))
 
 
+def notify_all(server: viser.ViserServer, title: str, message: str) -> None:
+    """Show a notification in every open tab (the robot's connection lost, reconnected)."""
+    for client in server.get_clients().values():
+        client.add_notification(title, message, auto_close_seconds=8.0)
+
+
 def start(
     scene_spec: str = "demo",
     *,
@@ -389,6 +396,8 @@ def start(
     report_root: Path | None = None,
     time_scale: float = 1.0,
     db: str | None = None,
+    robot: str = "sim",
+    robot_profile: str | None = None,
 ) -> tuple[viser.ViserServer, UvApp]:
     """Load the scene, start the viser server and build the page; returns at once (for tests and the bench).
 
@@ -397,11 +406,18 @@ def start(
     """
     from app.history import JobHistory, reports_dir
 
-    scene = load_scene(scene_spec, cloud_to_base=cloud_to_base)
+    check_listen_address(host, port)  # before viser, which hangs on a bad host or port
+    from app.job.ros_scene import load_job_scene, robot_backend
+
+    backend = robot_backend(robot, robot_profile)  # None: the simulated Fetch
+    scene = load_job_scene(scene_spec, backend, cloud_to_base=cloud_to_base)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     server.gui.configure_theme(control_width="large", dark_mode=False)
     root = Path(report_root) if report_root is not None else reports_dir()
     app = UvApp(server, scene, report_root=root, time_scale=time_scale, history=JobHistory(db))
+    if backend is not None:  # a Fetch on ROS: runs in real time; its connection's news goes to every tab
+        app.session.backend, app.session.paced = backend, backend.paced
+        backend.bridge.on_event(lambda message: notify_all(server, "Robot", message))
     return server, app
 
 
@@ -413,11 +429,18 @@ def serve(
     port: int = 8080,
     report_root: Path | None = None,
     db: str | None = None,
+    robot: str = "sim",
+    robot_profile: str | None = None,
 ) -> None:
     """`uvbot serve`: start the app and block until Ctrl-C. Binds localhost unless another host is asked for."""
+    check_listen_address(host, port)
     if host not in LOCALHOST:
         print(f"warning: serving on {host}: anyone who can reach this address can drive the robot")
-    server, app = start(scene_spec, cloud_to_base=cloud_to_base, host=host, port=port, report_root=report_root, db=db)
+    server, app = start(scene_spec, cloud_to_base=cloud_to_base, host=host, port=port, report_root=report_root, db=db,
+                        robot=robot, robot_profile=robot_profile)  # fmt: skip
+    note = moved_port_note(port, server.get_port())
+    if note is not None:
+        print(note)
     print(f"uvbot: open http://{'127.0.0.1' if host in LOCALHOST else host}:{server.get_port()} in a browser")
     try:
         while True:
