@@ -100,12 +100,16 @@ def build_parser() -> argparse.ArgumentParser:
     from app.history.commands import add_history_parsers, add_plan_args
 
     add_plan_args(p)
+    from app.ros.cli import add_robot_args, add_robot_parsers
+
+    add_robot_args(p)
 
     s = sub.add_parser("serve", help="start the supervisor web app")
     s.add_argument("--scene", default="demo")
     s.add_argument("--cloud-to-base", default=None)
     s.add_argument("--host", default="127.0.0.1", help="interface to bind (localhost unless asked)")
     s.add_argument("--port", type=int, default=8080)
+    add_robot_args(s)
 
     w = sub.add_parser(
         "warm-up", help="compile the beam kernels and load the models now, so that the first plan is fast"
@@ -116,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_sensors_parser(sub)
     add_history_parsers(sub)
+    add_robot_parsers(sub)
     return parser
 
 
@@ -173,10 +178,12 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgress) -> int:
     from app.io.report import build_report, report_json, write_report
     from app.job import JobRequest, execute_job, plan_job
-    from app.job.scene import load_scene
+    from app.job.ros_scene import robot_and_scene
 
     with progress.step(f"loading the scene ({args.scene})"):
-        scene = load_scene(args.scene, cloud_to_base=args.cloud_to_base, seed=args.seed)
+        backend, scene = robot_and_scene(
+            args.robot, args.robot_profile, args.scene, cloud_to_base=args.cloud_to_base, seed=args.seed
+        )
     if args.corners.strip().lower() == "auto":
         from app.world.surface_helpers import auto_corners
 
@@ -209,7 +216,7 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
     if args.execute:
         from app.history.commands import guard_for
 
-        execution = execute_job(plan, time_scale=math.inf, scene=scene, interlocks=guard_for(args))
+        execution = execute_job(plan, time_scale=math.inf, scene=scene, interlocks=guard_for(args), backend=backend)
         progress.watch(execution, planned_s=plan.planned_duration_s, required_dose_j_per_m2=plan.required_dose_j_per_m2)
         try:
             result = execution.wait()
@@ -304,7 +311,8 @@ def _cmd_warm_up(args: argparse.Namespace) -> int:
 def _cmd_serve(args: argparse.Namespace) -> int:
     from app.ui.server import serve
 
-    serve(args.scene, cloud_to_base=args.cloud_to_base, host=args.host, port=args.port)
+    serve(args.scene, cloud_to_base=args.cloud_to_base, host=args.host, port=args.port, robot=args.robot,
+          robot_profile=args.robot_profile)  # fmt: skip
     return 0
 
 
@@ -391,6 +399,10 @@ def _main(argv: list[str] | None) -> int:
         command = commands.get(args.command)
         if command is not None:
             return command(args)
+        if args.command in ("robot", "sim-robot"):
+            from app.ros.cli import run_robot_command
+
+            return run_robot_command(args)
         from app.sensors.cli import run_sensors
 
         return run_sensors(args)

@@ -207,6 +207,8 @@ class Session:
         self.time_scale = float(time_scale)
         self.paced = False
         """True when the robot runs in real time whatever is asked (a real robot, ``RobotBackend.paced``)."""
+        self.backend: Any = None
+        """The robot runs go to (None: a simulated Fetch per run); `serve --robot ws://...` puts a Fetch on ROS."""
         self.live_period_s = 1.0 / live_rate_hz
         self._lock = threading.RLock()
         self._listeners: list[Callable[[Topic], None]] = []
@@ -408,7 +410,7 @@ class Session:
                 raise InputError(f"nothing to execute: plan a path first (the session is {self.phase.value})")
             scale = 1.0 if self.paced else self.time_scale
             self.execution = job.execute_job(
-                self.plan, time_scale=scale, scene=self.scene,
+                self.plan, time_scale=scale, scene=self.scene, backend=self.backend,
                 interlocks=InterlockGuard(self.interlock_params, monitor=self.area),
             )  # fmt: skip
             self.executed_between_s = (time.monotonic(), float("nan"))
