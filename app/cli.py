@@ -332,7 +332,8 @@ def _check_plan_args(args: argparse.Namespace) -> None:
     _parse_base(args.base)
     if args.corners.strip().lower() != "auto":
         parse_corners(args.corners)
-    check_out_dir(args.out)
+    if args.out is not None:  # else a new folder in the data directory (app.history.commands.report_dir_for)
+        check_out_dir(args.out)
 
 
 @contextlib.contextmanager
