@@ -17,7 +17,7 @@ from app import job
 from app.exceptions import InputError, UvAppError
 from app.formats.lamp_files import load_lamp
 from app.geometry import rotation_to_wxyz
-from app.job.scene import load_scene
+from app.job.ros_scene import load_job_scene, robot_backend
 from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
 from app.ui.history_panel import HistoryPanel
@@ -407,8 +407,6 @@ def start(
     from app.history import JobHistory, reports_dir
 
     check_listen_address(host, port)  # before viser, which hangs on a bad host or port
-    from app.job.ros_scene import load_job_scene, robot_backend
-
     backend = robot_backend(robot, robot_profile)  # None: the simulated Fetch
     scene = load_job_scene(scene_spec, backend, cloud_to_base=cloud_to_base)
     server = viser.ViserServer(host=host, port=port, verbose=False)
