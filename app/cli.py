@@ -12,7 +12,7 @@ import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("dose", help="the UV dose that a reduction needs")
     _add_dose_args(d)
-    d.add_argument("--lamp", default="seed-flashlight", help="lamp (for the wavelength check)")
+    d.add_argument("--lamp", default=None, help="lamp (for the wavelength check; default: JobRequest.lamp)")
 
     p = sub.add_parser("plan", help="plan (and with --execute, run) a disinfection job; writes a report")
     p.add_argument("--scene", default="demo", help="'demo' or a point cloud file (.pcd .ply .xyz .npz)")
@@ -76,11 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--corners", required=True, help="'x,y,z x,y,z ...' in base_link [m], or 'auto'")
     _add_dose_args(p)
-    p.add_argument("--lamp", default="seed-flashlight", help="'seed-flashlight' or a lamp file (.csv profile, .ies)")
-    p.add_argument("--height", type=float, default=0.30, help="working distance lamp → surface [m]")
-    p.add_argument("--speed-rule", choices=["optimal", "paper"], default="optimal")
-    p.add_argument("--margin", type=float, default=1.05, help="safety margin on the planned minimum dose (≥ 1)")
-    p.add_argument("--cell", type=float, default=0.005, help="dose grid cell size [m]")
+    # Defaults None: JobRequest's field defaults apply (the one place they are written).
+    p.add_argument("--lamp", default=None, help="a built-in lamp or a lamp file (.csv profile, .ies)")
+    p.add_argument("--height", type=float, default=None, help="working distance lamp → surface [m]")
+    p.add_argument("--speed-rule", choices=["optimal", "paper"], default=None)
+    p.add_argument("--margin", type=float, default=None, help="safety margin on the planned minimum dose (≥ 1)")
+    p.add_argument("--cell", type=float, default=None, help="dose grid cell size [m]")
     p.add_argument("--base", default=None, help="'x y yaw' base pose by hand [m, m, rad] (default: planned)")
     p.add_argument("--execute", action="store_true", help="run the plan on the simulated robot")
     p.add_argument("--no-robot", action="store_true", help="plan the lamp path only (no base placement, IK, execution)")
@@ -125,19 +126,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_dose(args: argparse.Namespace) -> int:
-    from app.dose.pathogens import check_k, dose_for_reduction, find_pathogen
     from app.formats.lamp_files import load_lamp
+    from app.job.request import JobRequest, resolve_required_dose
 
-    lamp = load_lamp(args.lamp)
-    warnings: list[str] = []
-    if args.pathogen:
-        pathogen = find_pathogen(args.pathogen, lamp_wavelength_nm=lamp.wavelength_nm)
-        k, name = pathogen.k_m2_per_j, pathogen.name
-        warnings = pathogen.warnings_for(lamp.wavelength_nm)
-    else:
-        k, name = check_k(args.k), "custom"
+    lamp = load_lamp(args.lamp or JobRequest.lamp)
     reduction = _reduction(args.reduction)
-    dose = dose_for_reduction(k, reduction)
+    k = None if args.k is None else _k(args.k)
+    pathogen, k, dose, warnings = resolve_required_dose(
+        pathogen=args.pathogen, k_m2_per_j=k, reduction_percent=reduction, lamp=lamp
+    )
+    name = "custom" if pathogen is None else pathogen.name
     out = {
         "pathogen": name,
         "k_m2_per_j": k,
@@ -152,6 +150,11 @@ def _cmd_dose(args: argparse.Namespace) -> int:
         for w in warnings:
             print(f"warning: {w}")
     return 0
+
+
+def _given(**values: Any) -> dict[str, Any]:
+    """The options given on the command line; the others take JobRequest's defaults."""
+    return {name: v for name, v in values.items() if v is not None}
 
 
 def _parse_base(text: str | None) -> tuple[float, float, float] | None:
@@ -195,11 +198,13 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
         reduction_percent=reduction,
         k_m2_per_j=None if args.k is None else float(_k(args.k)),
         pathogen=args.pathogen,
-        lamp=args.lamp,
-        height_m=args.height,
-        speed_rule=args.speed_rule,
-        safety_margin=args.margin,
-        cell_m=args.cell,
+        **_given(
+            lamp=args.lamp,
+            height_m=args.height,
+            speed_rule=args.speed_rule,
+            safety_margin=args.margin,
+            cell_m=args.cell,
+        ),
         base_pose_xy_yaw=_parse_base(args.base),
         use_robot=not args.no_robot,
         drive_along=not args.parts,

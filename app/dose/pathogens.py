@@ -22,6 +22,8 @@ WAVELENGTH_MISMATCH_NM = 10.0
 """A rate constant measured this far from the lamp's wavelength no longer describes that lamp [nm]."""
 
 SEED_PATHOGEN = "Ebola Sudan (seed paper)"
+SEED_K_M2_PER_J = 0.0867
+"""The seed paper's rate constant for Ebola Sudan [m²/J]."""
 SARS_COV_2 = "SARS-CoV-2"
 """The SARS-CoV-2 strains of guv-calcs' "Human coronavirus" rows, as an organism of their own."""
 
@@ -126,7 +128,7 @@ def pathogen_library() -> dict[str, Pathogen]:
     lib: dict[str, Pathogen] = {
         SEED_PATHOGEN: Pathogen(
             name=SEED_PATHOGEN,
-            k_m2_per_j=0.0867,
+            k_m2_per_j=SEED_K_M2_PER_J,
             medium="surface",
             wavelength_nm=254.0,
             reference="Seed paper (UV disinfection with a mobile manipulator): Ebola Sudan, k = 0.0867 m²/J",

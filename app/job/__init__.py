@@ -10,7 +10,7 @@ from __future__ import annotations
 from app.job.execution import ExecState, JobExecution, execute_job
 from app.job.maps import SUPPORT_BAND_M, DoseMaps, ExecutionResult, maps_from
 from app.job.plan import JobPlan, plan_job, plan_touch_up, preview_path, warm_up
-from app.job.request import JobRequest, resolve_dose
+from app.job.request import JobRequest, ResolvedDose, resolve_dose, resolve_required_dose
 
 __all__ = [
     "SUPPORT_BAND_M",
@@ -20,11 +20,13 @@ __all__ = [
     "JobExecution",
     "JobPlan",
     "JobRequest",
+    "ResolvedDose",
     "execute_job",
     "maps_from",
     "plan_job",
     "plan_touch_up",
     "preview_path",
     "resolve_dose",
+    "resolve_required_dose",
     "warm_up",
 ]

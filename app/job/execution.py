@@ -139,7 +139,7 @@ class JobExecution:
         return self._thread is not None and self._thread.is_alive()
 
     def _on_samples(
-        self, times_s: FloatArray, positions_m: FloatArray, axes: FloatArray, lamp_on: FloatArray, state: ExecState
+        self, times_s: FloatArray, positions_m: FloatArray, axes: FloatArray, lamp_on: BoolArray, state: ExecState
     ) -> None:
         """Called by the robot side with the lamp poses from the actual joint states (world frame)."""
         self.acc_grid.add_samples(times_s, positions_m, axes, lamp_on)

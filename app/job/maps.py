@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.dose.accumulator import DoseAccumulator
+from app.dose.irradiance import Occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.dose.verdict import Verdict, judge
@@ -47,7 +48,7 @@ def surface_samples_3d(scene: Scene, region: Region) -> SurfaceSamples | None:
     """The cloud's points over the region; the verdict mask holds those of the marked surface itself."""
     from app.planning.surface_samples_3d import surface_samples_on_cloud
 
-    samples = surface_samples_on_cloud(scene.cloud, region, viewpoint_m=scene.viewpoint_m)  # type: ignore[arg-type]
+    samples = surface_samples_on_cloud(scene.cloud, region, viewpoint_m=scene.viewpoint_m)
     height = region.plane.to_plane(samples.points_m)[:, 2]
     facing = samples.normals @ region.plane.normal > np.cos(np.deg2rad(30.0))  # not the foot of an object's wall
     return dataclasses.replace(samples, inside=(np.abs(height) <= SUPPORT_BAND_M) & facing)
@@ -59,11 +60,12 @@ def dose_maps(
     surface: SurfaceSamples | None,
     required_dose_j_per_m2: float,
     *,
-    occluder: object | None,
+    occluder: Occluder | None,
     apply_decay: bool,
     paths: list[LampPath],
     prior: DoseMaps | None = None,
 ) -> tuple[DoseMaps, DoseAccumulator, DoseAccumulator | None]:
+    """The dose maps of lamp paths (on top of a prior run's dose), and the accumulators that hold them."""
     acc_grid, acc_surf = accumulators(lamp, grid, surface, occluder=occluder, apply_decay=apply_decay, prior=prior)
     for p in paths:
         acc_grid.add_path(p)
@@ -77,7 +79,7 @@ def accumulators(
     grid: SurfaceSamples,
     surface: SurfaceSamples | None,
     *,
-    occluder: object | None,
+    occluder: Occluder | None,
     apply_decay: bool,
     prior: DoseMaps | None,
 ) -> tuple[DoseAccumulator, DoseAccumulator | None]:
@@ -90,7 +92,7 @@ def accumulators(
         acc_surf = DoseAccumulator(
             lamp,
             surface,
-            occluder=occluder,  # type: ignore[arg-type]
+            occluder=occluder,
             apply_decay=apply_decay,
             initial_dose_j_per_m2=None if prior is None else prior.surface_dose_j_per_m2,
         )

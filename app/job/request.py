@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -10,6 +11,7 @@ import numpy.typing as npt
 from app.dose.lamp import Lamp
 from app.dose.pathogens import Pathogen, check_k, dose_for_reduction, find_pathogen
 from app.exceptions import InputError
+from app.formats.lamp_files import SEED_LAMP
 from app.planning.coverage import CoverageParams, SpeedRule
 
 FloatArray = npt.NDArray[np.float64]
@@ -26,11 +28,15 @@ class JobRequest:
     k_m2_per_j: float | None = None
     """Custom rate constant [m²/J]; otherwise the pathogen's."""
     pathogen: str | None = None
-    lamp: str = "seed-flashlight"
-    height_m: float = 0.30
-    speed_rule: SpeedRule = "optimal"
-    safety_margin: float = 1.05
+    lamp: str = SEED_LAMP
+    """A built-in lamp's name or a lamp file (.csv profile, .ies)."""
+    height_m: float = CoverageParams.height_m
+    """Working distance from the lamp's face to the surface [m] (the coverage planner's default)."""
+    speed_rule: SpeedRule = CoverageParams.speed_rule
+    safety_margin: float = CoverageParams.safety_margin
+    """The planned minimum dose is D_req times this (≥ 1)."""
     cell_m: float = 0.005
+    """Dose grid cell size [m]."""
     base_pose_xy_yaw: tuple[float, float, float] | None = None
     """Base pose chosen by hand (x [m], y [m], yaw [rad]); None lets the planner place the base."""
     use_robot: bool = True
@@ -67,14 +73,42 @@ class JobRequest:
         )  # fmt: skip
 
 
-def resolve_dose(request: JobRequest, lamp: Lamp) -> tuple[Pathogen | None, float, float, list[str]]:
-    """(pathogen, k [m²/J], D_req [J/m²], warnings) for a request."""
-    pathogen = None
+class ResolvedDose(NamedTuple):
+    """The pathogen (None for a custom k), its rate constant, the required dose, and the lamp's warnings."""
+
+    pathogen: Pathogen | None
+    k_m2_per_j: float
+    """[m²/J]"""
+    required_dose_j_per_m2: float
+    """D_req = −ln(S)/k [J/m²]."""
+    warnings: list[str]
+
+
+def resolve_required_dose(
+    *, pathogen: str | None, k_m2_per_j: float | None, reduction_percent: float, lamp: Lamp
+) -> ResolvedDose:
+    """The required dose of a pathogen (looked up for the lamp's wavelength) or a custom k, at a reduction.
+
+    ``uvbot dose`` and every plan resolve the dose here.
+
+    Raises:
+        InputError: Both or neither of pathogen and k, an unknown pathogen, k or the reduction out of range.
+    """
+    if (k_m2_per_j is None) == (pathogen is None):
+        raise InputError("give either a pathogen or a custom k (m²/J), not both and not neither")
+    found = None
     warnings: list[str] = []
-    if request.pathogen is not None:
-        pathogen = find_pathogen(request.pathogen, lamp_wavelength_nm=lamp.wavelength_nm)
-        k = pathogen.k_m2_per_j
-        warnings += pathogen.warnings_for(lamp.wavelength_nm)
+    if pathogen is not None:
+        found = find_pathogen(pathogen, lamp_wavelength_nm=lamp.wavelength_nm)
+        k = found.k_m2_per_j
+        warnings += found.warnings_for(lamp.wavelength_nm)
     else:
-        k = check_k(request.k_m2_per_j)
-    return pathogen, k, dose_for_reduction(k, request.reduction_percent), warnings
+        k = check_k(k_m2_per_j)
+    return ResolvedDose(found, k, dose_for_reduction(k, reduction_percent), warnings)
+
+
+def resolve_dose(request: JobRequest, lamp: Lamp) -> ResolvedDose:
+    """(pathogen, k [m²/J], D_req [J/m²], warnings) for a request."""
+    return resolve_required_dose(
+        pathogen=request.pathogen, k_m2_per_j=request.k_m2_per_j, reduction_percent=request.reduction_percent, lamp=lamp
+    )

@@ -57,12 +57,20 @@ class RunOutcome:
 class RobotBackend(Protocol):
     """What the app needs from a robot."""
 
-    name: str
-    """"sim", or the robot's address (e.g. the rosbridge URL), for reports."""
-    controller_lag_s: float
-    """The joint controller's time constant [s]: the job commands each pose this far ahead (feed-forward)."""
-    paced: bool
-    """True when the robot runs in real time regardless of any requested time scale (a real robot)."""
+    @property
+    def name(self) -> str:
+        """"sim", or the robot's address (e.g. the rosbridge URL), for reports."""
+        ...
+
+    @property
+    def controller_lag_s(self) -> float:
+        """The joint controller's time constant [s]: the job commands each pose this far ahead (feed-forward)."""
+        ...
+
+    @property
+    def paced(self) -> bool:
+        """True when the robot runs in real time regardless of any requested time scale (a real robot)."""
+        ...
 
     def run_job(self, trajectory: JointTrajectory, *, on_state: StateCallback) -> RunOutcome:
         """Run the timed job (blocking) from the robot's measured state, calling on_state for every measurement.

@@ -25,7 +25,7 @@ EXIT_FAIL = 3
 """Exit code of a run that read fine but failed --required (as ``uvbot plan``'s FAIL verdict)."""
 
 
-def add_sensors_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
+def add_sensors_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Add the ``sensors`` subcommand to a ``uvbot`` parser; its ``func`` default is :func:`run_sensors`."""
     p = subparsers.add_parser(
         "sensors",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import viser
 
@@ -13,6 +13,10 @@ from app.dose.pathogens import SEED_PATHOGEN, STANDARD_REDUCTIONS_PERCENT, Patho
 from app.exceptions import UvAppError
 from app.formats.lamp_files import BUILTIN_LAMPS
 from app.ui.session import SPEED_CHOICES, JobSettings, Phase
+
+if TYPE_CHECKING:
+    from app.job import ExecutionResult, JobPlan
+    from app.ui.session import Decision
 
 log = logging.getLogger(__name__)
 
@@ -199,7 +203,7 @@ def wire(handle: Any, title: str, action: Callable[[], object]) -> None:
         handle.on_update(cb)
 
 
-def plan_summary(plan: Any) -> str:
+def plan_summary(plan: JobPlan) -> str:
     """Markdown for a plan: speed, lanes, path, time estimate, predicted verdict and warnings."""
     v = plan.predicted.verdict
     speeds = [ln.speed_m_per_s for c in plan.coverage for ln in c.lanes] or [plan.speed_m_per_s]
@@ -224,7 +228,7 @@ def plan_summary(plan: Any) -> str:
     return "  \n".join(lines)
 
 
-def result_summary(result: Any, decision: Any) -> str:
+def result_summary(result: ExecutionResult, decision: Decision | None) -> str:
     """Markdown for an executed run: coverage %, minimum dose, area below D_req, and the supervisor's decision."""
     v = result.executed.verdict
     head = "**PASS**" if v.passed else "**FAIL**"

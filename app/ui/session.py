@@ -20,10 +20,12 @@ import numpy as np
 import numpy.typing as npt
 
 from app import job
-from app.dose.pathogens import dose_for_reduction, pathogen_library
+from app.dose.pathogens import SEED_K_M2_PER_J, SEED_PATHOGEN, dose_for_reduction, pathogen_library
 from app.exceptions import InputError
 from app.history.station import Station
 from app.job.interlocks import AreaMonitor, InterlockGuard, InterlockParams
+from app.lamp_path import LampPath
+from app.planning.coverage import SpeedRule
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -49,13 +51,13 @@ class PreviewAhead:
     request is kept; a failed preview is not kept (the click then computes it and reports the error).
     """
 
-    def __init__(self, compute: Callable[[job.JobRequest], Any]) -> None:
+    def __init__(self, compute: Callable[[job.JobRequest], LampPath]) -> None:
         """Start the worker; ``compute(request)`` makes a preview."""
         self._compute = compute
         self._cond = threading.Condition()
         self._wanted: tuple[tuple, job.JobRequest] | None = None
         self._busy: tuple | None = None
-        self._done: tuple[tuple, Any] | None = None
+        self._done: tuple[tuple, LampPath] | None = None
         self._closed = False
         threading.Thread(target=self._loop, name="uvbot-preview", daemon=True).start()
 
@@ -68,7 +70,7 @@ class PreviewAhead:
             self._wanted = (key, request)
             self._cond.notify_all()
 
-    def take(self, request: job.JobRequest, timeout_s: float = 5.0) -> Any:
+    def take(self, request: job.JobRequest, timeout_s: float = 5.0) -> LampPath | None:
         """The preview of this request if it is ready, queued or in flight (waited for), else None."""
         key = _request_key(request)
 
@@ -94,7 +96,7 @@ class PreviewAhead:
                 (key, request), self._wanted = self._wanted, None
                 self._busy = key
             try:
-                done: tuple[tuple, Any] | None = (key, self._compute(request))
+                done: tuple[tuple, LampPath] | None = (key, self._compute(request))
             except Exception:  # the click computes it again and reports the error
                 done = None
             with self._cond:
@@ -135,14 +137,14 @@ class Topic(str, enum.Enum):
 class JobSettings:
     """The menu's values."""
 
-    pathogen: str = "Ebola Sudan (seed paper)"
-    k_m2_per_j: float = 0.0867
+    pathogen: str = SEED_PATHOGEN
+    k_m2_per_j: float = SEED_K_M2_PER_J
     """Rate constant [m²/J] (from the pathogen, or moved with the slider)."""
     reduction_percent: float = 99.9
-    lamp: str = "seed-flashlight"
-    height_m: float = 0.30
+    lamp: str = job.JobRequest.lamp
+    height_m: float = job.JobRequest.height_m
     """Lamp face above the surface [m]."""
-    speed_rule: str = "optimal"
+    speed_rule: SpeedRule = job.JobRequest.speed_rule
 
     @property
     def required_dose_j_per_m2(self) -> float:
@@ -216,10 +218,10 @@ class Session:
         self.corners: list[FloatArray] = []
         self.settings = JobSettings()
         self.base_pose: FloatArray | None = None
-        self.plan: Any = None
-        self.preview: Any = None
-        self.execution: Any = None
-        self.result: Any = None
+        self.plan: job.JobPlan | None = None
+        self.preview: LampPath | None = None
+        self.execution: job.JobExecution | None = None
+        self.result: job.ExecutionResult | None = None
         self.decision: Decision | None = None
         self.last_error: BaseException | None = None
         self.executed_between_s: tuple[float, float] | None = None
@@ -369,11 +371,11 @@ class Session:
             reduction_percent=s.reduction_percent,
             lamp=s.lamp,
             height_m=s.height_m,
-            speed_rule=s.speed_rule,  # type: ignore[arg-type]
+            speed_rule=s.speed_rule,
             base_pose_xy_yaw=base,
         )
 
-    def make_plan(self) -> Any:
+    def make_plan(self) -> job.JobPlan:
         """Plan the job for the current corners and settings (UvAppError when impossible)."""
         with self._lock:
             self._require_editable()
@@ -392,10 +394,10 @@ class Session:
         self._publish(Topic.PLAN, Topic.PHASE)
         return plan
 
-    def touch_up(self) -> Any:
+    def touch_up(self) -> job.JobPlan:
         """Plan a pass over the cells the executed run left below D_req."""
         with self._lock:
-            if self.phase != Phase.DONE or self.result is None:
+            if self.phase != Phase.DONE or self.result is None or self.plan is None:
                 raise InputError(f"touch up needs a finished run; the session is {self.phase.value}")
             plan = job.plan_touch_up(self.scene, self.plan, self.result)
             self.plan, self.result, self.execution = plan, None, None
@@ -419,7 +421,7 @@ class Session:
         threading.Thread(target=self._watch, args=(execution,), name="uvbot-exec", daemon=True).start()
         self._publish(Topic.PHASE)
 
-    def _watch(self, execution: Any) -> None:
+    def _watch(self, execution: job.JobExecution) -> None:
         error: BaseException | None = None
         try:
             execution.wait()
