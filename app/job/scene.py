@@ -34,6 +34,10 @@ class Scene:
     """Camera poses of the scan (V, 4, 4), when known."""
     viewpoint_m: FloatArray | None = None
     """Where the sensor stood (normals of the real surface are turned towards it), shape (3,) [m]."""
+    depth_images_m: tuple[npt.NDArray[np.float32], ...] | None = None
+    """The scan's depth images, one per camera pose (H, W) [m], 0 where no return, when known."""
+    camera_K: FloatArray | None = None
+    """Intrinsics of those images, shape (3, 3) [px]."""
 
     @cached_property
     def voxels(self):
@@ -44,7 +48,11 @@ class Scene:
 
     @cached_property
     def occluder(self):
-        """Shadow test against the voxels."""
+        """Shadow test: the mesh of the depth frames when the scan's frames are known, else the voxels."""
+        if self.depth_images_m is not None and self.camera_K is not None and self.Ts_world_camera is not None:
+            from app.world.mesh_occluder import occluder_from_depth
+
+            return occluder_from_depth(self.depth_images_m, self.camera_K, self.Ts_world_camera)
         from app.world.occluder import VoxelOccluder
 
         return VoxelOccluder(self.voxels)
@@ -68,14 +76,22 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
         if cloud_to_base is not None:
             raise InputError("--cloud-to-base applies to a cloud file, not to the demo scene")
         from app.robot.kinematics import FetchKinematics
+        from app.world.cloud import Cloud
         from app.world.demo_scene import build_demo_scene
-        from app.world.depth_camera import scan_scene
+        from app.world.depth_camera import DepthCameraParams, scan_frames
+        from app.world.mesh_occluder import depth_image_from_points
 
         demo = build_demo_scene()
         kin = FetchKinematics()
         Ts = np.stack([kin.T_base_head_camera((pan, DEMO_HEAD_TILT_RAD)) for pan in DEMO_HEAD_PANS_RAD])
-        cloud = voxel_downsample(scan_scene(demo, Ts, seed=seed), 0.005)
-        return Scene(name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts, viewpoint_m=Ts[:, :3, 3].mean(axis=0))
+        frames = scan_frames(demo, Ts, seed=seed)
+        cloud = voxel_downsample(Cloud.concatenate([f.cloud_world() for f in frames]), 0.005)
+        K = DepthCameraParams().K
+        depths = tuple(depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape) for f in frames)
+        return Scene(
+            name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts, viewpoint_m=Ts[:, :3, 3].mean(axis=0),
+            depth_images_m=depths, camera_K=K,
+        )  # fmt: skip
     path = Path(spec)
     T = parse_cloud_to_base(cloud_to_base) if cloud_to_base is not None else None
     cloud = load_cloud(path, T_world_cloud=T, voxel_m=0.005)

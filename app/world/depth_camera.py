@@ -66,6 +66,11 @@ class DepthCameraParams:
             raise InputError(f"dropout fraction must be in [0, 1); got {self.dropout_fraction}")
 
     @property
+    def K(self) -> FloatArray:
+        """The intrinsic matrix, shape (3, 3) [px]."""
+        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+
+    @property
     def fov_rad(self) -> tuple[float, float]:
         """Horizontal and vertical field of view [rad]."""
         return (2 * np.arctan(self.width_px / 2 / self.fx_px), 2 * np.arctan(self.height_px / 2 / self.fy_px))
@@ -218,7 +223,17 @@ def scan_scene(
     Returns:
         The joined cloud, world frame, with the objects' colours.
     """
+    return Cloud.concatenate([f.cloud_world() for f in scan_frames(scene, Ts_world_camera, camera=camera, seed=seed)])
+
+
+def scan_frames(
+    scene: DemoScene | Sequence[SceneObject],
+    Ts_world_camera: npt.ArrayLike,
+    *,
+    camera: DepthCameraParams | None = None,
+    seed: int = 0,
+) -> list[DepthFrame]:
+    """The depth frames :func:`scan_scene` joins (same seeds, so the same returns), one per view."""
     Ts = np.asarray(Ts_world_camera, dtype=np.float64).reshape(-1, 4, 4)
     seeds = np.random.SeedSequence(seed).generate_state(len(Ts))
-    frames = [render_depth(scene, T, camera=camera, seed=int(s)) for T, s in zip(Ts, seeds, strict=True)]
-    return Cloud.concatenate([f.cloud_world() for f in frames])
+    return [render_depth(scene, T, camera=camera, seed=int(s)) for T, s in zip(Ts, seeds, strict=True)]
