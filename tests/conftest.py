@@ -23,9 +23,23 @@ def uvbot_data_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest
     return path
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark every test that uses ``shared_dir`` (directly or through another fixture) ``shared``.
+
+    So ``-m "not shared"`` deselects exactly the tests that read ../shared; a marker added by the fixture
+    itself would come too late for ``-m``.
+    """
+    for item in items:
+        if "shared_dir" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.shared)
+
+
 @pytest.fixture
 def shared_dir() -> Path:
-    """The ../shared folder of real measurements; the test is skipped when it is absent."""
+    """The ../shared folder of real measurements; the test is skipped when it is absent.
+
+    Every test that reads ../shared takes it through this fixture (and is marked ``shared`` for that).
+    """
     if not (SHARED / "data").is_dir():
         pytest.skip("../shared is absent (users don't have it; CI does)")
     return SHARED

@@ -1,6 +1,7 @@
 """The dose accumulator against analytic truth: line integral, energy conservation, inverse square, tilt."""
 
 import functools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +18,6 @@ from app.formats.lamp_files import load_lamp
 from app.lamp_path import LampPath
 from app.planning.region import make_region
 from app.planning.surface_grid import region_grid
-from tests.conftest import SHARED
 
 LAMP = load_lamp("seed-flashlight")
 
@@ -37,9 +37,9 @@ def _table_grid(cell: float = 0.005):
 
 
 @functools.cache
-def _line_integral_j_per_m(y: float) -> float:
+def _line_integral_j_per_m(shared_dir: Path, y: float) -> float:
     """∫E(√(x² + y²))dx of the measured profile (PCHIP, zero beyond its last radius 0.16 m) [J/m per s]."""
-    d = np.loadtxt(SHARED / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
+    d = np.loadtxt(shared_dir / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
     xs = np.sqrt(max(d[-1, 0] ** 2 - y * y, 0.0))
     if xs == 0:
         return 0.0
@@ -63,7 +63,7 @@ def test_line_integral(shared_dir, v: float, dt: float) -> None:
     pts = grid.points_m.reshape(*grid.grid_shape, 3)
     for row in range(60, 92):
         y = pts[row, 0, 1] - 0.3
-        truth = _line_integral_j_per_m(round(y, 6)) / v
+        truth = _line_integral_j_per_m(shared_dir, round(y, 6)) / v
         np.testing.assert_allclose(dose[row, 60:140], truth, rtol=2e-3, err_msg=f"row {row}, y = {y:.4f} m")
     assert np.all(dose[92:, 60:140] == 0.0)  # beyond the rim (y > 0.16 m) nothing
 
@@ -165,7 +165,7 @@ def test_line_integral_between_two_profiles(shared_dir) -> None:
     pts = grid.points_m.reshape(*grid.grid_shape, 3)
     for row in range(60, 97):
         y = pts[row, 0, 1] - 0.3
-        truth = s * _line_integral_j_per_m(round(s * y, 6)) / v
+        truth = s * _line_integral_j_per_m(shared_dir, round(s * y, 6)) / v
         np.testing.assert_allclose(dose[row, 60:140], truth, rtol=2e-3, err_msg=f"row {row}, y = {y:.4f} m")
 
 
@@ -175,7 +175,7 @@ def test_accelerating_lamp(shared_dir) -> None:
     From 0.05 to 0.38 m/s at 0.05 m/s², 100 Hz samples (merged while the motion is steady), within 0.2 %
     at rows out to the rim and columns from the slow start to the fast end.
     """
-    d = np.loadtxt(SHARED / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
+    d = np.loadtxt(shared_dir / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
     profile = PchipInterpolator(d[:, 0], d[:, 1] * 10)
     v0, acc_m_per_s2, x0, x1 = 0.05, 0.05, -0.2, 1.2
     t_end = (np.sqrt(v0**2 + 2 * acc_m_per_s2 * (x1 - x0)) - v0) / acc_m_per_s2

@@ -29,7 +29,6 @@ def _ref_q(model: pin.Model, values: dict[str, float]) -> np.ndarray:
     return q
 
 
-@pytest.mark.shared
 @pytest.mark.parametrize("frame", ["gripper_link", "head_camera_depth_optical_frame"])
 def test_fk_matches_reference_urdf(shared_dir, frame):
     """T_base_frame equals the official URDF's at 200 random configurations (< 1e-6 m, < 1e-6 rad)."""
@@ -55,7 +54,6 @@ def test_fk_matches_reference_urdf(shared_dir, frame):
     assert worst_rad < 1e-6
 
 
-@pytest.mark.shared
 def test_joint_limits_match_reference(shared_dir):
     """Position and velocity limits of the planner's joints equal the official ones."""
     ref = pin.buildModelFromUrdf(str(shared_dir / "reference" / "fetch.urdf"))

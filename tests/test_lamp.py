@@ -9,16 +9,15 @@ from scipy.interpolate import PchipInterpolator
 from app.dose.lamp import Lamp, RadialProfile
 from app.exceptions import LampFileError
 from app.formats.lamp_files import lamp_from_profile_csv, load_lamp
-from tests.conftest import SHARED
 
 
-def _measured() -> np.ndarray:
-    return np.loadtxt(SHARED / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
+def _measured(shared_dir: Path) -> np.ndarray:
+    return np.loadtxt(shared_dir / "data" / "seed_lamp_profile_0.30m.csv", delimiter=",", comments="#", skiprows=3)
 
 
 def test_builtin_profile_equals_the_measurement(shared_dir: Path) -> None:
     """The shipped seed lamp reproduces every measured point of ../shared (mW/cm² x 10 = W/m²)."""
-    d = _measured()
+    d = _measured(shared_dir)
     lamp = load_lamp("seed-flashlight")
     e = lamp.perpendicular_irradiance_w_per_m2(d[:, 0], np.full(len(d), 0.30))
     np.testing.assert_allclose(e, d[:, 1] * 10, rtol=1e-9, atol=1e-9)
@@ -26,7 +25,7 @@ def test_builtin_profile_equals_the_measurement(shared_dir: Path) -> None:
 
 def test_pchip_between_points_and_zero_beyond(shared_dir: Path) -> None:
     """Between points the profile is the PCHIP of the measurement (never negative); beyond 16 cm it is zero."""
-    d = _measured()
+    d = _measured(shared_dir)
     lamp = load_lamp("seed-flashlight")
     r = np.linspace(0, 0.16, 997)
     truth = PchipInterpolator(d[:, 0], d[:, 1] * 10)(r)
