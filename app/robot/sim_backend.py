@@ -28,8 +28,9 @@ class SimParams:
     rate_hz: float = 100.0
     """Joint-state rate [Hz]."""
     controller_lag_s: float = 0.3
-    """First-order lag of the joint position loop [s]. 0.3 s reproduces the seed paper's D90 run (0.57 m/s):
-    ends of a 1 m lane get 1.7× the middle's dose (measured 1.66×), speed reached after ~0.35 m."""
+    """First-order lag of the joint position loop [s], fitted to the seed paper's D90 run (its lane ends got
+    more dose than the middle as the lagging arm ran up to speed); ``tests/test_execution.py``
+    (``test_paper_lane_end_overdose_like_the_measured_run``) compares the executed lane ends with that recording."""
     acceleration_limits: FloatArray = dataclasses.field(default_factory=ACCELERATION_LIMITS.copy)
     """Joint acceleration limits of the actual motion [m/s², rad/s²], shape (8,)."""
     base_acceleration_limits: tuple[float, float, float] = (0.35, 0.35, 0.8)

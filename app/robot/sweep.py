@@ -336,10 +336,10 @@ HOP_BEFORE_STOP = 0.5
 HOP_INTO_NEXT = 0.15
 """Fraction of a lane change that runs after the base has set off on the next lane.
 
-Measured on the lagging simulator (demo table and a 30 x 20 cm patch, ebola 99.9 %): 0.5 / 0.5 saved the
-most time but let the lamp reach the next lane's line late, so the patch's lane ends got 73 J/m² for
-D_req 79.7; 0.5 / 0.15 keeps every cell ≥ D_req (84.2 and 87.5 J/m²); without any overlap the table's
-lamp-on time is 72.6 s instead of 68.2 s."""
+Rule: small enough that the lamp is on the next lane's line before the base has left its run-up, so the lane
+ends keep ≥ D_req in the executed (lagging) motion; any overlap saves lamp-on time over none.
+``tests/test_sweep.py`` (``test_small_patch_lane_ends_are_dosed``, ``test_demo_table_executed_sweep_passes``)
+executes the sweeps on the lagging simulator and checks it; ``bench/bench_ik.py`` measures the lamp-on time."""
 
 
 def _blend_side(
