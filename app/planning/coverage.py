@@ -403,6 +403,12 @@ def build_waypoints(region: Region, lanes: list[Lane], run_up_m: float, turn_spe
     )
 
 
+OBJECT_RISE_M = 0.005
+"""A grid cell dropped farther than this off the region's plane is on an object (the dose check keeps it) [m].
+Above the sensor's noise: the demo scan puts half the table's cells 1–3 mm off the fitted plane (1 mm here
+kept 12 751 of its 26 096 cells, 5 mm keeps the 192 on the mug and the box)."""
+
+
 def _check_cells(surface: SurfaceSamples, region: Region, *, stride: int = 4, band_m: float = 0.03) -> SurfaceSamples:
     """The region cells the planner's dose check looks at.
 
@@ -421,7 +427,7 @@ def _check_cells(surface: SurfaceSamples, region: Region, *, stride: int = 4, ba
         # asarray: with the defaults only the distances come back (the stub's return type also has the indices)
         distance_cells = np.asarray(distance_transform_edt(np.pad(inside, 1)))
         near_edge = distance_cells[1:-1, 1:-1] * surface.cell_m <= band_m
-        off_plane = np.abs(region.plane.to_plane(surface.points_m)[:, 2].reshape(rows, cols)) > 1e-3
+        off_plane = np.abs(region.plane.to_plane(surface.points_m)[:, 2].reshape(rows, cols)) > OBJECT_RISE_M
         lanes_u = region.plane.T_world_plane[:3, 0]
         grid_u = np.eye(3)[0] if surface.T_world_grid is None else surface.T_world_grid[:3, 0]
         along = abs(float(lanes_u @ grid_u))

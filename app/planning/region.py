@@ -81,7 +81,9 @@ class Region:
     def contains_uv(self, uv_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Whether plane points (u, v) lie inside the polygon (boundary included), shape (N,)."""
         uv = np.asarray(uv_m, dtype=np.float64).reshape(-1, 2)
-        return np.asarray(shapely.covers(self.shape, shapely.points(uv[:, 0], uv[:, 1])), dtype=bool)
+        # intersects_xy tests coordinates without building a point geometry each (≈ 15x faster than covers on
+        # shapely.points); for a point and a polygon "intersects" is "covers": the boundary counts as inside.
+        return np.asarray(shapely.intersects_xy(self.shape, uv[:, 0], uv[:, 1]), dtype=bool)
 
 
 def _parse_corners(corners_m: npt.ArrayLike) -> FloatArray:

@@ -135,9 +135,21 @@ class FetchKinematics:
         qs = np.asarray(qs, dtype=np.float64).reshape(-1, self.nq)
         fid = self.frame_id(frame)
         out = np.empty((qs.shape[0], 4, 4))
-        for k, qk in enumerate(qs):
-            pin.forwardKinematics(self.model, self.data, self.pin_q(qk))
+        for k, qk in enumerate(self._pin_qs(qs)):
+            pin.forwardKinematics(self.model, self.data, qk)
             out[k] = pin.updateFramePlacement(self.model, self.data, fid).homogeneous
+        return out
+
+    def _pin_qs(self, qs: FloatArray) -> FloatArray:
+        """:meth:`pin_q` of many configurations (T, 8) at once, head at (0, 0): shape (T, nq) (one numpy pass)."""
+        out = np.tile(self.q_neutral, (qs.shape[0], 1))
+        cont = self.continuous
+        out[:, self.idx_q[~cont]] = qs[:, ~cont]
+        out[:, self.idx_q[cont]] = np.cos(qs[:, cont])
+        out[:, self.idx_q[cont] + 1] = np.sin(qs[:, cont])
+        out[:, self._head_idx_q] = 0.0
+        if self._bellows_idx_q is not None:
+            out[:, self._bellows_idx_q] = BELLOWS_RATIO * qs[:, 0]
         return out
 
     def lamp_poses(self, qs: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
