@@ -292,6 +292,10 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     heat = [b for _, b in heat_frames]
     gaps = np.diff([t for t, _ in heat_frames])
     page.get_by_role("button", name="Approve").click()
+    dialog = page.get_by_role("dialog")  # the tab's first decision asks the operator's name
+    dialog.get_by_text("Operator name").wait_for(timeout=10_000)
+    dialog.locator("input").first.fill("A. Supervisor")
+    dialog.get_by_role("button", name="Sign in").click()
     _wait(lambda: app.session.phase == Phase.APPROVED, 30.0, "the approval to be recorded")
     page.get_by_text("approved at").wait_for(timeout=10_000)
     _move_camera(client, SHOT_CAMERA_POSITION_M, SHOT_CAMERA_LOOK_AT_M)
