@@ -9,15 +9,18 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from app.formats.lamp_files import lamp_to_dict
 from app.io.report_folder import check_out_dir, staged_folder
 
+if TYPE_CHECKING:  # the job package loads the planners: for the signatures only
+    from app.job import DoseMaps, ExecutionResult, JobPlan
 
-def _verdict_block(maps: Any) -> dict[str, Any]:
+
+def _verdict_block(maps: DoseMaps) -> dict[str, Any]:
     v = maps.verdict
     out = v.to_dict()
     out["judged_on"] = "real surface points" if maps.surface_verdict is not None else "region grid on the plane"
@@ -28,14 +31,14 @@ def _verdict_block(maps: Any) -> dict[str, Any]:
 
 
 def build_report(
-    plan: Any,
-    result: Any = None,
+    plan: JobPlan,
+    result: ExecutionResult | None = None,
     *,
     supervisor: str | None = None,
     note: str = "",
     sensors: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The JSON-ready report of a job (``plan``: JobPlan, ``result``: ExecutionResult or None).
+    """The JSON-ready report of a job (``result`` None: the plan alone).
 
     ``verdict`` is "pass" only if every cell of the region reached D_req in the executed map (the
     predicted one when not executed).
@@ -132,7 +135,7 @@ def report_json(report: dict[str, Any], *, indent: int | None = None) -> str:
     return json.dumps(json_safe(report), indent=indent, allow_nan=False)
 
 
-def _npz_bytes(maps: Any) -> bytes:
+def _npz_bytes(maps: DoseMaps) -> bytes:
     arrays: dict[str, np.ndarray] = {
         "grid_points_m": maps.grid.points_m,
         "grid_dose_j_per_m2": maps.grid_dose_j_per_m2,
@@ -141,7 +144,7 @@ def _npz_bytes(maps: Any) -> bytes:
         "grid_cell_m": np.asarray(maps.grid.cell_m or 0.0),
         "T_world_grid": maps.grid.T_world_grid if maps.grid.T_world_grid is not None else np.eye(4),
     }
-    if maps.surface is not None:
+    if maps.surface is not None and maps.surface_dose_j_per_m2 is not None:
         arrays.update(
             surface_points_m=maps.surface.points_m,
             surface_normals=maps.surface.normals,
@@ -154,7 +157,7 @@ def _npz_bytes(maps: Any) -> bytes:
     return buf.getvalue()
 
 
-def _cells_csv(maps: Any, required_dose_j_per_m2: float) -> bytes:
+def _cells_csv(maps: DoseMaps, required_dose_j_per_m2: float) -> bytes:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["x_m", "y_m", "z_m", "dose_j_per_m2", "inside_region", "below_required"])
@@ -172,7 +175,7 @@ def _cells_csv(maps: Any, required_dose_j_per_m2: float) -> bytes:
     return buf.getvalue().encode()
 
 
-def _heatmap_png(maps: Any, required_dose_j_per_m2: float) -> bytes:
+def _heatmap_png(maps: DoseMaps, required_dose_j_per_m2: float) -> bytes:
     from app.io.dose_image import HeatmapStyle, grid_image, png_bytes
 
     return png_bytes(
@@ -180,7 +183,9 @@ def _heatmap_png(maps: Any, required_dose_j_per_m2: float) -> bytes:
     )
 
 
-def _write_files(folder: Path, plan: Any, result: Any, report: dict[str, Any], *, images: bool) -> None:
+def _write_files(
+    folder: Path, plan: JobPlan, result: ExecutionResult | None, report: dict[str, Any], *, images: bool
+) -> None:
     required_dose_j_per_m2 = plan.required_dose_j_per_m2
     _write_bytes(folder / "dose_predicted.npz", _npz_bytes(plan.predicted))
     final = result.executed if result is not None else plan.predicted
@@ -196,7 +201,12 @@ def _write_files(folder: Path, plan: Any, result: Any, report: dict[str, Any], *
 
 
 def write_report(
-    out_dir: Path, plan: Any, result: Any = None, report: dict[str, Any] | None = None, *, images: bool = True
+    out_dir: Path,
+    plan: JobPlan,
+    result: ExecutionResult | None = None,
+    report: dict[str, Any] | None = None,
+    *,
+    images: bool = True,
 ) -> dict[str, Any]:
     """Write a job's report folder ``out_dir`` whole: built beside it, then swapped in (see app.io.report_folder).
 
@@ -217,7 +227,7 @@ def write_report(
     return json_safe(report)
 
 
-def write_report_folder(parent: Path, plan: Any, result: Any, report: dict[str, Any]) -> Path:
+def write_report_folder(parent: Path, plan: JobPlan, result: ExecutionResult | None, report: dict[str, Any]) -> Path:
     """A new report folder ``parent/<UTC time>_<decision>``, published atomically (built aside, then renamed)."""
     parent = Path(parent)
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%S_%fZ")

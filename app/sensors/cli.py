@@ -12,6 +12,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +26,7 @@ EXIT_FAIL = 3
 """Exit code of a run that read fine but failed --required (as ``uvbot plan``'s FAIL verdict)."""
 
 
-def add_sensors_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
+def add_sensors_parser(subparsers: argparse._SubParsersAction[Any]) -> argparse.ArgumentParser:
     """Add the ``sensors`` subcommand to a ``uvbot`` parser; its ``func`` default is :func:`run_sensors`."""
     p = subparsers.add_parser(
         "sensors",
