@@ -296,6 +296,11 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     dialog.get_by_text("Operator name").wait_for(timeout=10_000)
     dialog.locator("input").first.fill("A. Supervisor")
     dialog.get_by_role("button", name="Sign in").click()
+    _wait(lambda: app.session.phase == Phase.APPROVED or page.get_by_text("Approve a FAILED run?").count() > 0,
+          30.0, "the approval or the FAIL's reason dialog")  # fmt: skip
+    if app.session.phase != Phase.APPROVED:  # a FAIL (e.g. a cell short of D_req) is approved with a reason
+        page.get_by_role("dialog").locator("textarea").first.fill("test run on the demo scene")
+        page.get_by_role("button", name="Approve despite FAIL").click()
     _wait(lambda: app.session.phase == Phase.APPROVED, 30.0, "the approval to be recorded")
     page.get_by_text("approved at").wait_for(timeout=10_000)
     _move_camera(client, SHOT_CAMERA_POSITION_M, SHOT_CAMERA_LOOK_AT_M)

@@ -5,12 +5,16 @@ from __future__ import annotations
 import dataclasses
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from app.exceptions import InputError
 from app.world.cloud import Cloud
+
+if TYPE_CHECKING:
+    from app.world.demo_scene import DemoScene
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -28,7 +32,7 @@ class Scene:
     cloud: Cloud
     """The cloud, world frame."""
     voxel_resolution_m: float = 0.01
-    demo: object | None = None
+    demo: DemoScene | None = None
     """The ``app.world.DemoScene`` ground truth when the scene is the demo."""
     Ts_world_camera: FloatArray | None = None
     """Camera poses of the scan (V, 4, 4), when known."""
@@ -44,7 +48,7 @@ class Scene:
         """The occupancy grid of the cloud."""
         from app.world.voxel_model import VoxelModel
 
-        return VoxelModel.from_points(self.cloud.points_m, resolution_m=self.voxel_resolution_m)  # type: ignore[attr-defined]
+        return VoxelModel.from_points(self.cloud.points_m, resolution_m=self.voxel_resolution_m)
 
     @cached_property
     def occluder(self):
