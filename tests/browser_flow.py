@@ -302,7 +302,7 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
         page.get_by_role("dialog").locator("textarea").first.fill("test run on the demo scene")
         page.get_by_role("button", name="Approve despite FAIL").click()
     _wait(lambda: app.session.phase == Phase.APPROVED, 30.0, "the approval to be recorded")
-    page.get_by_text("approved at").wait_for(timeout=10_000)
+    page.get_by_text(re.compile(r"approved( despite FAIL)? at")).first.wait_for(timeout=10_000)
     _move_camera(client, SHOT_CAMERA_POSITION_M, SHOT_CAMERA_LOOK_AT_M)
     time.sleep(1.0)
     artifacts.mkdir(parents=True, exist_ok=True)
