@@ -111,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="interface to bind (localhost unless asked)")
     s.add_argument("--port", type=int, default=8080)
     add_robot_args(s)
+    from app.history.commands import add_serve_args
+
+    add_serve_args(s)
 
     w = sub.add_parser(
         "warm-up", help="compile the beam kernels and load the models now, so that the first plan is fast"
@@ -179,7 +182,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 
 def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgress) -> int:
-    from app.io.report import build_report, report_json, write_report
+    from app.io.report import build_report, report_json
     from app.job import JobRequest, execute_job, plan_job
     from app.job.ros_scene import robot_and_scene
 
@@ -239,21 +242,18 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
             plan.lamp, plan.region, result.executed_path, plan.required_dose_j_per_m2,
             lamp_decay=plan.request.lamp_decay, seed=args.seed,
         )  # fmt: skip
-    from app.history import JobHistory
-    from app.history.commands import annotate, record, report_dir_for
+    from app.history.commands import write_and_record
 
-    history, out = JobHistory(args.db), report_dir_for(args)
-    report = annotate(build_report(plan, result, sensors=sensors), args, execution, history)
-    with progress.step(f"writing the report to {out}"):
-        report = write_report(out, plan, result, report, images=True)
+    with progress.step("writing the report"):
+        report = build_report(plan, result, sensors=sensors)
+        report, out, recorded = write_and_record(args, plan, result, execution, report)
     progress.close()
-    job_id = record(history, report, out) if execution is not None else None
     if args.json:
         print(report_json(report))
     else:
         print(_summary(report, out))
-        if job_id is not None:
-            print(f"history        job {job_id} in {history.safe_url} (not approved: sign it off in the web app)")
+        if recorded is not None:
+            print(recorded)
     if run_error is not None:
         print(f"uvbot plan: error: the run stopped on an error: {run_error}", file=sys.stderr)
         return EXIT_FAULT
@@ -317,7 +317,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from app.ui.server import serve
 
     serve(args.scene, cloud_to_base=args.cloud_to_base, host=args.host, port=args.port, robot=args.robot,
-          robot_profile=args.robot_profile)  # fmt: skip
+          robot_profile=args.robot_profile, report_root=args.reports, db=args.db,
+          arming_delay_s=args.arming_delay)  # fmt: skip
     return 0
 
 

@@ -168,3 +168,36 @@ def run_verify(args: argparse.Namespace) -> int:
     for name in check.extra:
         print(f"EXTRA: {folder / name} is not in {source}")
     return 1
+
+
+def add_serve_args(s: argparse.ArgumentParser) -> None:
+    """The web app's options for the history, the report folders and the arming countdown."""
+    s.add_argument("--reports", type=Path, default=None, help="parent of report folders (default: the data directory)")
+    add_db_arg(s)
+    s.add_argument("--arming-delay", type=_seconds, default=None,
+                   help="countdown before the lamp comes on [s] (default 10, or $UVBOT_ARMING_DELAY)")  # fmt: skip
+
+
+def write_and_record(
+    args: argparse.Namespace, plan: Any, result: Any, execution: Any, report: dict[str, Any]
+) -> tuple[dict[str, Any], Path, str | None]:
+    """Write a CLI run's report folder (certificate included) and record an executed run in the history.
+
+    Returns:
+        (the report as written, its folder, a line saying where it was recorded or None if not executed).
+    """
+    from app.io.report import write_report
+
+    history, out = JobHistory(args.db), report_dir_for(args)
+    try:
+        report = write_report(out, plan, result, annotate(report, args, execution, history), images=True)
+        if execution is None:
+            return report, out, None
+        job_id = record(history, report, out)
+        return (
+            report,
+            out,
+            f"history        job {job_id} in {history.safe_url} (not approved: sign it off in the web app)",
+        )
+    finally:
+        history.close()

@@ -429,6 +429,7 @@ def serve(
     db: str | None = None,
     robot: str = "sim",
     robot_profile: str | None = None,
+    arming_delay_s: float | None = None,
 ) -> None:
     """`uvbot serve`: start the app and block until Ctrl-C. Binds localhost unless another host is asked for."""
     check_listen_address(host, port)
@@ -436,6 +437,8 @@ def serve(
         print(f"warning: serving on {host}: anyone who can reach this address can drive the robot")
     server, app = start(scene_spec, cloud_to_base=cloud_to_base, host=host, port=port, report_root=report_root, db=db,
                         robot=robot, robot_profile=robot_profile)  # fmt: skip
+    if arming_delay_s is not None:
+        app.session.set_arming_delay(arming_delay_s)
     note = moved_port_note(port, server.get_port())
     if note is not None:
         print(note)
