@@ -246,6 +246,8 @@ class UvApp:
         """The banner and Resume (live), the lamp's hours (settings), the history's list (results)."""
         if topic in (Topic.LIVE, Topic.PHASE):
             self.safety.show()
+        if topic == Topic.SETTINGS:
+            self.safety.show_settings()
         if topic in (Topic.SETTINGS, Topic.RESULT):
             self.safety.show_lamp_hours(self.session.settings.lamp)
         if topic == Topic.RESULT:
