@@ -82,6 +82,12 @@ class SafetyPanel:
         if self.gui_resume.disabled == resumable:
             self.gui_resume.disabled = not resumable
 
+    def show_settings(self) -> None:
+        """The arming delay as the session has it (set from the command line or another tab)."""
+        delay = float(self.session.interlock_params.arming_delay_s)
+        if float(self.gui_arming.value) != delay:
+            self.gui_arming.value = delay
+
     def show_lamp_hours(self, lamp: str) -> None:
         """The lamp's hours counter from the history."""
         try:
