@@ -159,11 +159,15 @@ class RosBridge:
         return topic
 
     def unsubscribe(self, name: str, msg_type: str, callback: Callable[[dict[str, Any]], None]) -> None:
-        """Stop calling ``callback`` for the topic."""
+        """Stop calling ``callback`` for the topic; the last one gone, rosbridge stops sending it (a cloud is 10 MB)."""
+        key = (name, msg_type)
         with self._lock:
-            cbs = self._callbacks.get((name, msg_type), [])
+            cbs = self._callbacks.get(key, [])
             if callback in cbs:
                 cbs.remove(callback)
+            topic = self._topics.pop(key, None) if not cbs else None
+        if topic is not None and topic.is_subscribed:
+            topic.unsubscribe()
 
     def _dispatch(self, key: tuple[str, str], message: dict[str, Any]) -> None:
         with self._lock:
