@@ -59,13 +59,13 @@ def throwaway_cluster(bin_dir: Path) -> Iterator[str]:
             os.chown(p, pw.pw_uid, pw.pw_gid)
     port = _free_port()
     env = {**os.environ, "LC_ALL": "C.UTF-8", "LANG": "C.UTF-8"}
-    run = {"check": True, "capture_output": True, "env": env, "cwd": root}
+    run = {"capture_output": True, "env": env, "cwd": root}
     try:
         subprocess.run([*prefix, str(bin_dir / "initdb"), "-D", str(data), "-U", "uvbot", "--auth=trust",
-                        "-E", "UTF8", "--no-sync"], **run)  # fmt: skip
+                        "-E", "UTF8", "--no-sync"], check=True, **run)  # fmt: skip
         opts = f"-p {port} -k {sock} -c listen_addresses=127.0.0.1 -c fsync=off"
         subprocess.run([*prefix, str(bin_dir / "pg_ctl"), "-D", str(data), "-o", opts, "-l", str(root / "log"),
-                        "-w", "-t", "30", "start"], **run)  # fmt: skip
+                        "-w", "-t", "30", "start"], check=True, **run)  # fmt: skip
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
             with socket.socket() as s:

@@ -1,5 +1,8 @@
 """In headless Chromium: approving a FAILED run without a written reason is refused; with one it is signed."""
 
+# The session's execution, report and decision are Optional until the flow reaches them; the waits assert it.
+# pyright: reportOptionalMemberAccess=false, reportOptionalSubscript=false, reportArgumentType=false
+
 from __future__ import annotations
 
 import json

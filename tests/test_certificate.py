@@ -1,4 +1,4 @@
-"""The dose certificate: rendered by poppler (pdftoppm, pdftotext) it shows the map, the verdict, D_req, the operator."""
+"""The dose certificate rendered by poppler (pdftoppm, pdftotext): the map, the verdict, D_req, the operator."""
 
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ def run():
     """A small job executed on the simulator with one interruption: plan, execution, result."""
     plan = plan_job(None, JobRequest(corners_world_m=STRIP, reduction_percent=99.9, pathogen="ebola",
                                      base_pose_xy_yaw=(0.0, 0.0, 0.0), cell_m=0.01))  # fmt: skip
+    assert plan.robot is not None
     traj = plan.robot.trajectory
     at_s = float(traj.times_s[np.flatnonzero(traj.lamp_on)[40]])
     guard = InterlockGuard(InterlockParams(arming_delay_s=0.0, auto_resume=True),
@@ -52,7 +53,7 @@ def _png(pdf: Path, tmp_path: Path) -> np.ndarray:
 
 @needs_poppler
 def test_signed_certificate_renders_with_verdict_dreq_operator(run, tmp_path: Path) -> None:
-    """pdftoppm draws one A4 page that is not blank and has the dose map's colours; pdftotext finds the facts."""
+    """Poppler draws one A4 page that is not blank and has the dose map's colours; pdftotext finds the facts."""
     plan, execution, result = run
     station = Station(JobHistory(f"sqlite:///{tmp_path / 'h.sqlite3'}"), tmp_path / "reports")
     report = station.run_report(plan, result, execution, surface="ward 3, bed table 2")
@@ -68,7 +69,8 @@ def test_signed_certificate_renders_with_verdict_dreq_operator(run, tmp_path: Pa
     assert "Interruptions: 1" in text
     assert "interruption: person in the area" in text
     for name, h in data_sha256(out).items():  # the data files' hashes are printed on the page
-        assert h in text and name in text
+        assert h in text
+        assert name in text
     img = _png(pdf, tmp_path)
     h_px, w_px, _ = img.shape
     assert h_px / w_px == pytest.approx(297 / 210, rel=0.01)  # A4 portrait

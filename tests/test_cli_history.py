@@ -86,7 +86,8 @@ def test_verify_catches_a_changed_byte(table_cloud: Path, tmp_path: Path, capsys
     (out / "extra.txt").write_text("x")
     assert main(["verify", str(out)]) == 1
     said = capsys.readouterr().out
-    assert "MISSING" in said and "EXTRA" in said
+    assert "MISSING" in said
+    assert "EXTRA" in said
     assert main(["verify", str(tmp_path)]) == 2  # not a report folder
 
 

@@ -22,7 +22,9 @@ def postgres_url() -> Iterator[str]:
     if bin_dir is None:
         if os.environ.get("CI"):
             pytest.fail("CI must have PostgreSQL (.ci/run installs Debian's postgresql)")
-        pytest.skip("PostgreSQL is not installed (apt-get install postgresql): the PostgreSQL history tests are skipped")
+        pytest.skip(
+            "PostgreSQL is not installed (apt-get install postgresql): the PostgreSQL history tests are skipped"
+        )
     with throwaway_cluster(bin_dir) as url:
         yield url
 
@@ -60,7 +62,9 @@ def test_jobs_events_and_decision_round_trip(db_url: str) -> None:
     assert h.version == SCHEMA_VERSION
     events = [
         JobEvent(kind="start", detail="job started", robot_time_s=0.0),
-        JobEvent(kind="interruption", detail="person in the area", robot_time_s=12.5, data={"lamp_off_latency_s": 0.01}),
+        JobEvent(
+            kind="interruption", detail="person in the area", robot_time_s=12.5, data={"lamp_off_latency_s": 0.01}
+        ),
         JobEvent(kind="resume", detail="resumed", robot_time_s=12.6),
     ]
     a = h.add_job(_fields(), events)

@@ -53,6 +53,7 @@ def test_person_walks_in_mid_lane_lamp_off_at_once_resume_passes(strip_plan) -> 
     assert before.max() <= at_s + 0.011
     (interruption,) = [e for e in guard.events if e.kind == "interruption"]
     assert interruption.robot_time_s == pytest.approx(at_s, abs=0.011)
+    assert interruption.data is not None
     assert interruption.data["lamp_off_latency_s"] < 0.1
     assert [e.kind for e in guard.events] == ["arming", "start", "interruption", "arming", "resume", "end"]
     assert not res.stopped_early
@@ -138,7 +139,7 @@ def test_remainder_starts_where_the_robot_stopped(strip_plan) -> None:
                      velocity_limit=kinematics().velocity_limit)  # fmt: skip
     r = rest.trajectory
     np.testing.assert_allclose(r.q[0], q_now, atol=1e-12)
-    n_app = int(round(rest.lead_in_s / 0.01))
+    n_app = round(rest.lead_in_s / 0.01)
     assert not r.lamp_on[:n_app].any()
     np.testing.assert_allclose(r.q[n_app:], traj.q[k:], atol=1e-12)
     assert rest.plan_from_s == pytest.approx(traj.times_s[k] - traj.times_s[0])

@@ -1,5 +1,8 @@
 """The web app's interlocks and sign-off over the websocket: countdown, person in the area, resume, history."""
 
+# The session's execution, result and decision are Optional until the flow reaches them; the waits assert it.
+# pyright: reportOptionalMemberAccess=false, reportOptionalSubscript=false
+
 from __future__ import annotations
 
 import json
@@ -36,7 +39,7 @@ def _banner(ui: UvApp) -> str:
     return ui.safety.gui_banner.content
 
 
-def test_person_in_area_holds_the_run_then_resume_passes(ui: UvApp) -> None:
+def test_person_in_area_holds_the_run_then_resume_passes(ui: UvApp) -> None:  # noqa: PLR0915 -- one flow
     """Countdown, lamp on, a person walks in: lamp off (< 100 ms), held; clear + Resume → PASS, interruption kept."""
     tab = WsTab(ui.server.get_port())
     try:

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import sqlalchemy as sa
+from sqlalchemy import exc as sa_exc
 
 from app.exceptions import InputError
 from app.history.paths import database_url
@@ -26,9 +27,9 @@ class JobHistory:
         try:
             self.engine = sa.create_engine(self.url, future=True, pool_pre_ping=True)
             self.version = migrate(self.engine)
-        except sa.exc.ArgumentError as exc:
+        except sa_exc.ArgumentError as exc:
             raise InputError(f"history database URL {url!r} is not usable: {exc}") from None
-        except sa.exc.OperationalError as exc:
+        except sa_exc.OperationalError as exc:
             raise InputError(f"cannot open the history database {self.safe_url}: {exc.orig}") from None
         if self.version != SCHEMA_VERSION:
             raise InputError(f"history schema version {self.version}; this uvbot reads {SCHEMA_VERSION}")

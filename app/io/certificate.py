@@ -35,7 +35,7 @@ OBJECT_HEIGHT_M = 0.02
 def _grid_frame(npz: Any) -> tuple[FloatArray, tuple[int, int], float]:
     T = np.asarray(npz["T_world_grid"], dtype=np.float64)
     rows, cols = (int(v) for v in np.asarray(npz["grid_shape"]).reshape(2))
-    return np.linalg.inv(T), (rows, cols), float(np.asarray(npz["grid_cell_m"]))
+    return np.asarray(np.linalg.inv(T), dtype=np.float64), (rows, cols), float(np.asarray(npz["grid_cell_m"]))
 
 
 def _to_grid(T_grid_world: FloatArray, points_m: FloatArray) -> FloatArray:

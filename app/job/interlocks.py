@@ -275,7 +275,12 @@ class InterlockGuard:
         seg, lead_in_s, plan_from_s = traj, 0.0, 0.0
         offset_s, notes = 0.0, []
         last: dict[str, Any] = {"t": None, "on": False, "state": None}
-        unsubscribe = self.monitor.subscribe(lambda cause: cause is not None and self._trip_now("presence", cause))
+
+        def on_presence(cause: str | None) -> None:
+            if cause is not None:
+                self._trip_now("presence", cause)
+
+        unsubscribe = self.monitor.subscribe(on_presence)
         try:
             while True:
                 if bool(np.any(seg.lamp_on)) and not self._arm(stop_event):
@@ -301,7 +306,7 @@ class InterlockGuard:
                         raise
                     notes += [n for n in seg_notes if not n.startswith("stopped after")]
                 offset_s = (last["t"] if last["t"] is not None else offset_s) + 0.01
-                trip = self._trip
+                trip = self.tripped()
                 if trip is None:
                     if stop_event.is_set():
                         self._event("stop", "stopped by the supervisor", robot_time_s=last["t"])
@@ -386,6 +391,11 @@ class InterlockGuard:
                 src.on_robot_time(self._last_robot_t, self.monitor)
 
         return each
+
+    def tripped(self) -> tuple[str, str, float, float] | None:
+        """What ended the current segment: (kind, cause, wall clock [s], robot time [s]), or None."""
+        with self._lock:
+            return self._trip
 
     def _trip_now(self, kind: str, cause: str, rec: _RecordingBackend | None = None) -> None:
         """Lamp off and motion halted now: end the backend's run (called from any thread)."""

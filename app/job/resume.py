@@ -82,7 +82,7 @@ def remainder(
     lead_in_s = float(t_app[-1] + dt_s)
     rest_t = t[i0:] - t[i0] + lead_in_s
     out = JointTrajectory(
-        times_s=np.concatenate([t_app, rest_t]),
+        times_s=np.concatenate([t_app, rest_t]).astype(np.float64),
         q=np.concatenate([q_app, tr.q[i0:]]),
         qd=np.concatenate([np.gradient(q_app, dt_s, axis=0), tr.qd[i0:]]),
         Ts_world_base=np.concatenate([T_app, tr.Ts_world_base[i0:]]),

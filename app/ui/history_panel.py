@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 import logging
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import viser
@@ -45,7 +45,7 @@ class HistoryPanel:
         self._ids: dict[str, int] = {}
         with gui.add_folder("History", expand_by_default=False):
             self.gui_table = gui.add_markdown("")
-            self.gui_job = gui.add_dropdown("Job", (NONE,))
+            self.gui_job = cast("viser.GuiDropdownHandle[str]", gui.add_dropdown("Job", (NONE,)))
             self.gui_open = gui.add_button("Open job")
             self.gui_details = gui.add_markdown("")
             self.gui_image = gui.add_image(np.full((8, 8, 3), 255, np.uint8), label="dose certificate", visible=False)
