@@ -186,6 +186,9 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
     from app.job import JobRequest, execute_job, plan_job
     from app.job.ros_scene import robot_and_scene
 
+    # What the plan would wait for first (pathogen table, robot model, TOPP-RA, compiled kernels) loads on
+    # the other core meanwhile; imports are locked per module, so the plan just finds them loaded.
+    threading.Thread(target=_prefetch, name="uvbot-prefetch", daemon=True).start()
     with progress.step(f"loading the scene ({args.scene})"):
         backend, scene = robot_and_scene(
             args.robot, args.robot_profile, args.scene, cloud_to_base=args.cloud_to_base, seed=args.seed
@@ -258,6 +261,14 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
         print(f"uvbot plan: error: the run stopped on an error: {run_error}", file=sys.stderr)
         return EXIT_FAULT
     return EXIT_FAIL if report["verdict"] != "pass" else 0
+
+
+def _prefetch() -> None:
+    """``warm_up`` without a scene, errors left to the plan (which meets them again and reports them)."""
+    from app.job import warm_up
+
+    with contextlib.suppress(Exception):
+        warm_up(None)
 
 
 def _k(text: str) -> float:

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from app.cli import EXIT_FAIL
 from app.cli_progress import CliProgress
 
 CORNERS = "0.6,-0.1,0.72 0.8,-0.1,0.72 0.8,0.1,0.72 0.6,0.1,0.72"
@@ -51,7 +52,7 @@ def _run_on_pty(args: list[str]) -> tuple[int, str]:
 def test_terminal_shows_the_steps_then_the_summary(tmp_path: Path) -> None:
     """On a terminal the bar names planning and executing (lamp, dose minimum), then the summary stays."""
     code, out = _run_on_pty(_args(tmp_path / "run"))
-    assert code == 0, out
+    assert code in (0, EXIT_FAIL), out[-2000:]  # a run that fails a cell exits EXIT_FAIL
     text = ANSI.sub("", out)
     assert "loading the scene" in text
     assert "planning" in text
@@ -67,7 +68,7 @@ def test_terminal_shows_the_steps_then_the_summary(tmp_path: Path) -> None:
 def test_json_on_a_terminal_is_the_json_alone(tmp_path: Path) -> None:
     """With --json on a terminal stdout holds one JSON document and no escape sequences."""
     code, out = _run_on_pty(_args(tmp_path / "run", "--json"))
-    assert code == 0, out
+    assert code in (0, EXIT_FAIL), out[-2000:]  # a run that fails a cell exits EXIT_FAIL
     assert "\x1b" not in out
     assert json.loads(out)["verdict"] in ("pass", "fail")
 
@@ -75,7 +76,7 @@ def test_json_on_a_terminal_is_the_json_alone(tmp_path: Path) -> None:
 def test_pipe_gets_the_summary_alone(tmp_path: Path) -> None:
     """With stdout on a pipe there is no bar: the summary's lines only, stderr empty."""
     r = subprocess.run(_args(tmp_path / "run"), capture_output=True, text=True, timeout=300, check=False)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode in (0, EXIT_FAIL), r.stderr
     assert "\x1b" not in r.stdout
     assert "\r" not in r.stdout
     assert r.stdout.startswith("required dose")
