@@ -20,7 +20,8 @@ from app.formats.lamp_files import load_lamp
 from app.planning.region import make_region
 from app.planning.surface_samples_3d import surface_samples_on_cloud
 from app.world.demo_scene import build_demo_scene
-from app.world.depth_camera import T_world_camera_from_pan_tilt, render_depth, scan_scene
+from app.world.depth_camera import DepthCameraParams, T_world_camera_from_pan_tilt, render_depth, scan_frames, scan_scene
+from app.world.mesh_occluder import depth_image_from_points, occluder_from_depth
 from app.world.occluder import VoxelOccluder
 from app.world.voxel_model import VoxelModel
 
@@ -85,6 +86,15 @@ def main() -> None:
     run(embree)
     rate_embree = max(run(embree) for _ in range(2))
 
+    # The mesh occluder (issue 13) of the same three frames: TSDF + carved space, Embree.
+    K = DepthCameraParams().K
+    depths = [depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape) for f in scan_frames(scene, Ts, seed=0)]
+    t0 = time.perf_counter()
+    mesh = occluder_from_depth(depths, K, np.stack(Ts))
+    mesh_build_s = time.perf_counter() - t0
+    run(mesh)
+    rate_mesh = max(run(mesh) for _ in range(2))
+
     # The occluder alone: pairs per second over the candidates of one chunk of 24 sub-steps.
     lamps = pos[400:424]
     near = surf.points_m[np.linalg.norm(surf.points_m[:, :2] - lamps[12, :2], axis=1) < 0.2]
@@ -111,6 +121,11 @@ def main() -> None:
         "samples_per_s_with_occluder_embree": round(rate_embree, 1),
         "samples_per_s_target": 2000,
         "accumulation_pass": rate_occ >= 2000,
+        "mesh_occluder_build_s": round(mesh_build_s, 2),
+        "mesh_occluder_triangles": mesh.triangle_count + int(mesh.solid_triangles.shape[0]),
+        "samples_per_s_with_mesh_occluder": round(rate_mesh, 1),
+        "mesh_occluder_pairs_cast_fraction": round(mesh.pairs_cast / max(mesh.pairs_total, 1), 4),
+        "accumulation_mesh_pass": rate_mesh >= 2000,
         "occluder_pairs_per_s": round(lamps.shape[0] * near.shape[0] / pair_s),
         "occluder_pairs_per_s_walk_all": round(lamps.shape[0] * near.shape[0] / exact_s),
     }

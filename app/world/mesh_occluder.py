@@ -176,17 +176,46 @@ def _grown_tops(ij, z, nx, ny):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, parallel=True)
 def _sky_pairs(lamps, starts, horizons, rows, n_sectors, reach_m):  # pragma: no cover - compiled
-    """Visibility settled by the horizons: 1 lit, 0 to be ray cast (per pair (lamp m, point k))."""
+    """Visibility settled by the horizons, per pair (lamp m, point k): (lit, behind the point's own surface).
+
+    Pairs neither lit nor behind are ray cast.
+
+    The lamps of one call lie close together (an accumulator chunk): one test of the ball around them
+    against the point's highest horizon settles most points for all of them at once.
+    """
     m_count, k_count = lamps.shape[0], rows.shape[0]
     width = 2.0 * math.pi / n_sectors
+    cx, cy, cz = 0.0, 0.0, 0.0
+    for m in range(m_count):
+        cx += lamps[m, 0] / m_count
+        cy += lamps[m, 1] / m_count
+        cz += lamps[m, 2] / m_count
+    radius = 0.0
+    for m in range(m_count):
+        radius = max(radius, math.sqrt((lamps[m, 0] - cx) ** 2 + (lamps[m, 1] - cy) ** 2 + (lamps[m, 2] - cz) ** 2))
     out = np.zeros((m_count, k_count), dtype=np.bool_)
+    back = np.zeros((m_count, k_count), dtype=np.bool_)
     for k in numba.prange(k_count):
         r = rows[k]
         sx, sy, sz = starts[r, 0], starts[r, 1], starts[r, 2]
+        top = 0.0
+        for q in range(n_sectors):
+            top = max(top, horizons[r, q])
+        bx, by = cx - sx, cy - sy
+        bxy = math.sqrt(bx * bx + by * by) + radius
+        bz = cz - sz - radius
+        if bz > 0.0 and bxy < reach_m and bz > top * bxy:
+            for m in range(m_count):
+                out[m, k] = True
+            continue
+        nx, ny, nz = starts[r, 3], starts[r, 4], starts[r, 5]
         for m in range(m_count):
             dx = lamps[m, 0] - sx
             dy = lamps[m, 1] - sy
             dz = lamps[m, 2] - sz
+            if dx * nx + dy * ny + dz * nz <= 0.0:
+                back[m, k] = True  # behind the point's own surface: shadowed by it, no ray needed
+                continue
             dxy = math.sqrt(dx * dx + dy * dy)
             if dz <= 0.0 or dxy >= reach_m:
                 continue
@@ -195,7 +224,7 @@ def _sky_pairs(lamps, starts, horizons, rows, n_sectors, reach_m):  # pragma: no
                 continue
             s = int(math.floor((math.atan2(dy, dx) + math.pi) / width)) % n_sectors
             out[m, k] = dz / dxy > horizons[r, s]
-    return out
+    return out, back
 
 
 class MeshOccluder:
@@ -220,7 +249,7 @@ class MeshOccluder:
         cell_m: float = 0.005,
         reach_m: float = 0.35,
         n_sectors: int = 64,
-        clearance_m: float = 0.002,
+        clearance_m: float = 0.004,
         solid: tuple[FloatArray, npt.NDArray[np.int32]] | None = None,
     ) -> None:
         """Create the occluder.
@@ -256,6 +285,9 @@ class MeshOccluder:
         self._origin, self._top_z = self._height_map()
         self._keys = np.empty(0, dtype=np.int64)
         self._starts = np.empty((0, 6))
+        self._blockers = np.empty(0, dtype=np.int64)
+        self._all_v = np.ascontiguousarray(np.vstack([v, self.solid_vertices_m]))
+        self._all_f = np.ascontiguousarray(np.vstack([f, self.solid_triangles + v.shape[0]]).astype(np.int64))
         self._horizons = np.empty((0, self.n_sectors), dtype=np.float32)
         self._lock = threading.Lock()
         self.pairs_cast = 0
@@ -297,8 +329,10 @@ class MeshOccluder:
         n[far] = (0.0, 0.0, 1.0)
         return np.hstack([out, n])
 
-    def _table(self, points_m: FloatArray) -> tuple[npt.NDArray[np.int64], FloatArray, npt.NDArray[np.float32]]:
-        """(rows, ray starts, horizons) for the points, computing unseen points' rows (one snapshot)."""
+    def _table(
+        self, points_m: FloatArray
+    ) -> tuple[npt.NDArray[np.int64], FloatArray, npt.NDArray[np.float32], npt.NDArray[np.int64]]:
+        """(rows, ray starts, horizons, last blockers) for the points, adding unseen points' rows (one snapshot)."""
         keys = _point_keys(points_m)
         with self._lock:
             idx = np.searchsorted(self._keys, keys)
@@ -317,8 +351,9 @@ class MeshOccluder:
                 self._keys = keys_all[order]
                 self._starts = np.concatenate([self._starts, starts])[order]
                 self._horizons = np.concatenate([self._horizons, hz])[order]
+                self._blockers = np.concatenate([self._blockers, np.full(len(hz), -1, np.int64)])[order]
                 idx = np.searchsorted(self._keys, keys)
-            return idx, self._starts, self._horizons
+            return idx, self._starts, self._horizons, self._blockers
 
     def visible(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Whether the segment from just off each point's surface to each lamp position is free.
@@ -334,28 +369,39 @@ class MeshOccluder:
         pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
         if pts.shape[0] == 0 or lamps.shape[0] == 0:
             return np.ones((lamps.shape[0], pts.shape[0]), dtype=bool)
-        rows, starts, horizons = self._table(pts)
-        out = _sky_pairs(lamps, starts, horizons, rows, self.n_sectors, self.reach_m)
-        pair_m, pair_k = np.nonzero(~out)
+        rows, starts, horizons, blockers = self._table(pts)
+        out, back = _sky_pairs(lamps, starts, horizons, rows, self.n_sectors, self.reach_m)
+        pair_m, pair_k = np.nonzero(~(out | back))
         self.pairs_total += out.size
         if pair_m.size:
-            self.pairs_cast += pair_m.size
-            out[pair_m, pair_k] = self._cast(starts[rows[pair_k]], lamps[pair_m])
+            origin, seg = self._segments(starts[rows[pair_k]], lamps[pair_m])
+            # Shadows move little between lamp poses: the triangle that last shadowed a point mostly does again.
+            again = _hits_triangle(origin, seg, blockers[rows[pair_k]], self._all_v, self._all_f)
+            rest = np.flatnonzero(~again)
+            self.pairs_cast += rest.size
+            free, tri = self._cast_segments(origin[rest], seg[rest])
+            lit = np.zeros(pair_m.size, dtype=bool)
+            lit[rest] = free
+            out[pair_m, pair_k] = lit
+            hit = rest[~free]
+            blockers[rows[pair_k[hit]]] = tri[~free]
         return out
 
     def visible_exact(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
-        """Reference for :meth:`visible`: every pair ray cast, no horizon shortcut."""
+        """Reference for :meth:`visible`: every pair ray cast, no horizon shortcut and no blocker memory."""
         lamps = np.asarray(lamp_positions_m, dtype=np.float64).reshape(-1, 3)
         starts = self._snap(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
         m, k = np.meshgrid(np.arange(lamps.shape[0]), np.arange(starts.shape[0]), indexing="ij")
-        return self._cast(starts[k.ravel()], lamps[m.ravel()]).reshape(m.shape)
+        st, lm = starts[k.ravel()], lamps[m.ravel()]
+        front = np.einsum("ij,ij->i", lm - st[:, :3], st[:, 3:]) > 0  # behind its own surface: shadowed by it
+        return (front & self._cast(st, lm)).reshape(m.shape)
 
-    def _cast(self, starts: FloatArray, lamps_m: FloatArray) -> npt.NDArray[np.bool_]:
-        """True where the segment from the start (K, 6: point on its surface, normal) to the lamp meets nothing.
+    def _segments(self, starts: FloatArray, lamps_m: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The tested segments (origin, origin → lamp) from the starts (K, 6: point on its surface, normal).
 
-        The ray begins where it has risen ``clearance_m`` off the point's surface (along its normal; at least
-        ``start_offset_m``, at most 1 cm along the ray): the point's own surface, noise included, never
-        shadows it — the same rule as the horizons'.
+        A segment begins where it has risen ``clearance_m`` off the point's surface (along its normal; at
+        least ``start_offset_m``, at most 1 cm along the ray): the point's own surface, noise included,
+        never shadows it — the horizons' rule too.
         """
         o, n = starts[:, :3], starts[:, 3:]
         d = lamps_m - o
@@ -364,12 +410,51 @@ class MeshOccluder:
         rise = np.einsum("ij,ij->i", u, n)
         with np.errstate(divide="ignore"):
             t0 = np.clip(np.where(rise > 0, self.clearance_m / rise, 0.0), self.start_offset_m, 0.01)
-        t0 = np.minimum(t0, 0.5 * length)
-        start = o + t0[:, None] * u
-        rays = np.hstack([start, lamps_m - start]).astype(np.float32)
-        hit = self._rays.cast_rays(o3d.core.Tensor(rays), nthreads=numba.get_num_threads())  # pyright: ignore[reportCallIssue]
-        return ~(hit["t_hit"].numpy() < 1.0)
+        start = o + np.minimum(t0, 0.5 * length)[:, None] * u
+        return np.ascontiguousarray(start), np.ascontiguousarray(lamps_m - start)
 
+    def _cast_segments(self, origin: FloatArray, seg: FloatArray) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]]:
+        """(free, the hit triangle's index in the joined mesh) per segment, by Embree."""
+        rays = np.hstack([origin, seg]).astype(np.float32)
+        hit = self._rays.cast_rays(o3d.core.Tensor(rays), nthreads=numba.get_num_threads())  # pyright: ignore[reportCallIssue]
+        free = ~(hit["t_hit"].numpy() < 1.0)
+        tri = hit["primitive_ids"].numpy().astype(np.int64)
+        tri = np.where(hit["geometry_ids"].numpy() == 1, tri + self.triangles.shape[0], tri)
+        return free, tri
+
+    def _cast(self, starts: FloatArray, lamps_m: FloatArray) -> npt.NDArray[np.bool_]:
+        """True where the segment from the start (K, 6) to the lamp meets nothing."""
+        return self._cast_segments(*self._segments(starts, lamps_m))[0]
+
+
+@numba.njit(cache=True, parallel=True)
+def _hits_triangle(origin, seg, tri, v, f):  # pragma: no cover - compiled
+    """Whether each segment origin + t·seg, 0 < t < 1, crosses triangle tri (Möller–Trumbore; −1: no triangle)."""
+    out = np.zeros(origin.shape[0], dtype=np.bool_)
+    for i in numba.prange(origin.shape[0]):
+        t = tri[i]
+        if t < 0:
+            continue
+        a, b, c = f[t, 0], f[t, 1], f[t, 2]
+        e1x, e1y, e1z = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        e2x, e2y, e2z = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        dx, dy, dz = seg[i, 0], seg[i, 1], seg[i, 2]
+        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+        det = e1x * px + e1y * py + e1z * pz
+        if abs(det) < 1e-15:
+            continue
+        inv = 1.0 / det
+        sx, sy, sz = origin[i, 0] - v[a, 0], origin[i, 1] - v[a, 1], origin[i, 2] - v[a, 2]
+        uu = (sx * px + sy * py + sz * pz) * inv
+        if uu < 0.0 or uu > 1.0:
+            continue
+        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+        vv = (dx * qx + dy * qy + dz * qz) * inv
+        if vv < 0.0 or uu + vv > 1.0:
+            continue
+        tt = (e2x * qx + e2y * qy + e2z * qz) * inv
+        out[i] = 0.0 < tt < 1.0
+    return out
 
 def occluder_from_depth(
     depth_images_m: Sequence[npt.NDArray[np.float32]],
@@ -414,16 +499,30 @@ def occluder_from_depth(
     return MeshOccluder(v, f, solid=voxel_faces(solid, origin, res))
 
 
-def fill_occluding_holes(depth_m: npt.NDArray[np.float32], *, radius_px: int = 6) -> npt.NDArray[np.float32]:
-    """Pixels without a return take the nearest depth within ``radius_px`` (for carving only).
+def fill_occluding_holes(depth_m: npt.NDArray[np.float32], *, radius_px: int = 12) -> npt.NDArray[np.float32]:
+    """Pixels without a return take the mean of the nearest returns left, right, above and below (for carving).
 
-    A face seen at grazing incidence (a box's side) returns nothing; the space behind it would count as
-    never seen behind anything and stay free. Filled with the nearer side's depth, it is seen behind that:
-    solid, which can only make a shadow darker, never brighter.
+    A face seen at grazing incidence (a box's side, its top) returns nothing; the space behind it would
+    count as never seen behind anything and stay free. Bridged from the returns around the hole, it is
+    seen behind that bridge: solid. Only returns within ``radius_px`` bridge a hole.
     """
-    from scipy.ndimage import minimum_filter
-
-    d = np.where(depth_m > 0, depth_m, np.inf).astype(np.float32)
-    near = minimum_filter(d, size=2 * radius_px + 1, mode="constant", cval=np.inf)
-    out = np.where(np.isfinite(d), d, np.where(np.isfinite(near), near, 0.0))
+    d = np.asarray(depth_m, dtype=np.float64)
+    ok = d > 0
+    total = np.zeros_like(d)
+    count = np.zeros_like(d)
+    for axis in (0, 1):
+        for flip in (False, True):
+            dd = np.flip(d, axis) if flip else d
+            vv = np.flip(ok, axis) if flip else ok
+            n = dd.shape[axis]
+            pos = np.where(vv, np.arange(n).reshape((-1, 1) if axis == 0 else (1, -1)), -1)
+            last = np.maximum.accumulate(pos, axis=axis)
+            val = np.take_along_axis(dd, np.maximum(last, 0), axis=axis)
+            gap = np.arange(n).reshape((-1, 1) if axis == 0 else (1, -1)) - last
+            use = (last >= 0) & (gap <= radius_px)
+            if flip:
+                val, use = np.flip(val, axis), np.flip(use, axis)
+            total += np.where(use, val, 0.0)
+            count += use
+    out = np.where(ok, d, np.where(count >= 2, total / np.maximum(count, 1), 0.0))
     return out.astype(np.float32)

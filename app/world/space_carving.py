@@ -31,7 +31,7 @@ def occluded_voxels(
     margin_m: float = 0.012,
     max_voxels: int = 30_000_000,
 ) -> tuple[npt.NDArray[np.bool_], FloatArray, float]:
-    """Voxels seen behind a measured surface by some view and in front of one by none.
+    """Voxels seen behind a measured surface by some view and in front of or on one by none.
 
     Args:
         depth_images_m: One depth image per view, shape (H, W) [m], 0 where no return.
@@ -39,7 +39,7 @@ def occluded_voxels(
         Ts_world_camera: Optical-frame poses, shape (V, 4, 4).
         bounds_m: The box carved, shape (2, 3) [m] (min, max corners).
         voxel_m: Voxel edge [m]; coarsened so that the grid holds at most ``max_voxels``.
-        margin_m: Along a view ray, voxels within this of the measured depth are neither free nor behind [m].
+        margin_m: Along a view ray, voxels within this of the measured depth are on the surface (not solid) [m].
         max_voxels: Largest grid built.
 
     Returns:
@@ -62,7 +62,7 @@ def occluded_voxels(
 
 @numba.njit(cache=True, parallel=True)
 def _carve(depths, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # pragma: no cover - compiled
-    """Per voxel: behind a measured surface in some view and in front of one in none."""
+    """Per voxel: behind a measured surface in some view, and in front of or on one in none."""
     n_views, h, w = depths.shape
     out = np.zeros((nx, ny, nz), dtype=np.bool_)
     for i in numba.prange(nx):
@@ -87,11 +87,10 @@ def _carve(depths, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # pragma: n
                     d = depths[c, v, u]
                     if d <= 0.0:
                         continue
-                    if cz < d - margin_m:
+                    if cz <= d + margin_m:  # in front of a measured surface, or on it (the TSDF has that)
                         free = True
                         break
-                    if cz > d + margin_m:
-                        behind = True
+                    behind = True
                 out[i, j, k] = behind and not free
     return out
 
