@@ -19,6 +19,7 @@ from app.formats.lamp_files import load_lamp
 from app.geometry import rotation_to_wxyz
 from app.job.ros_scene import load_job_scene, robot_backend
 from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+from app.ui import memory
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
 from app.ui.history_panel import HistoryPanel
 from app.ui.listen import check_listen_address, moved_port_note
@@ -412,6 +413,9 @@ def start(
     backend = robot_backend(robot, robot_profile)  # None: the simulated Fetch
     scene = load_job_scene(scene_spec, backend, cloud_to_base=cloud_to_base)
     server = viser.ViserServer(host=host, port=port, verbose=False)
+    # A closed tab leaves tens of MB in garbage cycles and glibc's heap: release them (app/ui/memory.py).
+    memory.limit_allocator_retention()
+    server.on_client_disconnect(lambda _: memory.schedule_release())
     server.gui.configure_theme(control_width="large", dark_mode=False)
     root = Path(report_root) if report_root is not None else reports_dir()
     app = UvApp(server, scene, report_root=root, time_scale=time_scale, history=JobHistory(db))
