@@ -25,7 +25,7 @@ STRIP = np.array([[0.5, -0.25, 0.72], [0.7, -0.25, 0.72], [0.7, 0.25, 0.72], [0.
 
 @pytest.fixture(scope="module")
 def sim_fetch(ros_rig: RosRig, tmp_path_factory: pytest.TempPathFactory):
-    robot = start_sim_robot(tmp_path_factory.mktemp("sim_fetch"))
+    robot = start_sim_robot(ros_rig, tmp_path_factory.mktemp("sim_fetch"))
     yield robot
     robot.stop()
 
@@ -64,8 +64,8 @@ def test_job_end_to_end_matches_simulator(fetch, scanned, tmp_path: Path):
     assert on_sim is not None
     assert not on_ros.stopped_early
     ros, sim = on_ros.executed.grid_dose_j_per_m2, on_sim.executed.grid_dose_j_per_m2
-    print(f"executed dose on ROS / simulator: mean {ros.mean():.2f} / {sim.mean():.2f}, min {ros.min():.2f} / {sim.min():.2f}"
-          f" J/m², median cell difference {np.median(np.abs(ros - sim) / sim) * 100:.2f} %")  # fmt: skip
+    print(f"executed dose on ROS / simulator: mean {ros.mean():.2f} / {sim.mean():.2f}, min {ros.min():.2f}"
+          f" / {sim.min():.2f} J/m², median cell difference {np.median(np.abs(ros - sim) / sim):.2%}")  # fmt: skip
     assert ros.mean() == pytest.approx(sim.mean(), rel=0.02)
     assert ros.min() == pytest.approx(sim.min(), rel=0.02)
     assert np.median(np.abs(ros - sim) / sim) < 0.02
@@ -141,7 +141,7 @@ def test_rejected_goal_is_reported_in_words(ros_rig: RosRig, scanned, sim_fetch:
 
 
 def test_bridge_killed_mid_run(fetch, scanned, sim_fetch: SimRobot, ros_rig: RosRig):
-    """rosbridge killed 6 s in: the robot's lamp goes off within 1 s, the run keeps every measured state, reconnects."""
+    """The bridge killed 6 s in: the robot's lamp is off within 1 s, the run keeps every measured state, reconnects."""
     scene, plan = scanned
     execution = execute_job(plan, scene=scene, backend=fetch)
     killed: list[float] = []
@@ -152,7 +152,7 @@ def test_bridge_killed_mid_run(fetch, scanned, sim_fetch: SimRobot, ros_rig: Ros
 
     _stop_when(execution, lambda s: s.robot_time_s >= 6.0, kill)
     try:
-        with pytest.raises(RobotFaultError, match="connection to .* was lost"):
+        with pytest.raises(RobotFaultError, match=r"connection to .* was lost"):
             execution.wait(timeout_s=60)
         res = execution.result
         assert res is not None

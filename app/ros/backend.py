@@ -101,6 +101,8 @@ class RosFetch:
         self.T_odom_world = None if T_odom_world is None else np.asarray(T_odom_world, dtype=np.float64)
         self._arm: Any = None
         self._stop = threading.Event()
+        self.job_start_stamp_s: float | None = None
+        """The last job's start on the robot's clock (its goal's header.stamp; measured t_s count from it) [s]."""
 
     @property
     def controller_lag_s(self) -> float:
@@ -187,6 +189,8 @@ class RosFetch:
         T_world_odom = np.linalg.inv(self.T_odom_world)
         duration = trajectory.duration_s
         t0 = mon.robot_now() + prm.arm_start_delay_s
+        if on_state is not None:
+            self.job_start_stamp_s = t0
         states: queue.Queue[MeasuredState | None] = queue.Queue()
         last = {"t": -math.inf, "first": math.nan, "lamp_t": math.nan}
 
