@@ -65,16 +65,19 @@ def _draw_map(ax: Any, fig: Any, report: dict[str, Any], npz: Any) -> None:
     ax.imshow(np.where(inside, np.nan, dose), origin="lower", extent=extent, cmap="viridis", vmin=0.0,
               vmax=2.0 * d_req, alpha=0.25, interpolation="nearest")  # fmt: skip
     rr, cc = np.mgrid[0:rows, 0:cols]
-    under = inside & (dose < d_req)
-    if under.any():
-        ax.scatter(cc[under] * cell, rr[under] * cell, s=4, marker="x", c=UNDER_RGB, linewidths=0.6,
-                   label=f"below D_req ({int(under.sum())} cells)")  # fmt: skip
-    unreachable_key = next((k for k in ("grid_unreachable", "grid_unreachable_by_light") if k in npz), None)
-    if unreachable_key is not None:
-        unreach = np.asarray(npz[unreachable_key], dtype=bool).reshape(rows, cols) & inside
-        if unreach.any():
-            ax.scatter(cc[unreach] * cell, rr[unreach] * cell, s=5, marker="s", c=UNREACHABLE_RGB,
-                       label=f"unreachable ({int(unreach.sum())} cells)")  # fmt: skip
+    judged = report.get("executed", report.get("predicted", {})).get("judged_on", "")
+    if "surface_points_m" in npz and judged == "real surface points":
+        _mark_surface(ax, npz, T_gw, d_req)
+    else:
+        under = inside & (dose < d_req)
+        if under.any():
+            ax.scatter(cc[under] * cell, rr[under] * cell, s=4, marker="x", c=UNDER_RGB, linewidths=0.6,
+                       label=f"below D_req ({int(under.sum())} cells)")  # fmt: skip
+        if "grid_unreachable" in npz:
+            unreach = np.asarray(npz["grid_unreachable"], dtype=bool).reshape(rows, cols) & inside
+            if unreach.any():
+                ax.scatter(cc[unreach] * cell, rr[unreach] * cell, s=5, marker="s", c=UNREACHABLE_RGB,
+                           label=f"unreachable ({int(unreach.sum())} cells)")  # fmt: skip
     corners = report.get("region_corners_world_m")
     if corners:
         uv = _to_grid(T_gw, np.asarray(corners))
@@ -96,10 +99,29 @@ def _draw_map(ax: Any, fig: Any, report: dict[str, Any], npz: Any) -> None:
     ax.set_ylabel("v along the surface [m]")
     ax.set_aspect("equal")
     ax.set_facecolor("#f4f4f4")
-    bar = fig.colorbar(img, ax=ax, fraction=0.046, pad=0.03)
+    from mpl_toolkits.axes_grid1 import make_axes_locatable
+
+    bar = fig.colorbar(img, cax=make_axes_locatable(ax).append_axes("right", size="4%", pad=0.12))
     bar.set_label(f"dose [J/m²]   (red line: D_req = {d_req:.1f} J/m²)")
     bar.ax.axhline(d_req, color="red", lw=2.5)
     ax.legend(loc="upper right", fontsize=6, framealpha=0.8, facecolor="#bbbbbb")
+
+
+def _mark_surface(ax: Any, npz: Any, T_grid_world: FloatArray, d_req: float) -> None:
+    """Under-dosed (and, when given, unreachable) points of the real surface the verdict was judged on."""
+    uv = _to_grid(T_grid_world, np.asarray(npz["surface_points_m"]))
+    inside = np.asarray(npz["surface_inside"], dtype=bool)
+    under = inside & (np.asarray(npz["surface_dose_j_per_m2"]) < d_req)
+    unreach = np.zeros_like(inside)
+    if "surface_unreachable" in npz:
+        unreach = np.asarray(npz["surface_unreachable"], dtype=bool) & inside
+        if unreach.any():
+            ax.scatter(uv[unreach, 0], uv[unreach, 1], s=4, marker="s", c=UNREACHABLE_RGB,
+                       label=f"unreachable ({int(unreach.sum())} surface points)")  # fmt: skip
+    under &= ~unreach
+    if under.any():
+        ax.scatter(uv[under, 0], uv[under, 1], s=3, marker="x", c=UNDER_RGB, linewidths=0.5,
+                   label=f"below D_req ({int(under.sum())} surface points)")  # fmt: skip
 
 
 def _fmt_s(seconds: float | None) -> str:
