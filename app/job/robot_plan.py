@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -154,12 +155,18 @@ SETTLE_S = 1.0
 constants), so the lamp starts the path from rest at its first waypoint instead of still catching up."""
 
 
-def _join_motions(motions: list[JointTrajectory], boxes: list[ObstacleBox]) -> JointTrajectory:
+def _join_motions(
+    motions: list[JointTrajectory],
+    boxes: list[ObstacleBox],
+    *,
+    change_sides: Callable[[FloatArray, FloatArray, FloatArray, FloatArray], JointTrajectory | None] | None = None,
+) -> JointTrajectory:
     """The whole job's joint trajectory from the parts' (or sides') lamp-on motions, in order.
 
     From the initial pose the arm moves to each motion's first configuration and settles (SETTLE_S) before
     the lamp goes on; between motions that start from another base pose it tucks and the base drives there
-    around the boxes.
+    around the boxes — unless ``change_sides(q_from, T_from, q_to, T_to)`` gives a move between them (a
+    sweep's U-turn round the table's end with the arm out).
     """
     from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
     from app.robot.trajectory import JointTrajectory, hold
@@ -171,12 +178,18 @@ def _join_motions(motions: list[JointTrajectory], boxes: list[ObstacleBox]) -> J
     T_prev = motions[0].Ts_world_base[0]
     for k, tr in enumerate(motions):
         T0 = tr.Ts_world_base[0]
-        if k > 0 and not np.allclose(T0, T_prev):
-            trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, part_index=-1))
-            trajs.append(_drive(TUCK_POSE, T_prev, T0, boxes))
-            q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
         q0 = tr.q[0]
-        trajs.append(transfer(q_prev, q0, T0, velocity_limit=vlim, part_index=k))
+        turn = None
+        if k > 0 and not np.allclose(T0, T_prev):
+            turn = change_sides(q_prev, T_prev, q0, T0) if change_sides is not None else None
+            if turn is None:
+                trajs.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, part_index=-1))
+                trajs.append(_drive(TUCK_POSE, T_prev, T0, boxes))
+                q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
+        if turn is not None:
+            trajs.append(turn)  # the arm reached q0 on the way
+        else:
+            trajs.append(transfer(q_prev, q0, T0, velocity_limit=vlim, part_index=k))
         trajs.append(hold(q0, T0, SETTLE_S, part_index=k))  # arrive before the lamp goes on
         trajs.append(tr)
         q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]
@@ -190,6 +203,46 @@ def _drive(q: npt.ArrayLike, T_from: FloatArray, T_to: FloatArray, boxes: list[O
     legs = base_route(T_from, T_to, boxes)
     via = [b[:2, 3] for _, b in legs[:-1]]
     return base_drive(np.asarray(q, float), T_from, T_to, via_xy_m=np.array(via) if via else None)
+
+
+U_TURN_BEYOND_M = np.arange(0.0, 0.61, 0.05)
+"""How far past the sides' ends a U-turn may first drive to clear the table's end, tried in turn [m]."""
+U_TURN_CHECK_EVERY = 10
+"""A U-turn's base and arm are checked for collisions every this many samples (0.1 s)."""
+
+
+def _u_turn(
+    q_from: FloatArray,
+    T_from: FloatArray,
+    q_to: FloatArray,
+    T_to: FloatArray,
+    *,
+    boxes: list[ObstacleBox],
+    floor_free: Callable[[float, float], bool] | None,
+    in_collision_at: Callable[[FloatArray, FloatArray], bool],
+) -> JointTrajectory | None:
+    """A sweep's change of sides round the table's end with the arm out (no tuck), or None when there is none.
+
+    The nearest U-turn whose base stays clear of the boxes and on free floor and whose arm hits no box.
+    """
+    from app.robot.base_route import base_clear
+    from app.robot.transfers import u_turn
+
+    vlim = kinematics().velocity_limit
+    for beyond in U_TURN_BEYOND_M:
+        turn = u_turn(q_from, q_to, T_from, T_to, velocity_limit=vlim, beyond_m=float(beyond))
+        if turn is None:
+            return None
+        check = np.unique(np.append(np.arange(0, turn.times_s.size, U_TURN_CHECK_EVERY), turn.times_s.size - 1))
+        xy = turn.Ts_world_base[check, :2, 3]
+        if not np.all(base_clear(xy, boxes)):
+            continue
+        if floor_free is not None and not all(floor_free(float(x), float(y)) for x, y in xy):
+            continue
+        if any(in_collision_at(turn.q[i], turn.Ts_world_base[i]) for i in check):
+            continue
+        return turn
+    return None
 
 
 class RobotPlanning(NamedTuple):
@@ -260,7 +313,13 @@ def _plan_sweeps(
             failures.append(str(exc))
     else:
         raise UnreachableError(" / across: ".join(failures))
-    trajectory = _join_motions([s.trajectory for s in sides], boxes)
+
+    def change_sides(
+        q_from: FloatArray, T_from: FloatArray, q_to: FloatArray, T_to: FloatArray
+    ) -> JointTrajectory | None:
+        return _u_turn(q_from, T_from, q_to, T_to, boxes=boxes, floor_free=floor_free, in_collision_at=in_collision_at)
+
+    trajectory = _join_motions([s.trajectory for s in sides], boxes, change_sides=change_sides)
     lamp_path = lamp_path_from_trajectory(trajectory)  # forward kinematics once, for the whole job
     parts: list[RobotPart] = []
     for k, side in enumerate(sides):

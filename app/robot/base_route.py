@@ -61,3 +61,16 @@ def base_route(
     yaw_to = math.atan2(T_to[1, 0], T_to[0, 0])
     poses = [T_from] + [planar_pose(float(nodes[i][0]), float(nodes[i][1]), yaw_to) for i in route[::-1][1:-1]] + [T_to]
     return [(poses[i], poses[i + 1]) for i in range(len(poses) - 1)]
+
+
+def base_clear(xy_m: npt.ArrayLike, boxes: Sequence[ObstacleBox], *, radius_m: float = 0.33) -> npt.NDArray[np.bool_]:
+    """Whether the base at each floor point (N, 2) [m] stays clear of the boxes.
+
+    The boxes are grown by the base's radius, as :func:`base_route` routes around them.
+    """
+    xy = np.asarray(xy_m, dtype=np.float64).reshape(-1, 2)
+    free = np.ones(xy.shape[0], dtype=bool)
+    for o in boxes:
+        lo, hi = o.center_m[:2] - o.size_m[:2] / 2 - radius_m, o.center_m[:2] + o.size_m[:2] / 2 + radius_m
+        free &= ~np.all((xy > lo) & (xy < hi), axis=1)
+    return free

@@ -133,3 +133,83 @@ def base_drive(
         lamp_speed_m_per_s=np.zeros(n),
         part_index=np.full(n, -1),
     )
+
+
+def u_turn(
+    q_from: npt.ArrayLike,
+    q_to: npt.ArrayLike,
+    T_world_from: FloatArray,
+    T_world_to: FloatArray,
+    *,
+    velocity_limit: FloatArray,
+    beyond_m: float = 0.0,
+    params: TimingParams | None = None,
+) -> JointTrajectory | None:
+    """Round the end of a table: forward, a half circle, forward again, while the arm moves from q_from to q_to.
+
+    For a sweep's change of side: the second pose faces the opposite way, beside the first (the table between
+    them). The base drives ahead ``beyond_m`` past the farther of the two poses, turns on a half circle whose
+    diameter is the poses' sideways distance (one continuous drive forward, no turn on the spot), and arrives at
+    the second pose; each of the three legs runs from rest to rest in the base's limits (on the circle its
+    yaw rate and yaw acceleration too). The arm moves at once, jerk-limited (ruckig), and finishes its move
+    standing if it is slower than the drive. Lamp off throughout.
+
+    Returns:
+        The motion, or None when the two poses are not such a pair (headings not opposite within 1°, or the
+        second pose not beside the first).
+    """
+    prm = params or TimingParams()
+    x0, y0, yaw0 = xy_yaw(T_world_from)
+    x1, y1, yaw1 = xy_yaw(T_world_to)
+    if abs(wrap_angle(yaw1 - yaw0 - math.pi)) > math.radians(1.0):
+        return None
+    h = np.array([math.cos(yaw0), math.sin(yaw0)])
+    left = np.array([-h[1], h[0]])
+    d = np.array([x1 - x0, y1 - y0])
+    ahead, side = float(d @ h), float(d @ left)
+    radius = abs(side) / 2
+    if radius < 0.05:
+        return None
+    turn = math.copysign(1.0, side)  # +1: the circle turns left
+    f = max(ahead, 0.0) + max(beyond_m, 0.0)  # first leg; the last one is f − ahead, both forward
+    dt = prm.sample_dt_s
+    p0 = np.array([x0, y0])
+    poses: list[tuple[float, float, float]] = [(x0, y0, yaw0)]
+    for s in _trapezoid_s(f, prm.base_speed_m_per_s, prm.base_accel_m_per_s2, dt)[1:]:
+        p = p0 + s * h
+        poses.append((float(p[0]), float(p[1]), yaw0))
+    c = p0 + f * h + radius * turn * left  # the circle's centre
+    v_arc = min(prm.base_speed_m_per_s, prm.base_yaw_rate_rad_per_s * radius)
+    a_arc = min(prm.base_accel_m_per_s2, prm.base_yaw_accel_rad_per_s2 * radius)
+    for s in _trapezoid_s(math.pi * radius, v_arc, a_arc, dt)[1:]:
+        phi = s / radius
+        r = -turn * left * math.cos(phi) + h * math.sin(phi)  # from the centre, starting at −turn·left
+        p = c + radius * r
+        poses.append((float(p[0]), float(p[1]), yaw0 + turn * phi))
+    p_end = c + radius * turn * left
+    for s in _trapezoid_s(f - ahead, prm.base_speed_m_per_s, prm.base_accel_m_per_s2, dt)[1:]:
+        p = p_end - s * h
+        poses.append((float(p[0]), float(p[1]), yaw0 + turn * math.pi))
+    n = len(poses)
+    z = float(np.asarray(T_world_from)[2, 3])
+    Ts = np.array([planar_pose(x, y, yaw, z=z) for x, y, yaw in poses])
+    Ts[-1] = planar_pose(x1, y1, yaw1, z=z)
+    times = np.arange(n, dtype=np.float64) * dt
+    arm = transfer(q_from, q_to, np.eye(4), velocity_limit=velocity_limit, params=prm)
+    q = np.column_stack([np.interp(times, arm.times_s, arm.q[:, j]) for j in range(8)])
+    qd = np.column_stack([np.interp(times, arm.times_s, arm.qd[:, j], right=0.0) for j in range(8)])
+    if arm.duration_s > times[-1]:  # the arm is slower than the drive: the rest of its move, base standing
+        rest = arm.times_s > times[-1]
+        times = np.concatenate([times, arm.times_s[rest]])
+        q, qd = np.vstack([q, arm.q[rest]]), np.vstack([qd, arm.qd[rest]])
+        Ts = np.concatenate([Ts, np.broadcast_to(Ts[-1], (int(rest.sum()), 4, 4))])
+        n = times.size
+    return JointTrajectory(
+        times_s=times,
+        q=q,
+        qd=qd,
+        Ts_world_base=Ts,
+        lamp_on=np.zeros(n, bool),
+        lamp_speed_m_per_s=np.zeros(n),
+        part_index=np.full(n, -1),
+    )
