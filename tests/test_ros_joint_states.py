@@ -23,7 +23,7 @@ def split_robot(ros_rig: RosRig, tmp_path_factory: pytest.TempPathFactory):
 def _hold(q: np.ndarray, duration_s: float) -> JointTrajectory:
     """Stand still at q (base at the world's origin), lamp off."""
     n = int(duration_s / 0.01) + 1
-    return JointTrajectory(times_s=np.arange(n) * 0.01, q=np.tile(q, (n, 1)), qd=np.zeros((n, 8)),
+    return JointTrajectory(times_s=np.arange(n, dtype=np.float64) * 0.01, q=np.tile(q, (n, 1)), qd=np.zeros((n, 8)),
                            Ts_world_base=np.tile(np.eye(4), (n, 1, 1)), lamp_on=np.zeros(n, bool),
                            lamp_speed_m_per_s=np.zeros(n), part_index=np.zeros(n, np.int64))  # fmt: skip
 

@@ -57,7 +57,9 @@ def test_run_on_ros_is_live_and_stops(ui: UvApp, ros_rig: RosRig, tmp_path: Path
         n0 = collections.Counter(m["type"] for m in tab.messages)
         tab.click_button(ui.panel.gui_execute)
         assert tab.wait_for(lambda: s.phase == Phase.EXECUTING)
-        assert tab.wait_for(lambda: s.execution.state.robot_time_s > 6.0, timeout_s=30.0), _notifications(tab)
+        execution = s.execution
+        assert execution is not None
+        assert tab.wait_for(lambda: execution.state.robot_time_s > 6.0, timeout_s=30.0), _notifications(tab)
         pushes0, t0 = s.live_pushes, time.monotonic()
         time.sleep(2.0)
         live_hz = (s.live_pushes - pushes0) / (time.monotonic() - t0)
@@ -66,10 +68,11 @@ def test_run_on_ros_is_live_and_stops(ui: UvApp, ros_rig: RosRig, tmp_path: Path
         assert live_hz >= 5.0
         assert sent["SceneNodeUpdateMessage"] >= 5  # the heat map's image, redrawn as the dose grows
         assert sent["SetPositionMessage"] >= 10  # the robot's base and lamp frames follow the measured pose
-        assert s.execution.state.q is not None
+        assert execution.state.q is not None
         tab.click_button(ui.panel.gui_stop)
         assert tab.wait_for(lambda: s.phase == Phase.DONE, timeout_s=30.0), _notifications(tab)
         r = s.result
+        assert r is not None
         assert r.stopped_early
         assert 0.0 < r.executed.grid_dose_j_per_m2.max()
         assert ui.session.backend.monitor.lamp_on is False

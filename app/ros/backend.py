@@ -186,7 +186,7 @@ class RosFetch:
 
         prm, mon = self.profile, self.monitor
         assert self.T_odom_world is not None
-        T_world_odom = np.linalg.inv(self.T_odom_world)
+        T_world_odom = np.linalg.inv(self.T_odom_world).astype(np.float64)
         duration = trajectory.duration_s
         t0 = mon.robot_now() + prm.arm_start_delay_s
         if on_state is not None:

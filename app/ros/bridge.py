@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 import urllib.parse
@@ -76,7 +77,7 @@ class RosBridge:
         self.ros.on("close", self._on_close)
         self.ros.on("ready", self._on_ready)
         try:
-            self.ros.run(timeout=timeout_s)
+            self.ros.run(timeout=math.ceil(timeout_s))
         except Exception:
             self.ros.terminate() if self.ros.is_connected else None
             raise RobotFaultError(

@@ -39,7 +39,7 @@ def run_robot_command(args: argparse.Namespace) -> int:
     """Run ``robot check`` or ``sim-robot``; the exit code."""
     if args.command == "sim-robot":
         try:
-            import rospy  # noqa: F401
+            import rospy  # noqa: F401  # pyright: ignore[reportMissingImports]
         except ImportError:
             raise InputError(
                 "uvbot sim-robot --ros needs rospy and the message packages: source the ROS environment first"

@@ -12,6 +12,9 @@ lost connection, a crashed supervisor or a stuck bridge switches it off by itsel
 relay's state as switched, at 10 Hz and on every change.
 """
 
+# pyright: reportMissingImports=false
+# (rospy and std_msgs are the robot's.)
+
 from __future__ import absolute_import, division, print_function
 
 import binascii

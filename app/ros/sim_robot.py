@@ -11,6 +11,9 @@ simulator physics (app.robot.sim_backend: first-order lag, acceleration limits).
 Run with a ROS environment (``uvbot sim-robot --ros``); events are printed as JSON lines on stdout.
 """
 
+# pyright: reportMissingImports=false
+# (rospy, actionlib and the ROS messages exist in a ROS environment only: source the rig's or the robot's.)
+
 from __future__ import annotations
 
 import argparse
@@ -330,7 +333,7 @@ class SimFetchNode:
 
 def build_parser() -> argparse.ArgumentParser:
     """The node's options."""
-    p = argparse.ArgumentParser(prog="uvbot sim-robot --ros", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="uvbot sim-robot --ros", description=(__doc__ or "").splitlines()[0])
     add_arguments(p)
     return p
 
