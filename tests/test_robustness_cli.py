@@ -72,7 +72,12 @@ def _run(*args: str, timeout_s: float = 60.0) -> tuple[subprocess.CompletedProce
     env = _env()
     t0 = time.monotonic()
     r = subprocess.run(
-        [sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=timeout_s, env=env
+        [sys.executable, "-m", "app.cli", *args],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env=env,
     )
     return r, time.monotonic() - t0
 
@@ -128,7 +133,7 @@ CASES: list[tuple[str, list[str], int, str]] = [
         _plan("--cell", "0.001", corners="0,-1,0.72 1.9,-1,0.72 1.9,0.9,0.72 0,0.9,0.72"),
         2,
         "3,610,000 dose cells",
-    ),  # fmt: skip
+    ),
     # checks that need no plan, before the plan
     ("execute without robot", _plan("--execute", "--no-robot"), 2, "drop --no-robot"),
     ("sensor bar without execute", _plan("--sensor-bar"), 2, "add --execute"),
@@ -182,7 +187,6 @@ def test_port_in_use_says_where_it_serves(files: dict[str, Path]) -> None:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        env = _env()
         with subprocess.Popen(
             [sys.executable, "-m", "app.cli", "serve", "--scene", str(files["table"]), "--port", str(port)],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_env(),
