@@ -251,6 +251,7 @@ class MeshOccluder:
         n_sectors: int = 64,
         clearance_m: float = 0.004,
         solid: tuple[FloatArray, npt.NDArray[np.int32]] | None = None,
+        viewpoint_m: FloatArray | None = None,
     ) -> None:
         """Create the occluder.
 
@@ -265,6 +266,8 @@ class MeshOccluder:
             clearance_m: Columns rising less than this above a ray's start do not count for its horizon [m].
             solid: More triangles that block rays but that points are not snapped to (the faces of space seen
                 only behind surfaces, :func:`app.world.space_carving.occluded_voxels`): vertices, triangles.
+            viewpoint_m: Where the sensor stood, shape (3,) [m]: a point's surface faces it (a noisy point
+                just under a surface snaps to the sheet's back; its normal is turned to the seen side).
         """
         v = np.ascontiguousarray(vertices_m, dtype=np.float64).reshape(-1, 3)
         f = np.ascontiguousarray(triangles, dtype=np.int32).reshape(-1, 3)
@@ -279,7 +282,13 @@ class MeshOccluder:
         self.start_offset_m, self.snap_max_m = float(start_offset_m), float(snap_max_m)
         self.cell_m, self.reach_m, self.n_sectors = float(cell_m), float(reach_m), int(n_sectors)
         self.clearance_m = float(clearance_m)
+        self.viewpoint_m = None if viewpoint_m is None else np.asarray(viewpoint_m, dtype=np.float64).reshape(3)
         self._surface = _ray_scene([(v, f)])
+        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 × area: area-weighted
+        vn = np.zeros_like(v)
+        for c in range(3):
+            np.add.at(vn, f[:, c], fn)
+        self._vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
         self.solid_vertices_m, self.solid_triangles = (np.empty((0, 3)), np.empty((0, 3), np.int32)) if solid is None else solid
         self._rays = _ray_scene([(v, f), (self.solid_vertices_m, self.solid_triangles)])
         self._origin, self._top_z = self._height_map()
@@ -319,8 +328,17 @@ class MeshOccluder:
         """(K, 6): the point on its surface and the surface's unit normal there (+z for unsnapped points)."""
         q = self._surface.compute_closest_points(o3d.core.Tensor(p.astype(np.float32)))  # pyright: ignore[reportCallIssue]
         near = q["points"].numpy().astype(np.float64)
-        n = q["primitive_normals"].numpy().astype(np.float64)
+        # The vertex normals (area-weighted over each vertex's triangles) interpolated: one noisy triangle's
+        # own normal can lean 50° on a flat table.
+        tri = self.triangles[q["primitive_ids"].numpy().astype(np.int64)]
+        uv = q["primitive_uvs"].numpy().astype(np.float64)
+        w = np.column_stack([1.0 - uv.sum(axis=1), uv])
+        n = np.einsum("kj,kji->ki", w, self._vertex_normals[tri])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        if self.viewpoint_m is not None:  # a fragment seen from behind (a noisy point under the sheet)
+            to_eye = self.viewpoint_m - near
+            to_eye /= np.linalg.norm(to_eye, axis=1, keepdims=True)
+            n *= np.where(np.einsum("ij,ij->i", n, to_eye) < 0.0, -1.0, 1.0)[:, None]
         # Along the normal only: moving to the nearest point of a slightly rounded foot would pull a point
         # towards the wall by millimetres.
         out = p + np.einsum("ij,ij->i", near - p, n)[:, None] * n
@@ -463,7 +481,6 @@ def occluder_from_depth(
     *,
     voxel_m: float = 0.004,
     near_m: float = 1.6,
-    fill_px: int = 12,
 ) -> MeshOccluder:
     """The mesh occluder of a scan with known camera poses: TSDF surface plus the space seen only behind it.
 
@@ -473,7 +490,6 @@ def occluder_from_depth(
         Ts_world_camera: Optical-frame poses, shape (V, 4, 4).
         voxel_m: TSDF voxel edge [m].
         near_m: Surfaces are fused, and space carved, from the returns nearer than this (the work space) [m].
-        fill_px: Holes in the depth images are filled with the nearest depth this close, for carving [px].
     """
     from app.world.space_carving import occluded_voxels, voxel_faces
 
@@ -487,7 +503,7 @@ def occluder_from_depth(
         near.append(cam @ T[:3, :3].T + T[:3, 3])
     pts = np.vstack(near)
     bounds = np.array([pts.min(axis=0) - 0.02, pts.max(axis=0) + 0.02])
-    solid, origin, res = occluded_voxels([fill_occluding_holes(d, radius_px=fill_px) for d in depth_images_m], K, Ts, bounds)
+    solid, origin, res = occluded_voxels(depth_images_m, K, Ts, bounds)
     # Solid under a seen surface only matters to rays that came up through that surface: dropped (the
     # space under the table is all "seen behind"; keeping it would triple the triangles for nothing).
     ij = np.floor((v[:, :2] - origin[:2]) / res).astype(np.int64)
@@ -496,33 +512,5 @@ def occluder_from_depth(
     np.maximum.at(top, (ij[ok, 0], ij[ok, 1]), v[ok, 2])
     z = origin[2] + (np.arange(solid.shape[2]) + 0.5) * res
     solid &= ~(z[None, None, :] < top[:, :, None] - res)
-    return MeshOccluder(v, f, solid=voxel_faces(solid, origin, res))
+    return MeshOccluder(v, f, solid=voxel_faces(solid, origin, res), viewpoint_m=Ts[:, :3, 3].mean(axis=0))
 
-
-def fill_occluding_holes(depth_m: npt.NDArray[np.float32], *, radius_px: int = 12) -> npt.NDArray[np.float32]:
-    """Pixels without a return take the mean of the nearest returns left, right, above and below (for carving).
-
-    A face seen at grazing incidence (a box's side, its top) returns nothing; the space behind it would
-    count as never seen behind anything and stay free. Bridged from the returns around the hole, it is
-    seen behind that bridge: solid. Only returns within ``radius_px`` bridge a hole.
-    """
-    d = np.asarray(depth_m, dtype=np.float64)
-    ok = d > 0
-    total = np.zeros_like(d)
-    count = np.zeros_like(d)
-    for axis in (0, 1):
-        for flip in (False, True):
-            dd = np.flip(d, axis) if flip else d
-            vv = np.flip(ok, axis) if flip else ok
-            n = dd.shape[axis]
-            pos = np.where(vv, np.arange(n).reshape((-1, 1) if axis == 0 else (1, -1)), -1)
-            last = np.maximum.accumulate(pos, axis=axis)
-            val = np.take_along_axis(dd, np.maximum(last, 0), axis=axis)
-            gap = np.arange(n).reshape((-1, 1) if axis == 0 else (1, -1)) - last
-            use = (last >= 0) & (gap <= radius_px)
-            if flip:
-                val, use = np.flip(val, axis), np.flip(use, axis)
-            total += np.where(use, val, 0.0)
-            count += use
-    out = np.where(ok, d, np.where(count >= 2, total / np.maximum(count, 1), 0.0))
-    return out.astype(np.float32)

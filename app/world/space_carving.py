@@ -54,14 +54,19 @@ def occluded_voxels(
     dims = np.ceil((hi - lo) / res).astype(np.int64)
     Ts = np.asarray(Ts_world_camera, dtype=np.float64).reshape(-1, 4, 4)
     Ts_cam_world = np.ascontiguousarray(np.linalg.inv(Ts))
+    from scipy.ndimage import maximum_filter
+
     depths = np.ascontiguousarray(np.stack([np.asarray(d, dtype=np.float32) for d in depth_images_m]))
-    solid = _carve(depths, np.asarray(K, dtype=np.float64), Ts_cam_world, lo, res, int(dims[0]), int(dims[1]),
+    # Freed by the farthest return of a pixel's 3×3 neighbourhood: a voxel at a silhouette (or over a pixel
+    # the sensor dropped) is not kept solid by one pixel's rounding.
+    far = np.ascontiguousarray(np.stack([maximum_filter(d, size=3, mode="nearest") for d in depths]))
+    solid = _carve(depths, far, np.asarray(K, dtype=np.float64), Ts_cam_world, lo, res, int(dims[0]), int(dims[1]),
                    int(dims[2]), float(margin_m))  # fmt: skip
     return solid, lo, res
 
 
 @numba.njit(cache=True, parallel=True)
-def _carve(depths, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # pragma: no cover - compiled
+def _carve(depths, far, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # pragma: no cover - compiled
     """Per voxel: behind a measured surface in some view, and in front of or on one in none."""
     n_views, h, w = depths.shape
     out = np.zeros((nx, ny, nz), dtype=np.bool_)
@@ -84,13 +89,11 @@ def _carve(depths, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # pragma: n
                     v = int(math.floor(K[1, 1] * cy / cz + K[1, 2] + 0.5))
                     if u < 0 or u >= w or v < 0 or v >= h:
                         continue
-                    d = depths[c, v, u]
-                    if d <= 0.0:
-                        continue
-                    if cz <= d + margin_m:  # in front of a measured surface, or on it (the TSDF has that)
-                        free = True
+                    if far[c, v, u] > 0.0 and cz <= far[c, v, u] + margin_m:
+                        free = True  # in front of a measured surface, or on it (the TSDF has that)
                         break
-                    behind = True
+                    if depths[c, v, u] > 0.0:
+                        behind = True
                 out[i, j, k] = behind and not free
     return out
 
