@@ -183,6 +183,19 @@ class _RecordingBackend:
         self.inner.stop()
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Segment:
+    """One backend run of a job: the whole plan, or the rest of it after a resume."""
+
+    trajectory: JointTrajectory
+    lead_in_s: float
+    """The lamp-off approach and settle at its start [s] (0 for the whole plan)."""
+    plan_from_s: float
+    """Plan time where the plan's samples start in it [s]."""
+    offset_s: float
+    """Job robot time of its start [s] (the backend's clock restarts at 0 for each run)."""
+
+
 ExecuteFn = Callable[..., tuple[float, list[str]]]
 """``app.job.execution.execute_robot``: run one trajectory on a backend, streaming lamp samples."""
 
@@ -244,7 +257,7 @@ class InterlockGuard:
         self._resume.set()
 
     # ---- the run ------------------------------------------------------------------------------
-    def run(  # noqa: PLR0912, PLR0915 -- one loop over the segments reads better than pieces spread out
+    def run(
         self,
         plan: Any,
         backend: RobotBackend,
@@ -259,21 +272,10 @@ class InterlockGuard:
             InputError: the plan needs more lamp-on time than ``max_lamp_on_s``.
             RobotFaultError: the backend faulted (the dose so far is kept by the caller).
         """
-        import dataclasses as dc
-
-        from app.job.resume import remainder
-        from app.robot.fetch import kinematics
-
         traj: JointTrajectory = plan.robot.trajectory
-        planned_on_s = float(np.sum(np.diff(traj.times_s) * traj.lamp_on[:-1]))
-        if planned_on_s > self.params.max_lamp_on_s:
-            raise InputError(
-                f"the plan needs {planned_on_s / 60:.1f} min of lamp-on time; a job may use at most"
-                f" {self.params.max_lamp_on_s / 60:.1f} min: split the surface"
-            )
-        full_s = traj.duration_s
-        seg, lead_in_s, plan_from_s = traj, 0.0, 0.0
-        offset_s, notes = 0.0, []
+        self._check_budget(traj)
+        seg = _Segment(trajectory=traj, lead_in_s=0.0, plan_from_s=0.0, offset_s=0.0)
+        notes: list[str] = []
         last: dict[str, Any] = {"t": None, "on": False, "state": None}
 
         def on_presence(cause: str | None) -> None:
@@ -283,72 +285,114 @@ class InterlockGuard:
         unsubscribe = self.monitor.subscribe(on_presence)
         try:
             while True:
-                if bool(np.any(seg.lamp_on)) and not self._arm(stop_event):
+                if bool(np.any(seg.trajectory.lamp_on)) and not self._arm(stop_event):
                     self._event("cancelled", "stopped during the arming countdown; the lamp never came on")
                     break
-                self._trip = None
-                self._resume.clear()
-                self._event("start" if offset_s == 0 else "resume",
-                            "job started" if offset_s == 0 else f"resumed from plan time {plan_from_s:.1f} s",
-                            robot_time_s=offset_s)  # fmt: skip
-                rec = _RecordingBackend(backend, self._watch(offset_s, last))
-                self._rec = rec
-                self._set(state="running", countdown_s=0.0, cause=None)
-                if self.monitor.cause is not None:  # someone walked in between the countdown and the start
-                    self._trip_now("presence", self.monitor.cause, rec)
-                seg_plan = dc.replace(plan, robot=dc.replace(plan.robot, trajectory=seg))
-                relay = self._relay(on_samples, offset_s, lead_in_s, plan_from_s, full_s, last, rec)
-                if self._trip is None:
-                    try:
-                        _, seg_notes = execute(seg_plan, rec, stop_event=stop_event, on_samples=relay)
-                    except Exception as exc:
-                        self._event("fault", f"the run stopped on an error: {exc}", robot_time_s=last["t"])
-                        raise
-                    notes += [n for n in seg_notes if not n.startswith("stopped after")]
-                offset_s = (last["t"] if last["t"] is not None else offset_s) + 0.01
-                trip = self.tripped()
-                if trip is None:
-                    if stop_event.is_set():
-                        self._event("stop", "stopped by the supervisor", robot_time_s=last["t"])
-                        notes.append("stopped by the supervisor; the dose delivered so far is kept")
-                    else:
-                        self._event("end", "plan completed", robot_time_s=last["t"])
+                rec = self._run_segment(plan, seg, backend, stop_event, on_samples, execute, last, notes)
+                if not self._after(self.tripped(), rec, stop_event, last, notes):
                     break
-                kind, cause, detected_wall_s, detected_robot_s = trip
-                latency_s = rec.returned_at_s - detected_wall_s if rec.outcome is not None else 0.0
-                self.lamp_off_latencies_s.append(latency_s)
-                if kind == "lamp_limit":
-                    self._event("lamp_limit", cause, robot_time_s=detected_robot_s, lamp_off_latency_s=latency_s)
-                    notes.append(cause)
-                    break
-                self._event("interruption", cause, robot_time_s=detected_robot_s, lamp_off_latency_s=latency_s,
-                            lamp_on_at_detection=bool(last["on"]))  # fmt: skip
-                notes.append(f"interrupted at robot time {detected_robot_s:.1f} s: {cause}; lamp off after"
-                             f" {latency_s * 1000:.0f} ms, the dose so far kept")  # fmt: skip
-                if not self._hold(stop_event, cause):
-                    self._event("stop", "stopped by the supervisor while held", robot_time_s=last["t"])
-                    notes.append("stopped while held after an interruption; the dose delivered so far is kept")
-                    break
-                done = rec.outcome.completed_fraction * seg.duration_s if rec.outcome is not None else 0.0
-                stopped_at_s = plan_from_s + max(0.0, done - lead_in_s)
-                state = last["state"]
-                if state is None or state.q is None:
-                    seg, lead_in_s, plan_from_s = traj, 0.0, 0.0
-                    continue
-                rest = remainder(traj, max(0.0, min(stopped_at_s - self.params.rewind_s, full_s)), state.q,
-                                 state.T_world_base, velocity_limit=kinematics().velocity_limit)  # fmt: skip
-                seg, lead_in_s, plan_from_s = rest.trajectory, rest.lead_in_s, rest.plan_from_s
+                seg = self._next(traj, seg, rec, last)
         finally:
             unsubscribe()
             self._set(state="done", countdown_s=0.0, lamp_on=False)
         return (last["t"] or 0.0), notes
 
+    def _check_budget(self, traj: JointTrajectory) -> None:
+        planned_on_s = float(np.sum(np.diff(traj.times_s) * traj.lamp_on[:-1]))
+        if planned_on_s > self.params.max_lamp_on_s:
+            raise InputError(
+                f"the plan needs {planned_on_s / 60:.1f} min of lamp-on time; a job may use at most"
+                f" {self.params.max_lamp_on_s / 60:.1f} min: split the surface"
+            )
+
+    def _run_segment(
+        self,
+        plan: Any,
+        seg: _Segment,
+        backend: RobotBackend,
+        stop_event: threading.Event,
+        on_samples: Callable[..., None],
+        execute: ExecuteFn,
+        last: dict[str, Any],
+        notes: list[str],
+    ) -> _RecordingBackend:
+        """Run one segment (the whole plan, or the rest after a resume) until it ends or an interlock trips."""
+        first = seg.offset_s == 0
+        self._trip = None
+        self._resume.clear()
+        self._event("start" if first else "resume",
+                    "job started" if first else f"resumed from plan time {seg.plan_from_s:.1f} s",
+                    robot_time_s=seg.offset_s)  # fmt: skip
+        rec = _RecordingBackend(backend, self._watch(seg.offset_s, last))
+        self._rec = rec
+        self._set(state="running", countdown_s=0.0, cause=None)
+        if self.monitor.cause is not None:  # someone walked in between the countdown and the start
+            self._trip_now("presence", self.monitor.cause, rec)
+        if self.tripped() is not None:
+            return rec
+        seg_plan = dataclasses.replace(plan, robot=dataclasses.replace(plan.robot, trajectory=seg.trajectory))
+        relay = self._relay(on_samples, seg, plan.robot.trajectory.duration_s, last, rec)
+        try:
+            _, seg_notes = execute(seg_plan, rec, stop_event=stop_event, on_samples=relay)
+        except Exception as exc:
+            self._event("fault", f"the run stopped on an error: {exc}", robot_time_s=last["t"])
+            raise
+        notes += [n for n in seg_notes if not n.startswith("stopped after")]
+        return rec
+
+    def _after(
+        self,
+        trip: tuple[str, str, float, float] | None,
+        rec: _RecordingBackend,
+        stop_event: threading.Event,
+        last: dict[str, Any],
+        notes: list[str],
+    ) -> bool:
+        """Record how the segment ended; True when the job resumes (the area is clear, resumed)."""
+        if trip is None:
+            if stop_event.is_set():
+                self._event("stop", "stopped by the supervisor", robot_time_s=last["t"])
+                notes.append("stopped by the supervisor; the dose delivered so far is kept")
+            else:
+                self._event("end", "plan completed", robot_time_s=last["t"])
+            return False
+        kind, cause, detected_wall_s, detected_robot_s = trip
+        latency_s = rec.returned_at_s - detected_wall_s if rec.outcome is not None else 0.0
+        self.lamp_off_latencies_s.append(latency_s)
+        if kind == "lamp_limit":
+            self._event("lamp_limit", cause, robot_time_s=detected_robot_s, lamp_off_latency_s=latency_s)
+            notes.append(cause)
+            return False
+        self._event("interruption", cause, robot_time_s=detected_robot_s, lamp_off_latency_s=latency_s,
+                    lamp_on_at_detection=bool(last["on"]))  # fmt: skip
+        notes.append(f"interrupted at robot time {detected_robot_s:.1f} s: {cause}; lamp off after"
+                     f" {latency_s * 1000:.0f} ms, the dose so far kept")  # fmt: skip
+        if self._hold(stop_event, cause):
+            return True
+        self._event("stop", "stopped by the supervisor while held", robot_time_s=last["t"])
+        notes.append("stopped while held after an interruption; the dose delivered so far is kept")
+        return False
+
+    def _next(self, traj: JointTrajectory, seg: _Segment, rec: _RecordingBackend, last: dict[str, Any]) -> _Segment:
+        """The rest of the plan from the measured state, ``rewind_s`` before where the lamp went off."""
+        from app.job.resume import remainder
+        from app.robot.fetch import kinematics
+
+        offset_s = (last["t"] if last["t"] is not None else seg.offset_s) + 0.01
+        state = last["state"]
+        if state is None or state.q is None:  # stopped before the first measurement: start over
+            return _Segment(trajectory=traj, lead_in_s=0.0, plan_from_s=0.0, offset_s=offset_s)
+        done_s = rec.outcome.completed_fraction * seg.trajectory.duration_s if rec.outcome is not None else 0.0
+        stopped_at_s = seg.plan_from_s + max(0.0, done_s - seg.lead_in_s)
+        from_s = max(0.0, min(stopped_at_s - self.params.rewind_s, traj.duration_s))
+        rest = remainder(traj, from_s, state.q, state.T_world_base, velocity_limit=kinematics().velocity_limit)
+        return _Segment(trajectory=rest.trajectory, lead_in_s=rest.lead_in_s, plan_from_s=rest.plan_from_s,
+                        offset_s=offset_s)  # fmt: skip
+
     def _relay(
         self,
         on_samples: Callable[..., None],
-        offset_s: float,
-        lead_in_s: float,
-        plan_from_s: float,
+        seg: _Segment,
         full_s: float,
         last: dict[str, Any],
         rec: _RecordingBackend,
@@ -356,14 +400,14 @@ class InterlockGuard:
         """The segment's sample stream on the job's clock, with the lamp-on count and the robot-time sources."""
 
         def relay(times_s: FloatArray, positions_m: FloatArray, axes: FloatArray, lamp_on: Any, state: Any) -> None:
-            t = np.asarray(times_s) + offset_s
+            t = np.asarray(times_s) + seg.offset_s
             on = np.asarray(lamp_on, dtype=bool)
             prev_t, prev_on = last["t"], last["on"]
             tt = np.concatenate([[prev_t], t]) if prev_t is not None else t
             oo = np.concatenate([[prev_on], on]) if prev_t is not None else on
             self.lamp_on_s += float(np.sum(np.diff(tt) * oo[:-1]))
             t_robot = float(t[-1])
-            plan_t = plan_from_s + max(0.0, float(state.robot_time_s) - lead_in_s)
+            plan_t = seg.plan_from_s + max(0.0, float(state.robot_time_s) - seg.lead_in_s)
             state = dataclasses.replace(
                 state, robot_time_s=t_robot, progress_fraction=min(1.0, plan_t / max(full_s, 1e-9))
             )
