@@ -49,9 +49,20 @@ def _int(path: Path, text: str, what: str) -> int:
     return n
 
 
-def _check_ascii_rows(path: Path, body: bytes, n_rows: int, n_tokens: int, skip_rows: int = 0) -> None:
-    """``n_rows`` lines of ``n_tokens`` numbers each after ``skip_rows`` lines (ASCII PCD and PLY)."""
+def _check_ascii_rows(
+    path: Path, body: bytes, n_rows: int, n_tokens: int, *, skip_rows: int = 0, last: bool = True
+) -> None:
+    """``n_rows`` lines of ``n_tokens`` numbers each after ``skip_rows`` lines (ASCII PCD and PLY).
+
+    With ``last`` (nothing else follows these rows in the file) only blank lines may follow them.
+    """
     rows = body.split(b"\n")
+    if last and any(r.strip() for r in rows[skip_rows + n_rows :]):
+        extra = sum(1 for r in rows[skip_rows + n_rows :] if r.strip())
+        raise CloudError(
+            f"{path}: {extra} line(s) follow the {n_rows} points the header announces (a corrupt count?):"
+            " refusing a partial cloud"
+        )
     for i in range(skip_rows, skip_rows + n_rows):
         if i >= len(rows) or (i == len(rows) - 1 and not rows[i].strip()):
             raise CloudError(
@@ -106,7 +117,9 @@ def expected_ply_points(path: Path, data: bytes) -> int:
         raise CloudError(f"{path}: the PLY vertex element has a property of an unknown type")
     before = elements[:iv]
     if fmt == "ascii":
-        _check_ascii_rows(path, data[body:], n, len(props), skip_rows=sum(e[1] for e in before))
+        _check_ascii_rows(
+            path, data[body:], n, len(props), skip_rows=sum(e[1] for e in before), last=iv == len(elements) - 1
+        )
     elif None not in props and all(None not in e[2] for e in before):
         start = body + sum(e[1] * sum(e[2]) for e in before)
         need = start + n * sum(props)
@@ -116,10 +129,15 @@ def expected_ply_points(path: Path, data: bytes) -> int:
                 f"{path}: the header announces {n} vertices but the file holds {held}"
                 f" ({len(data)} of {need} bytes; cut short?): refusing a partial cloud"
             )
+        if iv == len(elements) - 1 and len(data) != need:
+            raise CloudError(
+                f"{path}: {len(data) - need} bytes follow the {n} vertices the header announces"
+                " (a corrupt count?): refusing a partial cloud"
+            )
     return n
 
 
-def expected_pcd_points(path: Path, data: bytes) -> int:  # noqa: PLR0912 - one branch per DATA kind
+def expected_pcd_points(path: Path, data: bytes) -> int:
     """The point count a PCD header announces, after checking the file holds them all.
 
     Raises:
@@ -140,24 +158,24 @@ def expected_pcd_points(path: Path, data: bytes) -> int:  # noqa: PLR0912 - one 
         raise CloudError(f"{path}: the PCD header lacks FIELDS, SIZE or DATA") from None
     if not (len(fields) == len(sizes) == len(counts)):
         raise CloudError(f"{path}: the PCD header's FIELDS, SIZE and COUNT have different lengths")
-    if "POINTS" in head:
-        n = _int(path, head["POINTS"][0] if head["POINTS"] else "", "POINTS")
-    else:
-        n = _int(path, head.get("WIDTH", ["0"])[0], "WIDTH") * _int(path, head.get("HEIGHT", ["1"])[0], "HEIGHT")
+    wh = _int(path, (head.get("WIDTH") or ["0"])[0], "WIDTH") * _int(path, (head.get("HEIGHT") or ["1"])[0], "HEIGHT")
+    n = _int(path, head["POINTS"][0] if head["POINTS"] else "", "POINTS") if "POINTS" in head else wh
+    if "WIDTH" in head and n != wh:
+        raise CloudError(f"{path}: the header's POINTS {n} differ from WIDTH × HEIGHT = {wh}: a corrupt header")
     stride = sum(s * c for s, c in zip(sizes, counts, strict=True))
     if data_kind == "ascii":
         _check_ascii_rows(path, data[body:], n, sum(counts))
     elif data_kind == "binary":
-        if len(data) - body < n * stride:
+        if len(data) - body < n * stride:  # trailing padding is allowed (the count is checked against WIDTH)
             raise CloudError(
-                f"{path}: the header announces {n} points but the file holds {(len(data) - body) // max(stride, 1)}"
-                f" ({len(data) - body} of {n * stride} bytes; cut short?): refusing a partial cloud"
+                f"{path}: the header announces {n} points but the file holds {(len(data) - body) / max(stride, 1):g}"
+                f" ({len(data) - body} of {n * stride} bytes; cut short or a corrupt count?): refusing a partial cloud"
             )
     elif data_kind == "binary_compressed":
         if len(data) - body < 8:
             raise CloudError(f"{path}: a binary_compressed PCD cut short before its sizes: refusing a partial cloud")
         compressed, raw = struct.unpack("<II", data[body : body + 8])
-        if raw != n * stride or len(data) - body - 8 < compressed:
+        if raw != n * stride or len(data) - body - 8 < compressed:  # PCL pads the block
             raise CloudError(
                 f"{path}: the compressed block ({compressed} bytes of {len(data) - body - 8} held, {raw} unpacked)"
                 f" does not hold the {n} points of {stride} bytes the header announces: refusing a partial cloud"
