@@ -160,6 +160,7 @@ def _join_motions(
     boxes: list[ObstacleBox],
     *,
     change_sides: Callable[[FloatArray, FloatArray, FloatArray, FloatArray], JointTrajectory | None] | None = None,
+    settle_s: float = SETTLE_S,
 ) -> JointTrajectory:
     """The whole job's joint trajectory from the parts' (or sides') lamp-on motions, in order.
 
@@ -190,7 +191,8 @@ def _join_motions(
             trajs.append(turn)  # the arm reached q0 on the way
         else:
             trajs.append(transfer(q_prev, q0, T0, velocity_limit=vlim, part_index=k))
-        trajs.append(hold(q0, T0, SETTLE_S, part_index=k))  # arrive before the lamp goes on
+        if settle_s > 0:
+            trajs.append(hold(q0, T0, settle_s, part_index=k))  # arrive before the lamp goes on
         trajs.append(tr)
         q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]
     return JointTrajectory.concatenate(trajs)
@@ -205,6 +207,10 @@ def _drive(q: npt.ArrayLike, T_from: FloatArray, T_to: FloatArray, boxes: list[O
     return base_drive(np.asarray(q, float), T_from, T_to, via_xy_m=np.array(via) if via else None)
 
 
+SWEEP_SETTLE_S = 0.0
+"""A sweep's side starts at once (no SETTLE_S): its first lane starts from rest with the base, commanded τ ahead,
+so the lamp follows it from the start; on the lagging simulator the demo table's executed map was the same
+(minimum 84.27 J/m², mean 95.62) with a 1 s settle, 0.3 s or none, and the job 2 s shorter."""
 U_TURN_BEYOND_M = np.arange(0.0, 0.61, 0.05)
 """How far past the sides' ends a U-turn may first drive to clear the table's end, tried in turn [m]."""
 U_TURN_CHECK_EVERY = 10
@@ -319,7 +325,7 @@ def _plan_sweeps(
     ) -> JointTrajectory | None:
         return _u_turn(q_from, T_from, q_to, T_to, boxes=boxes, floor_free=floor_free, in_collision_at=in_collision_at)
 
-    trajectory = _join_motions([s.trajectory for s in sides], boxes, change_sides=change_sides)
+    trajectory = _join_motions([s.trajectory for s in sides], boxes, change_sides=change_sides, settle_s=SWEEP_SETTLE_S)
     lamp_path = lamp_path_from_trajectory(trajectory)  # forward kinematics once, for the whole job
     parts: list[RobotPart] = []
     for k, side in enumerate(sides):
