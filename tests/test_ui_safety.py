@@ -156,3 +156,31 @@ def test_history_survives_an_app_restart(ui: UvApp) -> None:
     finally:
         again.close()
         server.stop()
+
+
+def test_history_panel_sends_the_certificate(ui: UvApp) -> None:
+    """Open a recorded job in the History panel and download: the tab receives the job's certificate.pdf bytes."""
+    jobs = [r for r in ui.session.station.jobs() if r["report_dir"]]
+    assert jobs, "the module's first test signed a job"
+    job_id = int(jobs[0]["id"])
+    pdf = ui.session.station.job_file(job_id, "certificate.pdf")
+    assert pdf is not None
+    assert pdf.startswith(b"%PDF")
+    tab = WsTab(ui.server.get_port())
+    try:
+        assert tab.wait_for(lambda: len(tab.of_type("GuiButtonMessage")) > 5)
+        ui.history.refresh()
+        label = next(k for k, v in ui.history._ids.items() if v == job_id)
+        tab.set_value(ui.history.gui_job, label)
+        assert tab.wait_for(lambda: ui.history.gui_job.value == label)
+        tab.click_button(ui.history.gui_open)
+        assert tab.wait_for(lambda: ui.history.opened == job_id)
+        tab.click_button(ui.history.gui_download)
+        assert tab.wait_for(lambda: bool(tab.of_type("FileTransferStartDownload")))
+        (start_msg,) = tab.of_type("FileTransferStartDownload")
+        assert start_msg["filename"] == f"uvbot_job{job_id}_certificate.pdf"
+        assert start_msg["size_bytes"] == len(pdf)
+        assert tab.wait_for(lambda: sum(len(m["content"]) for m in tab.of_type("FileTransferPart")) == len(pdf))
+        assert b"".join(m["content"] for m in tab.of_type("FileTransferPart")) == pdf
+    finally:
+        tab.close()
