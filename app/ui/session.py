@@ -157,7 +157,7 @@ class Decision:
     """The supervisor's verdict on a run."""
 
     verdict: str
-    """"approved" or "rejected"."""
+    """"approved", "rejected" or "approved despite FAIL" (``app.history.decision``)."""
     timestamp: str
     """ISO 8601, UTC."""
     report_dir: Path
