@@ -192,13 +192,14 @@ class RosFetch:
         if on_state is not None:
             self.job_start_stamp_s = t0
         states: queue.Queue[MeasuredState | None] = queue.Queue()
-        last = {"t": -math.inf, "first": math.nan, "lamp_t": math.nan}
+        last = {"t": -math.inf, "first": math.nan, "n": 0.0}
 
         def listen(sample: JointSample) -> None:
             t = sample.stamp_s - t0
             if t < -1e-3 or t <= last["t"] or mon.odom is None:
                 return
             last["t"] = t
+            last["n"] += 1
             if math.isnan(last["first"]):
                 last["first"] = t
             T_wb = T_world_odom @ mon.odom.T_odom_base(sample.stamp_s)
@@ -221,12 +222,17 @@ class RosFetch:
             consumer.join(timeout=30.0)
         t_last = last["t"] if math.isfinite(last["t"]) else 0.0
         first = last["first"] if math.isfinite(last["first"]) else t_last
+        n = int(last["n"])
+        rate = f" ({(n - 1) / (t_last - first):.1f} Hz)" if n > 1 and t_last > first else ""
         return RunOutcome(
             duration_s=float(t_last - first),
             completed_fraction=float(np.clip(t_last / duration, 0.0, 1.0)) if duration > 0 else 1.0,
             stopped=stopped,
             fault=fault,
-        )
+            notes=(f"executed on {self.name} ({prm.name}): {n} measured joint states{rate} from"
+                   f" {prm.joint_states} and {prm.odom}, the lamp from {prm.lamp_state}",)
+            if on_state is not None else (),
+        )  # fmt: skip
 
     def _stream(
         self, trajectory: JointTrajectory, goal: Any, tracker: BaseTracker, t0: float, T_world_odom: FloatArray

@@ -1,0 +1,118 @@
+"""Benchmark: how fast the demo table is planned (auto corners, Ebola Sudan 99.9 %), in the app and from the CLI.
+
+* ``app_plan``: ``plan_job`` in a warmed-up process (``warm_up(scene)`` ran, as the web app does at start),
+  ``repeats`` times: wall and CPU time (``time.process_time``, all threads of this process) of each, and the
+  CPU time of its parts (surface samples, robot side with the coverage plan and its dose checks, predicted maps).
+* ``cli``: ``uvbot plan --scene demo --corners auto ... --json`` in a fresh process, no execution: its
+  ``planning_time_s`` and the whole run's wall and CPU time (user + system, from ``resource``).
+
+The machine's load average is printed with the figures: wall times on a busy machine say little, CPU times
+more (they still grow when other processes share the cores' caches).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from app.job import JobRequest, plan_job, warm_up  # noqa: E402
+from app.job.scene import load_scene  # noqa: E402
+from app.world.surface_helpers import auto_corners  # noqa: E402
+
+REPEATS = 3
+
+
+def _timed_parts() -> dict[str, float]:
+    """Wrap the plan's parts to add up their CPU time [s] (a dict filled while plan_job runs)."""
+    import app.job.plan as plan_module
+
+    cpu: dict[str, float] = {}
+
+    def wrap(name: str, fn):  # noqa: ANN001, ANN202 - a timing shim
+        def timed(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            t0 = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                cpu[name] = cpu.get(name, 0.0) + time.process_time() - t0
+
+        return timed
+
+    for name in ("surface_samples_3d", "dose_maps"):
+        setattr(plan_module, name, wrap(name, getattr(plan_module, name)))
+    import app.job.robot_plan as robot_plan
+
+    robot_plan.plan_robot = wrap("plan_robot (coverage, dose checks, sweep, IK, timing)", robot_plan.plan_robot)
+    return cpu
+
+
+def app_plan(scene: object, request: JobRequest) -> dict[str, object]:
+    cpu_parts = _timed_parts()
+    runs = []
+    for _ in range(REPEATS):
+        cpu_parts.clear()
+        w0, c0 = time.perf_counter(), time.process_time()
+        plan = plan_job(scene, request)  # type: ignore[arg-type]
+        runs.append(
+            {
+                "wall_s": round(time.perf_counter() - w0, 3),
+                "cpu_s": round(time.process_time() - c0, 3),
+                "parts_cpu_s": {k: round(v, 3) for k, v in cpu_parts.items()},
+                "predicted_min_j_per_m2": round(plan.predicted.grid_verdict.min_dose_j_per_m2, 2),
+            }
+        )
+    return {"runs": runs, "best_wall_s": min(r["wall_s"] for r in runs), "best_cpu_s": min(r["cpu_s"] for r in runs)}
+
+
+def cli_run() -> dict[str, object]:
+    out = Path(tempfile.mkdtemp(prefix="uvbot-bench-"))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    w0 = time.perf_counter()
+    r = subprocess.run(
+        [sys.executable, "-m", "app", "plan", "--scene", "demo", "--corners", "auto", "--pathogen", "ebola",
+         "--reduction", "99.9", "--out", str(out), "--json"],
+        capture_output=True, text=True, cwd=ROOT, check=False,
+    )  # fmt: skip
+    wall = time.perf_counter() - w0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    report = json.loads(r.stdout) if r.stdout.strip().startswith("{") else {}
+    return {
+        "exit_code": r.returncode,
+        "planning_time_s": round(float(report.get("planning_time_s", float("nan"))), 3),
+        "whole_run_wall_s": round(wall, 2),
+        "whole_run_cpu_s": round((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), 2),
+    }
+
+
+def main() -> None:
+    load0 = os.getloadavg()
+    cli = cli_run()
+    scene = load_scene("demo")
+    warm_up(scene)
+    request = JobRequest(corners_world_m=auto_corners(scene.cloud), reduction_percent=99.9, pathogen="ebola")
+    app = app_plan(scene, request)
+    print(
+        json.dumps(
+            {
+                "name": "plan_speed_demo_table",
+                "numba_threads": os.environ.get("NUMBA_NUM_THREADS", "default"),
+                "load_average_1min_before_after": [round(load0[0], 2), round(os.getloadavg()[0], 2)],
+                "cli": cli,
+                "app_plan": app,
+                "targets": {"app_plan_wall_s": 1.0, "cli_planning_time_s": 0.8, "cli_whole_run_wall_s": 3.0},
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
