@@ -26,6 +26,8 @@ MAX_PROFILE_SPREAD = 4.0
 """Last radius over measuring height at most (a beam cone of ≤ 76° half-angle)."""
 MAX_PROFILE_HEIGHT_M = 3.0
 """A profile's measuring distance at most [m]."""
+MAX_IRRADIANCE_W_PER_M2 = 1e5
+"""A measured irradiance at most (10 W/cm², a thousand times a strong UV-C lamp at 5 cm) [W/m²]."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -56,6 +58,11 @@ class RadialProfile:
             raise LampFileError(f"lamp profile radii must increase strictly; radius {r[bad]} m follows {r[bad - 1]} m")
         if np.any(e < 0):
             raise LampFileError(f"irradiance must be ≥ 0; the profile holds {e.min()} W/m²")
+        if np.any(e > MAX_IRRADIANCE_W_PER_M2):
+            raise LampFileError(
+                f"irradiance {e.max():g} W/m² is not allowed: a profile's values must lie in"
+                f" [0, {MAX_IRRADIANCE_W_PER_M2:g}] W/m² (a unit slip?)"
+            )
         if not (np.isfinite(self.height_m) and 0 < self.height_m <= MAX_PROFILE_HEIGHT_M):
             raise LampFileError(
                 f"a profile's height {self.height_m} m is not allowed: it must lie in (0, {MAX_PROFILE_HEIGHT_M:g}] m"

@@ -89,7 +89,12 @@ def lamp_from_profile_csv(text: str, *, name: str, wavelength_nm: float | None =
                 RadialProfile(
                     height_m=float(h),
                     radius_m=sel[:, ir],
-                    irradiance_w_per_m2=sel[:, ie] * MW_PER_CM2_TO_W_PER_M2,
+                    irradiance_w_per_m2=np.multiply(
+                        sel[:, ie],
+                        MW_PER_CM2_TO_W_PER_M2,
+                        where=np.isfinite(sel[:, ie]) & (np.abs(sel[:, ie]) < 1e300),
+                        out=np.full(len(sel), np.inf),
+                    ),
                 )
             )
         except LampFileError as exc:

@@ -15,6 +15,8 @@ FloatArray = npt.NDArray[np.float64]
 
 MIN_CORNER_SEPARATION_M = 0.005
 """Corners closer than this are duplicates [m]."""
+MAX_CORNER_COORDINATE_M = 1000.0
+"""A corner farther than this from the robot is a typo (and would overflow the plane fit) [m]."""
 MIN_REGION_WIDTH_M = 0.01
 """A region narrower than this (corners on a line) is rejected [m]."""
 
@@ -94,6 +96,11 @@ def _parse_corners(corners_m: npt.ArrayLike) -> FloatArray:
         raise RegionError(f"{c.shape[0]} corner(s) given: a region needs at least 3 corners")
     if not np.all(np.isfinite(c)):
         raise RegionError("a corner coordinate is not a finite number")
+    if np.abs(c).max() > MAX_CORNER_COORDINATE_M:
+        i = int(np.argmax(np.abs(c).max(axis=1)))
+        raise RegionError(
+            f"corner {i + 1} {c[i].tolist()} is not allowed: coordinates must lie within ±{MAX_CORNER_COORDINATE_M:g} m"
+        )
     for i in range(c.shape[0]):
         j = (i + 1) % c.shape[0]
         gap = np.linalg.norm(c[i] - c[j])
