@@ -166,6 +166,7 @@ def test_bridge_killed_mid_run(fetch, scanned, sim_fetch: SimRobot, ros_rig: Ros
             time.sleep(0.05)
         lamp = sim_fetch.events("lamp")
         assert lamp[-1]["on"] is False
+        print(f"lamp off {lamp[-1]['wall_s'] - killed[0]:.2f} s after the bridge was killed")
         assert 0 < lamp[-1]["wall_s"] - killed[0] < 1.0
     finally:
         ros_rig.restart_bridge()
