@@ -9,7 +9,7 @@ import pytest
 
 from app.robot.backend import MeasuredState
 from app.robot.kinematics import INITIAL_POSE
-from app.robot.timing import JointTrajectory
+from app.robot.trajectory import JointTrajectory
 from tests.ros_rig import RosRig, SimRobot, start_sim_robot
 
 
@@ -47,6 +47,21 @@ def test_subsets_merge_into_complete_states_at_100_hz(ros_rig: RosRig, split_rob
     assert rate_hz >= 95.0
     np.testing.assert_allclose(q, np.tile(INITIAL_POSE, (len(q), 1)), atol=1e-9)  # every joint, every state
     assert np.median(np.diff(t)) == pytest.approx(0.01, abs=1e-3)
+
+
+def test_robot_check_reports_topics_rate_and_runstop(ros_rig: RosRig, split_robot: SimRobot, capsys):
+    """`uvbot robot check`: every topic of the profile found with its type, ~100 Hz joint states, run-stop released."""
+    import json
+
+    from app.cli import main
+
+    assert main(["robot", "check", "--robot", ros_rig.url, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"]
+    assert report["missing"] == []
+    assert report["joint_state_rate_hz"] >= 90.0
+    assert report["runstopped"] is False
+    assert report["topics"]["/joint_states"]["found"] == "sensor_msgs/JointState"
 
 
 def test_joint_states_that_stop_end_the_run(ros_rig: RosRig, split_robot: SimRobot):

@@ -22,7 +22,7 @@ import numpy.typing as npt
 from app.exceptions import RobotFaultError
 from app.robot.backend import MeasuredState, RunOutcome, StateCallback
 from app.robot.kinematics import FetchKinematics
-from app.robot.timing import JointTrajectory
+from app.robot.trajectory import JointTrajectory
 from app.ros.base_tracker import BaseTracker
 from app.ros.bridge import RosBridge, to_stamp
 from app.ros.profile import RobotProfile, load_profile
@@ -161,9 +161,14 @@ class RosFetch:
         return self.monitor.latest.q.copy(), T_world_base
 
     def _approach(self, trajectory: JointTrajectory) -> JointTrajectory | None:
-        """The move from the measured pose to the job's first (arm first, then the base's turn-drive-turn)."""
+        """The move from the measured pose to the job's first: the arm there, or tucked for the base's drive.
+
+        When the base must move, the arm tucks (as the plan does between base poses), the base turns, drives and
+        turns to the job's start, and the arm goes out to the job's first pose; the lamp stays off.
+        """
         from app.geometry import wrap_angle, xy_yaw
-        from app.robot.timing import base_drive, transfer
+        from app.robot.kinematics import TUCK_POSE
+        from app.robot.transfers import base_drive, transfer
 
         q, T = self.measured_pose()
         q0, T0 = trajectory.q[0], trajectory.Ts_world_base[0]
@@ -175,9 +180,12 @@ class RosFetch:
         )
         if not (arm_far or base_far):
             return None
-        parts = [transfer(q, q0, T, velocity_limit=0.5 * self.kin.velocity_limit, part_index=-1)]
-        if base_far:
-            parts.append(base_drive(q0, T, T0))
+        vlim = 0.5 * self.kin.velocity_limit
+        if not base_far:
+            return transfer(q, q0, T, velocity_limit=vlim, part_index=-1)
+        tuck = np.asarray(TUCK_POSE, dtype=np.float64)
+        parts = [transfer(q, tuck, T, velocity_limit=vlim, part_index=-1), base_drive(tuck, T, T0),
+                 transfer(tuck, q0, T0, velocity_limit=vlim, part_index=-1)]  # fmt: skip
         return JointTrajectory.concatenate(parts)  # type: ignore[arg-type]
 
     def _follow(self, trajectory: JointTrajectory, *, on_state: StateCallback | None) -> RunOutcome:

@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.geometry import wrap_angle, xy_yaw
-from app.robot.timing import JointTrajectory
+from app.robot.trajectory import JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 
