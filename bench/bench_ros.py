@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.job import JobRequest, execute_job, plan_job
 from app.ros.backend import RosFetch
-from tests.ros_rig import start_rig, start_sim_robot, stop_rig
+from tests.ros_rig import BUILD, RIG_SRC, start_rig, start_sim_robot, stop_rig
 
 STRIP = np.array([[0.5, -0.25, 0.72], [0.7, -0.25, 0.72], [0.7, 0.25, 0.72], [0.5, 0.25, 0.72]])
 TARGET_LATENCY_MS = 50.0
@@ -33,6 +33,9 @@ TARGET_RATE_HZ = 95.0
 
 
 def main() -> None:
+    if not (RIG_SRC / "start.sh").is_file() or not (BUILD / "env.sh").is_file():
+        print(json.dumps({"skipped": f"the ROS rig is absent: run {RIG_SRC}/setup.sh {BUILD} (as root)"}))
+        return
     plan = plan_job(None, JobRequest(corners_world_m=STRIP, reduction_percent=99.9, pathogen="ebola",
                                      base_pose_xy_yaw=(0.0, 0.0, 0.0), cell_m=0.01))  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
