@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from app.dose.pathogens import SEED_PATHOGEN, STANDARD_REDUCTIONS_PERCENT, Pathogen, pathogen_library
-from app.exceptions import UvAppError
+from app.exceptions import InputError, UvAppError
 from app.formats.lamp_files import BUILTIN_LAMPS
 from app.ui.session import SPEED_CHOICES, JobSettings, Phase
 
@@ -37,6 +37,14 @@ def notify_error(client: viser.ClientHandle | None, title: str, exc: BaseExcepti
     else:
         body = f"{type(exc).__name__}: {str(exc)[:200]} — see the server log; the app keeps running."
     client.add_notification(title=title, body=body, color="red", with_close_button=True, auto_close_seconds=12.0)
+
+
+def chosen(handle: Any, what: str) -> str:
+    """A dropdown's or button group's value, refused unless it is one of its options (a page sends no other)."""
+    value = handle.value
+    if value not in handle.options:
+        raise InputError(f"{what} {value!r} is not one of {list(handle.options)}")
+    return value
 
 
 def guarded(title: str, action: Callable[[], object]) -> Callable[[viser.GuiEvent], None]:
@@ -123,7 +131,7 @@ class Panel:
 
     def speed_factor(self) -> float:
         """The simulation speed chosen in the dropdown (×1, ×5, ×20)."""
-        return float(self.gui_speed.value.lstrip("×"))
+        return float(chosen(self.gui_speed, "simulation speed").lstrip("×"))
 
     def show_speed(self, time_scale: float, *, paced: bool) -> None:
         """Which speed the next run goes at; a paced (real) robot offers only ×1."""
@@ -142,7 +150,7 @@ class Panel:
 
     def rate_percent(self) -> float:
         """The disinfection rate of the button group's last click [%]."""
-        return float(self.gui_rate.value.split()[0])
+        return float(chosen(self.gui_rate, "disinfection rate").split()[0])
 
     def show_settings(self, s: JobSettings, lamp_wavelength_nm: float | None) -> None:
         """Show the session's settings (so a new tab and the other tabs agree)."""

@@ -14,6 +14,7 @@ import numpy.typing as npt
 import viser
 
 from app import job
+from app.dose.pathogens import find_pathogen
 from app.exceptions import InputError, UvAppError
 from app.formats.lamp_files import load_lamp
 from app.geometry import rotation_to_wxyz
@@ -170,7 +171,7 @@ class UvApp:
         self.session.set_corners(snap_to_surface(self.scene.cloud, np.mean(self.session.corners, axis=0)).corners_m)
 
     def _pick_pathogen(self) -> None:
-        entry = self.panel.library[self.panel.gui_pathogen.value]
+        entry = find_pathogen(self.panel.gui_pathogen.value)  # the CLI's matching: an unknown name is refused
         self.session.update_settings(pathogen=entry.name, k_m2_per_j=entry.k_m2_per_j)
 
     def _plan(self) -> None:
@@ -182,7 +183,8 @@ class UvApp:
             raise InputError("the robot is executing: stop it before moving the arm")
         self._q = np.asarray(q, dtype=np.float64)
         self.view.set_robot(
-            self._q, self.session.base_pose if self.session.base_pose is not None else self.scene.T_world_base
+            self._q,
+            self.session.base_pose if self.session.base_pose is not None else np.eye(4),  # base at start
         )
 
     def _clicked(self, event: viser.SceneClickEvent) -> None:
