@@ -34,6 +34,9 @@ class SurfaceSamples:
     """For a grid: the plane frame whose x, y axes are the grid's u, v axes, origin at cell (0, 0)'s centre."""
     cell_m: float | None = None
     """For a grid: the cell size [m]."""
+    unreachable: npt.NDArray[np.bool_] | None = None
+    """Samples no reachable lamp pose lights (under an overhang, inside a mug), shape (N,): reported apart
+    by the verdict, not failed; None means none."""
 
     def __post_init__(self) -> None:
         p = np.array(self.points_m, dtype=np.float64)
@@ -52,7 +55,11 @@ class SurfaceSamples:
         inside = None if self.inside is None else np.array(self.inside, dtype=bool).reshape(-1)
         if inside is not None and inside.shape[0] != p.shape[0]:
             raise InputError(f"inside mask has {inside.shape[0]} entries for {p.shape[0]} samples")
-        for arr in (p, n, a) + ((inside,) if inside is not None else ()):
+        unreach = None if self.unreachable is None else np.array(self.unreachable, dtype=bool).reshape(-1)
+        if unreach is not None and unreach.shape[0] != p.shape[0]:
+            raise InputError(f"unreachable mask has {unreach.shape[0]} entries for {p.shape[0]} samples")
+        object.__setattr__(self, "unreachable", unreach)
+        for arr in (p, n, a) + ((inside,) if inside is not None else ()) + ((unreach,) if unreach is not None else ()):
             arr.setflags(write=False)
         object.__setattr__(self, "points_m", p)
         object.__setattr__(self, "normals", n)

@@ -1,4 +1,4 @@
-"""Dose statistics over a region and the pass/fail verdict: every cell must reach the required dose."""
+"""Dose statistics over a region and the pass/fail verdict: every cell a lamp can light must reach the required dose."""
 
 from __future__ import annotations
 
@@ -29,6 +29,9 @@ class Verdict:
     failing_area_m2: float
     uniformity: float
     """max/min over the region (inf when some cell got nothing)."""
+    unreachable: npt.NDArray[np.bool_] | None = None
+    """Samples of the region no reachable lamp pose lights, shape (N,): reported, not failed (None: none)."""
+    unreachable_area_m2: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -45,6 +48,9 @@ class Verdict:
             "failing_area_m2": self.failing_area_m2,
             "uniformity_max_over_min": None if not np.isfinite(self.uniformity) else self.uniformity,
             "under_dosed_cells": int(self.under_dosed.sum()),
+            "below_required_reachable_cells": int(self.under_dosed.sum()),
+            "unreachable_by_light_cells": 0 if self.unreachable is None else int(self.unreachable.sum()),
+            "unreachable_by_light_area_m2": self.unreachable_area_m2,
             "verdict": "pass" if self.passed else "fail",
         }
 
@@ -54,9 +60,13 @@ def judge(surface: SurfaceSamples, dose_j_per_m2: FloatArray, required_dose_j_pe
     d = np.asarray(dose_j_per_m2, dtype=np.float64).reshape(-1)
     if d.shape[0] != surface.count:
         raise InputError(f"dose map has {d.shape[0]} values for {surface.count} surface samples")
-    mask = surface.region_mask
-    if not np.any(mask):
+    region = surface.region_mask
+    if not np.any(region):
         raise InputError("the region holds no surface samples")
+    # Samples no lamp pose can light are reported apart (area, where); the statistics and the pass/fail
+    # verdict are over the rest: dosed ≥ D_req, or below it though reachable (a plan failure).
+    lost = np.zeros_like(region) if surface.unreachable is None else surface.unreachable & region
+    mask = region & ~lost if np.any(region & ~lost) else region
     dr, area = d[mask], surface.area_m2[mask]
     under = np.zeros_like(mask)
     under[mask] = dr < required_dose_j_per_m2
@@ -70,4 +80,6 @@ def judge(surface: SurfaceSamples, dose_j_per_m2: FloatArray, required_dose_j_pe
         under_dosed=under,
         failing_area_m2=float(np.sum(area[dr < required_dose_j_per_m2])),
         uniformity=dmax / dmin if dmin > 0 else float("inf"),
+        unreachable=lost if np.any(lost) else None,
+        unreachable_area_m2=float(np.sum(surface.area_m2[lost])),
     )

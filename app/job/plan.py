@@ -123,6 +123,17 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     predicted, _, _ = dose_maps(
         lamp, grid, surface3d, required_dose_j_per_m2, occluder=occluder, apply_decay=request.lamp_decay, paths=paths
     )
+    if scene is not None and predicted.surface is not None and predicted.surface_dose_j_per_m2 is not None:
+        from app.job.shadow_plan import add_shadow_passes  # tilted passes for what the lanes leave in shadow
+
+        shadow = add_shadow_passes(scene, region, lamp, required_dose_j_per_m2, predicted.surface,
+                                   predicted.surface_dose_j_per_m2, robot, paths)  # fmt: skip
+        notes += shadow.notes
+        if shadow.paths is not paths or shadow.surface.unreachable is not None:
+            robot, paths = shadow.robot, shadow.paths
+            predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=occluder,
+                                        apply_decay=request.lamp_decay, paths=paths)  # fmt: skip
+        notes.append(f"shadow passes: {shadow.lamp_on_s:.1f} s lamp-on")
     return JobPlan(
         request=request,
         lamp=lamp,
@@ -200,6 +211,18 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
         plan.lamp, prior.grid, prior.surface, required_dose_j_per_m2, occluder=occluder, apply_decay=plan.request.lamp_decay,
         paths=paths, prior=prior,
     )  # fmt: skip
+    if scene is not None and predicted.surface is not None and predicted.surface_dose_j_per_m2 is not None:
+        from app.job.shadow_plan import add_shadow_passes  # the same tilted passes fix a shadowed spot
+
+        shadow = add_shadow_passes(scene, plan.region, plan.lamp, required_dose_j_per_m2, predicted.surface,
+                                   predicted.surface_dose_j_per_m2, robot, paths)  # fmt: skip
+        notes += shadow.notes
+        if shadow.paths is not paths or shadow.surface.unreachable is not None:
+            robot, paths = shadow.robot, shadow.paths
+            predicted, _, _ = dose_maps(
+                plan.lamp, prior.grid, shadow.surface, required_dose_j_per_m2, occluder=occluder,
+                apply_decay=plan.request.lamp_decay, paths=paths, prior=prior,
+            )  # fmt: skip
     notes.append(f"touch-up: {sub.area_m2 * 1e4:.0f} cm² around {len(under)} under-dosed cells,"
                  f" {deficit:.1f} J/m² more at the worst cell")  # fmt: skip
     return dataclasses.replace(

@@ -1,0 +1,147 @@
+"""The robot side of shadow passes: each tilted pass solved for the Fetch and appended to the job's motion."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from app.dose.lamp import Lamp
+from app.dose.surface import SurfaceSamples
+from app.exceptions import UnreachableError
+from app.lamp_path import LampPath
+from app.planning.region import Region
+from app.planning.shadow_passes import ShadowPass, plan_shadow_passes
+from app.world.obstacles import ObstacleBox, obstacle_boxes
+
+if TYPE_CHECKING:
+    from app.job.robot_plan import RobotPlan
+    from app.job.scene import Scene
+    from app.robot.trajectory import JointTrajectory
+
+FloatArray = npt.NDArray[np.float64]
+
+SETTLE_S = 1.0
+"""The arm holds still this long before a pass's lamp goes on (as before every lamp path of the job) [s]."""
+
+
+class ShadowAddition(NamedTuple):
+    """The job's plan with its shadow passes."""
+
+    surface: SurfaceSamples
+    """The real-surface samples, with the samples no reachable lamp pose lights marked ``unreachable``."""
+    robot: RobotPlan | None
+    paths: list[LampPath]
+    notes: list[str]
+    lamp_on_s: float
+    """Lamp-on time of the shadow passes [s] (as executed by the robot when there is one)."""
+
+
+def add_shadow_passes(
+    scene: Scene,
+    region: Region,
+    lamp: Lamp,
+    required_dose_j_per_m2: float,
+    surface: SurfaceSamples,
+    dose_j_per_m2: FloatArray,
+    robot: RobotPlan | None,
+    paths: list[LampPath],
+) -> ShadowAddition:
+    """Plan tilted passes for the samples the plan leaves below D_req and append them to the job.
+
+    Passes the robot cannot fly (no IK from any of the job's base poses, or the arm would hit a box) are
+    dropped and their samples count as unreachable by light, with a note.
+    """
+    boxes = obstacle_boxes(scene.cloud.points_m, region.polygon_world_m)
+    sp = plan_shadow_passes(
+        lamp, surface, dose_j_per_m2, required_dose_j_per_m2, occluder=scene.occluder, up=region.plane.normal,
+        boxes=boxes,
+    )  # fmt: skip
+    unreachable = sp.unreachable.copy()
+    notes = list(sp.notes)
+    if not sp.passes:
+        return ShadowAddition(dataclasses.replace(surface, unreachable=unreachable), robot, paths, notes, 0.0)
+    if robot is None:
+        t0 = max((p.times_s[-1] for p in paths), default=0.0)
+        extra = []
+        for p in sp.passes:
+            extra.append(p.lamp_path(t0_s=t0))
+            t0 = extra[-1].times_s[-1]
+        return ShadowAddition(
+            dataclasses.replace(surface, unreachable=unreachable), None, [*paths, *extra], notes, sp.duration_s
+        )
+    motions, dropped = _fly(sp.passes, robot, boxes)
+    for p in dropped:
+        unreachable[p.served] = True
+    if dropped:
+        notes.append(f"shadow passes: {len(dropped)} the arm cannot fly from the job's base poses; their samples"
+                     " count as unreachable by light")  # fmt: skip
+    if not motions:
+        return ShadowAddition(dataclasses.replace(surface, unreachable=unreachable), robot, paths, notes, 0.0)
+    from app.robot.fetch import lamp_path_from_trajectory
+
+    trajectory = _append(robot.trajectory, motions, boxes, first_index=len(robot.parts))
+    lamp_on = float(sum(m.times_s[-1] - m.times_s[0] for m in motions))
+    new_robot = dataclasses.replace(robot, trajectory=trajectory, notes=(*robot.notes, *notes))
+    return ShadowAddition(
+        dataclasses.replace(surface, unreachable=unreachable), new_robot, [lamp_path_from_trajectory(trajectory)],
+        notes, lamp_on,
+    )  # fmt: skip
+
+
+def _fly(
+    passes: tuple[ShadowPass, ...], robot: RobotPlan, boxes: list[ObstacleBox]
+) -> tuple[list[JointTrajectory], list[ShadowPass]]:
+    """Each pass's timed arm motion from the nearest base pose of the job that can fly it (swept-sphere checked)."""
+    from app.robot.base_placement import make_box_collision_checker
+    from app.robot.fetch import kinematics, lamp_ik
+    from app.robot.ik import LampIk
+    from app.robot.lamp_timing import time_lamp_path
+
+    bases = [p.T_world_base for p in robot.parts] + [robot.trajectory.Ts_world_base[-1]]
+    iks = [LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
+           for T in bases]  # fmt: skip
+    motions, dropped = [], []
+    for p in passes:
+        mid = p.waypoints.positions_m.mean(axis=0)
+        order = np.argsort([np.linalg.norm(T[:2, 3] - mid[:2]) for T in bases])
+        for b in order:
+            try:
+                motions.append(time_lamp_path(iks[b], p.waypoints, bases[b]).trajectory)
+                break
+            except UnreachableError:
+                continue
+        else:
+            dropped.append(p)
+    return motions, dropped
+
+
+def _append(
+    trajectory: JointTrajectory, motions: list[JointTrajectory], boxes: list[ObstacleBox], *, first_index: int
+) -> JointTrajectory:
+    """The job's trajectory followed by the passes: tuck and drive where the base moves, move, settle, pass."""
+    from app.robot.base_route import base_route
+    from app.robot.fetch import kinematics
+    from app.robot.kinematics import TUCK_POSE
+    from app.robot.trajectory import JointTrajectory, hold
+    from app.robot.transfers import base_drive, transfer
+
+    vlim = kinematics().velocity_limit
+    out = [trajectory]
+    q_prev, T_prev = trajectory.q[-1], trajectory.Ts_world_base[-1]
+    for j, tr in enumerate(motions):
+        k = first_index + j
+        T0 = tr.Ts_world_base[0]
+        if not np.allclose(T0, T_prev, atol=1e-6):
+            out.append(transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, part_index=-1))
+            legs = base_route(T_prev, T0, boxes)
+            via = [b[:2, 3] for _, b in legs[:-1]]
+            out.append(base_drive(TUCK_POSE, T_prev, T0, via_xy_m=np.array(via) if via else None))
+            q_prev = np.asarray(TUCK_POSE, dtype=np.float64)
+        out.append(transfer(q_prev, tr.q[0], T0, velocity_limit=vlim, part_index=k))
+        out.append(hold(tr.q[0], T0, SETTLE_S, part_index=k))
+        out.append(dataclasses.replace(tr, part_index=np.full(tr.times_s.size, k)))
+        q_prev, T_prev = tr.q[-1], tr.Ts_world_base[-1]
+    return JointTrajectory.concatenate(out)
