@@ -3,6 +3,7 @@
 * ``app_plan``: ``plan_job`` in a warmed-up process (``warm_up(scene)`` ran, as the web app does at start),
   ``repeats`` times: wall and CPU time (``time.process_time``, all threads of this process) of each, and the
   CPU time of its parts (surface samples, robot side with the coverage plan and its dose checks, predicted maps).
+  Once with the scene's occluder (the mesh of the depth frames), once with the voxel occluder.
 * ``cli``: ``uvbot plan --scene demo --corners auto ... --json`` in a fresh process, no execution: its
   ``planning_time_s`` and the whole run's wall and CPU time (user + system, from ``resource``).
 
@@ -12,6 +13,7 @@ more (they still grow when other processes share the cores' caches).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import resource
@@ -100,6 +102,10 @@ def main() -> None:
     warm_up(scene)
     request = JobRequest(corners_world_m=auto_corners(scene.cloud), reduction_percent=99.9, pathogen="ebola")
     app = app_plan(scene, request)
+    # Without the scan's depth frames the scene's shadows come from the voxel occluder (as before the mesh one).
+    voxel_scene = dataclasses.replace(scene, depth_images_m=None)
+    warm_up(voxel_scene)
+    app_voxel = app_plan(voxel_scene, request)
     print(
         json.dumps(
             {
@@ -108,6 +114,7 @@ def main() -> None:
                 "load_average_1min_before_after": [round(load0[0], 2), round(os.getloadavg()[0], 2)],
                 "cli": cli,
                 "app_plan": app,
+                "app_plan_voxel_occluder": app_voxel,
                 "targets": {"app_plan_wall_s": 1.0, "cli_planning_time_s": 0.8, "cli_whole_run_wall_s": 3.0},
             }
         )
