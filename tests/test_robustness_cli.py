@@ -207,3 +207,50 @@ def test_port_in_use_says_where_it_serves(files: dict[str, Path]) -> None:
     assert f"port {port} is in use; serving on port" in text
     moved = int(text.split("serving on port ")[1].split()[0])
     assert f"http://127.0.0.1:{moved} " in text
+
+
+def _raw_stream(path: Path, lines: int, bad_every: int) -> int:
+    """A board stream of cumulative doses with a garbage line every ``bad_every`` lines; returns the bad count."""
+    rng = np.random.default_rng(1)
+    dose, rows, bad = np.zeros(15), [], 0
+    for i in range(lines):
+        dose += rng.uniform(0, 1, 15)
+        if i % bad_every == 3:
+            rows.append("garbage ###")
+            bad += 1
+        else:
+            rows.append(", ".join(f"{x:.2f}" for x in dose))
+    path.write_text("\n".join(rows) + "\n")
+    return bad
+
+
+def test_replay_counts_the_files_bad_lines(tmp_path: Path) -> None:
+    """`sensors --replay` reports as many bad lines as the file holds (it reported 1 for 8)."""
+    path = tmp_path / "raw.csv"
+    bad = _raw_stream(path, 60, 7)
+    r, _ = _run("sensors", "--replay", str(path), "--speed", "50", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["lines_bad"] == bad == 9
+
+
+def test_sensors_sigterm_prints_the_result_and_writes_the_csv_whole(tmp_path: Path) -> None:
+    """SIGTERM mid-read stops like Ctrl-C: the dose table is printed and the CSV written whole (renamed over)."""
+    path = tmp_path / "raw.csv"
+    _raw_stream(path, 2000, 50)
+    out_csv = tmp_path / "run.csv"
+    out_csv.write_text("the previous export\n")
+    with subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "sensors", "--replay", str(path), "--csv", str(out_csv)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
+    ) as proc:  # fmt: skip
+        time.sleep(8.0)  # the replay runs at the board's pace: 2000 lines take 30 s
+        proc.terminate()
+        stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    assert "lines ok" in stdout
+    assert f"exported {out_csv}" in stdout
+    text = out_csv.read_text()
+    assert text.startswith("# uvbot UV sensor recording")
+    assert text.endswith("\n")
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".run.csv.")]  # no temporary file left
