@@ -155,3 +155,24 @@ def test_random_input_keeps_the_server_up_and_errors_become_notifications(fuzz_a
         assert fresh.wait_for(lambda: len(fresh.of_type("GuiButtonMessage")) > 5)
     finally:
         fresh.close()
+
+
+def test_find_pathogen_matches_as_the_cli_does(fuzz_app: UvApp) -> None:
+    """'covid' sets the SARS-CoV-2 entry; 'virus' is refused in the tab with the candidates, the setting kept."""
+    tab = WsTab(fuzz_app.server.get_port())
+    try:
+        assert tab.wait_for(lambda: len(tab.of_type("GuiButtonMessage")) > 5)
+        p = fuzz_app.panel
+        tab.set_value(p.gui_pathogen_query, "covid")
+        assert tab.wait_for(lambda: p.gui_pathogen_query.value == "covid")
+        tab.click_button(p.gui_pathogen_find)
+        assert tab.wait_for(lambda: fuzz_app.session.settings.pathogen.startswith("SARS-CoV-2 · "))
+        assert tab.wait_for(lambda: p.gui_pathogen.value.startswith("SARS-CoV-2 · "))  # the dropdown shows it
+        tab.set_value(p.gui_pathogen_query, "virus")
+        assert tab.wait_for(lambda: p.gui_pathogen_query.value == "virus")
+        tab.click_button(p.gui_pathogen_find)
+        bodies = lambda: [m["props"]["body"] for m in tab.of_type("NotificationShowMessage")]  # noqa: E731
+        assert tab.wait_for(lambda: any("'virus' is ambiguous" in b and "Vaccinia virus" in b for b in bodies()))
+        assert fuzz_app.session.settings.pathogen.startswith("SARS-CoV-2 · ")
+    finally:
+        tab.close()

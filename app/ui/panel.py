@@ -98,6 +98,10 @@ class Panel:
         with gui.add_folder("Dose target"):
             self.gui_pathogen = gui.add_dropdown("Pathogen", tuple(self.library), initial_value=defaults.pathogen)
             self.gui_pathogen_info = gui.add_markdown(pathogen_markdown(self.library[SEED_PATHOGEN], None))
+            self.gui_pathogen_query = gui.add_text(
+                "Find pathogen", initial_value="", hint="covid, E. coli, MRSA, C. diff"
+            )
+            self.gui_pathogen_find = gui.add_button("Find", hint="the CLI's --pathogen matching; sets the dropdown")
             self.gui_k = gui.add_slider(
                 "k [m²/J]", min=K_RANGE_M2_PER_J[0], max=K_RANGE_M2_PER_J[1], step=0.0005,
                 initial_value=defaults.k_m2_per_j,

@@ -134,6 +134,7 @@ class UvApp:
         wire(p.gui_height, "Height", lambda: s.update_settings(height_m=float(p.gui_height.value)))
         wire(p.gui_speed_rule, "Speed rule", lambda: s.update_settings(speed_rule=p.gui_speed_rule.value))
         wire(p.gui_pathogen, "Pathogen", self._pick_pathogen)
+        wire(p.gui_pathogen_find, "Find pathogen", self._find_pathogen)
         wire(p.gui_plan, "Plan path", self._plan)
         wire(p.gui_speed, "Simulation speed", lambda: s.set_time_scale(p.speed_factor()))
         wire(p.gui_execute, "Execute path", s.execute)
@@ -172,6 +173,10 @@ class UvApp:
 
     def _pick_pathogen(self) -> None:
         entry = find_pathogen(self.panel.gui_pathogen.value)  # the CLI's matching: an unknown name is refused
+        self.session.update_settings(pathogen=entry.name, k_m2_per_j=entry.k_m2_per_j)
+
+    def _find_pathogen(self) -> None:
+        entry = find_pathogen(self.panel.gui_pathogen_query.value)  # ambiguous or unknown: the notification says
         self.session.update_settings(pathogen=entry.name, k_m2_per_j=entry.k_m2_per_j)
 
     def _plan(self) -> None:
