@@ -1,0 +1,98 @@
+"""Shadow passes (issue 13): a tilted pass's dose at the box's foot against exact geometry; unreachable points reported."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from app.dose.accumulator import DoseAccumulator
+from app.dose.irradiance import irradiance_w_per_m2
+from app.dose.surface import SurfaceSamples
+from app.dose.verdict import judge
+from app.formats.lamp_files import load_lamp
+from app.job.scene import Scene, load_scene
+from app.planning.shadow_passes import plan_shadow_passes
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def demo() -> Scene:
+    """The demo scene as the head camera sees it, with its mesh occluder."""
+    return load_scene("demo")
+
+
+def _exact_scene(scene: Scene) -> o3d.t.geometry.RaycastingScene:
+    rc = o3d.t.geometry.RaycastingScene()
+    for name in ("table_top", "mug", "box"):
+        m = scene.demo.object(name).mesh  # type: ignore[attr-defined]
+        rc.add_triangles(
+            o3d.core.Tensor(np.asarray(m.vertices, np.float32)),  # pyright: ignore[reportCallIssue]
+            o3d.core.Tensor(np.asarray(m.faces, np.uint32)),  # pyright: ignore[reportCallIssue]
+        )
+    return rc
+
+
+def _samples(points: np.ndarray) -> SurfaceSamples:
+    return SurfaceSamples(points_m=points, normals=np.tile(UP, (len(points), 1)), area_m2=np.full(len(points), 2.5e-5))
+
+
+def test_tilted_pass_at_box_foot_matches_exact_line_integral(demo: Scene) -> None:
+    """The accumulator's dose of a planned tilted pass at the box's front foot is within 5 % of ∫E ds / v with exact shadows."""
+    p = demo.demo.params  # type: ignore[attr-defined]
+    z = demo.demo.table_top_z_m  # type: ignore[attr-defined]
+    x_wall = p.box_xy_m[0] - p.box_size_m[0] / 2
+    ys = np.linspace(p.box_xy_m[1] - 0.03, p.box_xy_m[1] + 0.03, 5)
+    pts = np.array([[x_wall - d, y, z] for d in (0.01, 0.02) for y in ys])
+    surf = _samples(pts)
+    lamp = load_lamp("seed-flashlight")
+    plan = plan_shadow_passes(lamp, surf, np.zeros(len(pts)), 79.7, occluder=demo.occluder, up=UP)
+    assert plan.passes and not np.any(plan.unreachable)
+    first = plan.passes[0]
+    assert first.waypoints.axes[0][2] > -0.95, "the pass is tilted"
+    acc = DoseAccumulator(lamp, surf, occluder=demo.occluder)
+    acc.add_path(first.lamp_path())
+    # Truth: 1 mm steps along the pass, exact mesh shadows, the irradiance function without any occluder.
+    rc = _exact_scene(demo)
+    w = first.waypoints
+    length = float(np.linalg.norm(w.positions_m[1] - w.positions_m[0]))
+    n = int(np.ceil(length / 0.001))
+    lamps = w.positions_m[0] + ((np.arange(n) + 0.5) / n)[:, None] * (w.positions_m[1] - w.positions_m[0])
+    e = irradiance_w_per_m2(lamp, lamps, np.tile(w.axes[0], (n, 1)), pts, surf.normals)
+    for k in range(len(pts)):
+        o = pts[k] + 1e-6 * UP
+        rays = np.hstack([np.tile(o, (n, 1)), lamps - o]).astype(np.float32)
+        lit = ~(rc.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy() < 1.0)  # pyright: ignore[reportCallIssue]
+        e[:, k] *= lit
+    truth = e.sum(axis=0) * (length / n) / w.speed_m_per_s[0]
+    served = np.isin(np.arange(len(pts)), first.served)
+    assert np.all(truth[served] > 0)
+    np.testing.assert_allclose(acc.dose_j_per_m2[served], truth[served], rtol=0.05)
+
+
+def test_inside_of_mug_is_reported_unreachable_not_hidden(demo: Scene) -> None:
+    """Samples on the mug's inner bottom get a pass or are unreachable by light, counted apart with their area."""
+    p = demo.demo.params  # type: ignore[attr-defined]
+    z = demo.demo.table_top_z_m + 0.008  # the mug's inner bottom
+    mx, my = p.mug_xy_m
+    a = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    inner = np.c_[mx + 0.02 * np.cos(a), my + 0.02 * np.sin(a), np.full(8, z)]
+    open_table = np.array([[0.55, 0.0, demo.demo.table_top_z_m]])  # type: ignore[attr-defined]
+    surf = _samples(np.vstack([inner, open_table]))
+    dose = np.r_[np.zeros(8), 100.0]
+    plan = plan_shadow_passes(load_lamp("seed-flashlight"), surf, dose, 79.7, occluder=demo.occluder, up=UP)
+    served = np.zeros(len(dose), dtype=bool)
+    for sp in plan.passes:
+        served[sp.served] = True
+    # Every inner sample is either given a pass (seen through the opening from high up) or reported.
+    assert np.all(plan.unreachable[:8] | served[:8]) and not plan.unreachable[8]
+    lost = int(plan.unreachable[:8].sum())
+    assert lost >= 2, "the inner bottom near the camera-side wall is seen by no lamp pose (the wall hides it)"
+    import dataclasses
+
+    v = judge(dataclasses.replace(surf, unreachable=plan.unreachable), np.where(served, 100.0, dose), 79.7)
+    assert v.passed
+    assert v.to_dict()["unreachable_by_light_cells"] == lost
+    assert v.unreachable_area_m2 == pytest.approx(lost * 2.5e-5)
+    assert not judge(surf, np.where(served, 100.0, dose), 79.7).passed  # without the split they fail
