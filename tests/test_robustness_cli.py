@@ -254,3 +254,24 @@ def test_sensors_sigterm_prints_the_result_and_writes_the_csv_whole(tmp_path: Pa
     assert text.startswith("# uvbot UV sensor recording")
     assert text.endswith("\n")
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".run.csv.")]  # no temporary file left
+
+
+def test_library_writes_to_stdout_do_not_break_json() -> None:
+    """What a C library prints on descriptor 1 (Open3D's coloured warnings) goes to stderr; stdout stays JSON."""
+    code = (
+        "import os, sys\n"
+        "import app.cli as cli\n"
+        "real = cli._cmd_dose\n"
+        "def noisy(args):\n"
+        "    os.write(1, b'\\x1b[1;33m[Open3D WARNING] Read PLY failed\\x1b[0;m\\n')\n"
+        "    return real(args)\n"
+        "cli._cmd_dose = noisy\n"
+        "sys.exit(cli.main(['dose', '--k', '0.1', '--reduction', '90', '--json']))\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=60, env=_env(),
+        cwd=Path(__file__).resolve().parents[1],
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["required_dose_j_per_m2"] == pytest.approx(23.0259, abs=1e-3)
+    assert "Open3D WARNING" in r.stderr
