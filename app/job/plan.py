@@ -292,6 +292,7 @@ def preview_path(scene: Scene | None, request: JobRequest) -> LampPath:
     _, _, required_dose_j_per_m2, _ = resolve_dose(request, lamp)
     region = make_region(request.corners_world_m)
     params = request.coverage_params()
+    check_job_size(region, lamp, height_m=request.height_m, cell_m=max(request.cell_m, 0.01))
     offset = scene.surface_offset if scene is not None else None
     grid = region_grid(region, cell_m=max(request.cell_m, 0.01), surface_offset=offset)
     return plan_coverage(region, lamp, required_dose_j_per_m2, params, surface=grid, surface_offset=offset).path
