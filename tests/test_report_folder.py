@@ -49,7 +49,7 @@ def test_a_failure_mid_write_leaves_the_earlier_report(tmp_path: Path) -> None:
 
 
 def test_a_killed_run_leaves_a_marked_stage_that_the_next_run_removes(tmp_path: Path) -> None:
-    """A run killed mid-write leaves only a hidden stage holding INCOMPLETE.txt; the next run removes it."""
+    """A run killed mid-write leaves only a hidden stage holding .INCOMPLETE.txt; the next run removes it."""
     out = tmp_path / "out"
     code = (
         "import os, sys\n"
@@ -102,3 +102,13 @@ def test_usable_places_pass(tmp_path: Path) -> None:
     with staged_folder(tmp_path / "earlier") as stage:
         _write(stage, **{"report.json": "{}", "cells.csv": "", "heatmap.png": ""})
     check_out_dir(tmp_path / "earlier")
+
+
+def test_a_manifest_written_in_the_stage_holds_after_publishing(tmp_path: Path) -> None:
+    """SHA256SUMS drawn in the stage (the certificate's) lists exactly the published files: the marker is hidden."""
+    from app.io.manifest import folder_sha256, read_manifest, write_manifest
+
+    with staged_folder(tmp_path / "out") as stage:
+        _write(stage, **{"report.json": "{}", "cells.csv": "x"})
+        write_manifest(stage)
+    assert read_manifest(tmp_path / "out") == folder_sha256(tmp_path / "out")

@@ -182,7 +182,7 @@ def test_plan_fail_verdict_exits_3_with_pure_json(files: dict[str, Path], tmp_pa
     report = json.loads(r.stdout, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
     assert r.returncode == (0 if report["verdict"] == "pass" else 3)
     assert not (out / "dose_executed.npz").exists()  # replaced whole: no stale executed map beside a plan
-    assert not (out / "INCOMPLETE.txt").exists()
+    assert not (out / ".INCOMPLETE.txt").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no stage folder left
     mask = os.umask(0)
     os.umask(mask)

@@ -1,7 +1,7 @@
 """A report folder is whole or absent: checked before the run, built beside its place, then swapped in.
 
 A run writes its files into a hidden stage folder next to the target (``.out.incomplete-XXXX``, holding an
-``INCOMPLETE.txt`` that says what it is while it is being written), then exchanges it with the target in
+``.INCOMPLETE.txt`` that says what it is while it is being written), then exchanges it with the target in
 one rename (Linux ``renameat2(RENAME_EXCHANGE)``; elsewhere two renames). A kill or a full disk mid-write
 leaves the previous report untouched and at most a stage folder that says what it is; the next run to
 the same place removes stages whose process is gone. Files get the user's umask (``mkstemp`` would make
@@ -22,8 +22,8 @@ from pathlib import Path
 
 from app.exceptions import InputError
 
-MARKER = "INCOMPLETE.txt"
-"""The file a stage folder holds until it is published."""
+MARKER = ".INCOMPLETE.txt"
+"""The file a stage folder holds until it is published (hidden: a report's SHA256SUMS lists no hidden file)."""
 REPORT_FILE_PATTERNS = ("report.json", "*.npz", "*.png", "*.csv", "*.pdf", "SHA256SUMS", MARKER)
 """What a report folder may hold; a folder holding anything else is not replaced."""
 _RENAME_EXCHANGE = 2
