@@ -160,18 +160,22 @@ def _npz_bytes(maps: DoseMaps) -> bytes:
 def _cells_csv(maps: DoseMaps, required_dose_j_per_m2: float) -> bytes:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["x_m", "y_m", "z_m", "dose_j_per_m2", "inside_region", "below_required"])
+    w.writerow(["x_m", "y_m", "z_m", "dose_j_per_m2", "inside_region", "below_required", "source", "status"])
     for p, d, inside in zip(maps.grid.points_m, maps.grid_dose_j_per_m2, maps.grid.region_mask, strict=True):
-        w.writerow(
-            [
-                f"{p[0]:.4f}",
-                f"{p[1]:.4f}",
-                f"{p[2]:.4f}",
-                f"{d:.3f}",
-                int(inside),
-                int(inside and d < required_dose_j_per_m2),
-            ]
-        )
+        below = bool(inside and d < required_dose_j_per_m2)
+        status = "outside" if not inside else "below_required" if below else "dosed"
+        w.writerow([f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}", f"{d:.3f}", int(inside), int(below), "grid", status])
+    # The real surface's points (the verdict's when there is a world model): dosed, below D_req though a lamp
+    # can light them (a plan failure), unreachable by light (reported apart), or an object's (shown apart).
+    if maps.surface is not None and maps.surface_dose_j_per_m2 is not None:
+        region = maps.surface.region_mask
+        lost = maps.surface.unreachable if maps.surface.unreachable is not None else np.zeros_like(region)
+        for k, (p, d) in enumerate(zip(maps.surface.points_m, maps.surface_dose_j_per_m2, strict=True)):
+            below = bool(region[k] and not lost[k] and d < required_dose_j_per_m2)
+            status = ("object" if not region[k] else "unreachable_by_light" if lost[k]
+                      else "below_required" if below else "dosed")  # fmt: skip
+            w.writerow([f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}", f"{d:.3f}", int(region[k]), int(below), "surface",
+                        status])  # fmt: skip
     return buf.getvalue().encode()
 
 

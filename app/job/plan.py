@@ -123,17 +123,24 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     predicted, _, _ = dose_maps(
         lamp, grid, surface3d, required_dose_j_per_m2, occluder=occluder, apply_decay=request.lamp_decay, paths=paths
     )
-    if scene is not None and predicted.surface is not None and predicted.surface_dose_j_per_m2 is not None:
-        from app.job.shadow_plan import add_shadow_passes  # tilted passes for what the lanes leave in shadow
+    shadow_s = 0.0
+    for rnd in range(SHADOW_ROUNDS):  # tilted passes for what the lanes leave in shadow; again for what is left
+        if scene is None or predicted.surface is None or predicted.surface_dose_j_per_m2 is None:
+            break
+        if predicted.surface_verdict is not None and predicted.surface_verdict.passed:
+            break
+        from app.job.shadow_plan import add_shadow_passes
 
         shadow = add_shadow_passes(scene, region, lamp, required_dose_j_per_m2, predicted.surface,
-                                   predicted.surface_dose_j_per_m2, robot, paths)  # fmt: skip
+                                   predicted.surface_dose_j_per_m2, robot, paths,
+                                   finish=rnd == SHADOW_ROUNDS - 1)  # fmt: skip
         notes += shadow.notes
-        if shadow.paths is not paths or shadow.surface.unreachable is not None:
-            robot, paths = shadow.robot, shadow.paths
-            predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=occluder,
-                                        apply_decay=request.lamp_decay, paths=paths)  # fmt: skip
-        notes.append(f"shadow passes: {shadow.lamp_on_s:.1f} s lamp-on")
+        shadow_s += shadow.lamp_on_s
+        robot, paths = shadow.robot, shadow.paths
+        predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=occluder,
+                                    apply_decay=request.lamp_decay, paths=paths)  # fmt: skip
+    if shadow_s > 0:
+        notes.append(f"shadow passes: {shadow_s:.1f} s lamp-on in all")
     return JobPlan(
         request=request,
         lamp=lamp,
@@ -150,6 +157,9 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         planning_time_s=time.perf_counter() - t0,
     )
 
+
+SHADOW_ROUNDS = 3
+"""Shadow passes are planned on the predicted dose, then again on what the passes before left short."""
 
 TOUCH_UP_PAD_M = 0.01
 """A touch-up pass covers the under-dosed cells grown by this much (within the region) [m]."""

@@ -48,16 +48,19 @@ def add_shadow_passes(
     dose_j_per_m2: FloatArray,
     robot: RobotPlan | None,
     paths: list[LampPath],
+    *,
+    finish: bool = False,
 ) -> ShadowAddition:
     """Plan tilted passes for the samples the plan leaves below D_req and append them to the job.
 
     Passes the robot cannot fly (no IK from any of the job's base poses, or the arm would hit a box) are
-    dropped and their samples count as unreachable by light, with a note.
+    dropped and their samples count as unreachable by light, with a note. ``finish``: see
+    :func:`app.planning.shadow_passes.plan_shadow_passes`.
     """
     boxes = obstacle_boxes(scene.cloud.points_m, region.polygon_world_m)
     sp = plan_shadow_passes(
         lamp, surface, dose_j_per_m2, required_dose_j_per_m2, occluder=scene.occluder, up=region.plane.normal,
-        boxes=boxes,
+        boxes=boxes, finish=finish,
     )  # fmt: skip
     unreachable = sp.unreachable.copy()
     notes = list(sp.notes)

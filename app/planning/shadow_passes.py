@@ -132,6 +132,7 @@ def plan_shadow_passes(
     boxes: list[ObstacleBox] = (),  # type: ignore[assignment]
     margin: float = 1.15,
     params: ShadowPassParams | None = None,
+    finish: bool = False,
 ) -> ShadowPlan:
     """Tilted passes bringing every region sample below D_req to ≥ D_req × margin, where any pose can.
 
@@ -140,7 +141,7 @@ def plan_shadow_passes(
     line's integral ∫E ds at every sample of the group (shadows by the occluder). Greedily the line that
     brings the most remaining samples to their deficit at a speed ≥ the minimum is taken, trimmed to those
     samples, at the speed the most demanding of them needs; its dose is added to all, until no line helps.
-    Samples that no candidate line lights at all are unreachable by light.
+    Samples that no candidate line lights at all are unreachable by light (as are those ``surface`` marks so).
 
     Args:
         lamp: The lamp model.
@@ -153,12 +154,15 @@ def plan_shadow_passes(
         margin: Passes aim at D_req × margin (more than the lanes' 1.05: a pass's dose lies in penumbrae, where
             the accumulator's 4 mm sub-steps and this search's 5 mm line samples differ by up to ~12 %).
         params: Search settings.
+        finish: Samples that need a pass slower than the slowest get repeated slowest passes (the last round);
+            without it they are left for a later round.
     """
     prm = params or ShadowPassParams()
     up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     dose = np.asarray(dose_j_per_m2, dtype=np.float64).copy()
-    under = np.flatnonzero(surface.region_mask & (dose < required_dose_j_per_m2))
-    unreachable = np.zeros(surface.count, dtype=bool)
+    known = np.zeros(surface.count, dtype=bool) if surface.unreachable is None else surface.unreachable
+    under = np.flatnonzero(surface.region_mask & (dose < required_dose_j_per_m2) & ~known)
+    unreachable = known.copy()
     if under.size == 0:
         return ShadowPlan(passes=(), unreachable=unreachable)
     e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -209,8 +213,13 @@ def plan_shadow_passes(
                 score = float(rate[j] / np.linalg.norm(line[1] - line[0]))
                 if best is None or score > best[0]:
                     best = (score, line, axis, across, todo & (v_own >= v_sorted[j]))
-            if best is None:  # the rest would need passes slower than the slowest: left below D_req
-                break
+            if best is None:  # the rest would need passes slower than the slowest
+                if not finish:
+                    break  # left for a later round, planned on the dose these passes give
+                line, axis, across, integral = max(cands, key=lambda c: float(np.sum(todo & (c[3] > 0))))
+                if not np.any(todo & (integral > 0)):
+                    break
+                best = (0.0, line, axis, across, todo & (integral > 0))  # at the slowest speed, again if need be
             _, line, axis, across, ok = best
             # Trimmed to the points it serves (their extent along the line, plus the overrun), then timed.
             ext = (pts[ok] - line[0]) @ across
