@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -63,6 +64,10 @@ class JobRequest:
             check_k(self.k_m2_per_j)
         if not 0.001 <= self.cell_m <= 0.05:
             raise InputError(f"cell size {self.cell_m} m is not allowed: use 0.001 … 0.05 m")
+        if self.base_pose_xy_yaw is not None and not (
+            len(self.base_pose_xy_yaw) == 3 and all(math.isfinite(float(v)) for v in self.base_pose_xy_yaw)
+        ):  # a NaN there kept the arm solver iterating for minutes
+            raise InputError(f"base pose {tuple(self.base_pose_xy_yaw)} must be three finite numbers (x, y, yaw)")
         object.__setattr__(self, "corners_world_m", np.asarray(self.corners_world_m, dtype=np.float64))
 
     def coverage_params(self) -> CoverageParams:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import Literal
 
@@ -229,6 +230,8 @@ class LampIk:
             if it >= n_min and err_p < prm.position_tol_m and err_a < prm.axis_tol_rad:
                 return q, err_p, err_a, False
             history.append(err_p + w * err_a)
+            if not math.isfinite(history[-1]):
+                break  # a non-finite configuration: no step can recover it
             if not settle and it >= 12 and history[-1] > 0.97 * history[-11]:
                 break  # stalled (out of reach or against a limit): stop early, the caller classifies it
             rot_err = c * (ang / s) if s > 1e-12 else (R[:, 0] * ang if ang > 1.0 else np.zeros(3))
@@ -291,6 +294,8 @@ class LampIk:
         """Solve one lamp target (base frame). Returns q (8,), reason, position error [m], axis error [rad]."""
         p_t = np.asarray(position_m, dtype=np.float64).reshape(3)
         a_t = np.asarray(axis, dtype=np.float64).reshape(3)
+        if not (np.all(np.isfinite(p_t)) and np.all(np.isfinite(a_t)) and np.linalg.norm(a_t) > 0):
+            raise InputError(f"lamp target {p_t.tolist()} along {a_t.tolist()} is not finite: nothing to solve")
         a_t = a_t / np.linalg.norm(a_t)
         prm = self.params
         if self.beyond_reach(p_t, a_t):
