@@ -152,6 +152,8 @@ def _npz_bytes(maps: DoseMaps) -> bytes:
             surface_dose_j_per_m2=maps.surface_dose_j_per_m2,
             surface_inside=maps.surface.region_mask,
         )
+        if maps.surface.unreachable is not None:  # the report's picture marks them apart (issue 13)
+            arrays["surface_unreachable"] = maps.surface.unreachable
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # pyright: ignore[reportArgumentType]
     return buf.getvalue()

@@ -22,6 +22,7 @@ from app.job.ros_scene import load_job_scene, robot_backend
 from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
 from app.ui import memory
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
+from app.ui.surface_mesh import SurfaceDoseMesh
 from app.ui.history_panel import HistoryPanel
 from app.ui.listen import check_listen_address, moved_port_note
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
@@ -104,6 +105,7 @@ class UvApp:
         self.safety = SafetyPanel(server, self.session)  # first: its banner heads the menu
         self.panel = Panel(server, has_voxels=True)
         self.heatmap = HeatmapLayer(server)
+        self.surface_mesh = SurfaceDoseMesh(server)
         self.sensors = SensorPanel(server, self.session)
         self.history = HistoryPanel(server, self.session.station)
         self._path_nodes: list[Any] = []
@@ -274,6 +276,7 @@ class UvApp:
             node.remove()
         self._path_nodes.clear()
         self.heatmap.clear()
+        self.surface_mesh.clear()
         self.panel.show_plan_text("")
         self.panel.show_result_text("")
         self.panel.show_progress(0.0)
@@ -317,6 +320,7 @@ class UvApp:
                 self._path_nodes.extend(self._draw_part(k, part))
             self.panel.show_plan_text(plan_summary(plan))
             self._show_dose(plan.predicted.grid, plan.predicted.grid_dose_j_per_m2, plan.required_dose_j_per_m2)
+            self._show_surface(plan, plan.predicted.surface_dose_j_per_m2, force=True)
         if self.plan_timing is not None and self.plan_timing.plan_sent_at_s is None:
             self.plan_timing.plan_sent_at_s, self.plan_timing.plan_segments = time.time(), self._lanes_drawn
 
@@ -341,6 +345,13 @@ class UvApp:
     def _show_dose(self, samples: Any, dose: npt.ArrayLike, required_dose_j_per_m2: float) -> None:
         self.heatmap.show(samples, dose, HeatmapStyle(required_dose_j_per_m2=required_dose_j_per_m2))
 
+    def _show_surface(self, plan: Any, dose: Any, *, force: bool = False) -> None:
+        """The real surface's dose on the reconstructed mesh, with failing and unreachable points (≤ 2.5 Hz)."""
+        occ = getattr(self.scene, "occluder", None) if plan.predicted.surface is not None else None
+        if dose is not None and hasattr(occ, "vertices_m"):
+            self.surface_mesh.show(occ.vertices_m, occ.triangles, plan.predicted.surface, dose,  # type: ignore[union-attr]
+                                   HeatmapStyle(required_dose_j_per_m2=plan.required_dose_j_per_m2), force=force)  # fmt: skip
+
     def _show_live(self) -> None:
         s = self.session
         execution, plan = s.execution, s.plan
@@ -349,6 +360,8 @@ class UvApp:
         self._live_ticks += 1
         with self.server.atomic():
             self._show_dose(plan.predicted.grid, execution.dose_j_per_m2, plan.required_dose_j_per_m2)
+            acc = execution.acc_surface
+            self._show_surface(plan, None if acc is None else acc.dose_j_per_m2, force=execution.state.finished)
             state = execution.state
             if state.q is not None and (self._live_ticks % ROBOT_EVERY_N_TICKS == 0 or state.finished):
                 self.view.set_robot(state.q, state.T_world_base)
