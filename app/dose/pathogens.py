@@ -135,7 +135,8 @@ def pathogen_library() -> dict[str, Pathogen]:
         )
     }
     # guv-calcs files SARS-CoV-2 under "Human coronavirus" (with 229E, OC43, NL63): its strains get their own entries.
-    sars = df[(df["Species"] == "Human coronavirus") & df["Strain"].astype(str).str.contains("SARS-CoV-2", regex=False)]
+    strain = pd.Series(df["Strain"]).astype(str)
+    sars = pd.DataFrame(df[(df["Species"] == "Human coronavirus") & strain.str.contains("SARS-CoV-2", regex=False)])
     df = pd.concat([df, sars.assign(Species=SARS_COV_2)])
     for (species, medium, wl), group in df.groupby(["Species", "Medium", "wavelength [nm]"]):  # pyright: ignore[reportGeneralTypeIssues]
         k = group["k1 [cm2/mJ]"].astype(float).to_numpy() * 0.1  # pyright: ignore[reportAttributeAccessIssue]

@@ -126,7 +126,7 @@ def _read_open3d(path: Path) -> tuple[FloatArray, npt.NDArray[np.uint8] | None]:
     else:
         expected = check_xyz_rows(path, data)
     with _quiet_open3d():
-        pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
+        pc = o3d.io.read_point_cloud(path, remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pc.points, dtype=np.float64)
     if pts.shape[0] != expected:
         raise CloudError(
