@@ -19,7 +19,7 @@ def written(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.random.default_rng(0).uniform(-1, 1, (100, 3))))
     out = {}
     for name, ascii_ in (("b.ply", False), ("a.ply", True), ("b.pcd", False), ("a.pcd", True)):
-        o3d.io.write_point_cloud(str(d / name), pc, write_ascii=ascii_)
+        o3d.io.write_point_cloud(d / name, pc, write_ascii=ascii_)
         out[name] = (d / name).read_bytes()
     return out
 

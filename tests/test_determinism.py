@@ -32,9 +32,9 @@ def table_scene(tmp_path_factory: pytest.TempPathFactory):
 SMALL_PATCH = np.array([[0.5, -0.1, 0.72], [0.7, -0.1, 0.72], [0.7, 0.1, 0.72], [0.5, 0.1, 0.72]])
 
 
-def _run(scene, out: Path, corners: np.ndarray | None = None, **kw: float) -> dict:
+def _run(scene, out: Path, corners: np.ndarray | None = None, *, cell_m: float = 0.005) -> dict:
     corners = auto_corners(scene.cloud) if corners is None else corners
-    request = JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola", **kw)
+    request = JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola", cell_m=cell_m)
     plan = plan_job(scene, request)
     result = execute_job(plan, time_scale=math.inf, scene=scene).wait()
     report = write_report(out, plan, result, build_report(plan, result), images=False)

@@ -94,7 +94,7 @@ def _valid_cloud_bytes() -> dict[str, bytes]:
     out = {}
     for name, ascii_ in (("bin.ply", False), ("ascii.ply", True), ("bin.pcd", False), ("ascii.pcd", True)):
         path = _CLOUD_DIR / name
-        assert o3d.io.write_point_cloud(str(path), pc, write_ascii=ascii_)
+        assert o3d.io.write_point_cloud(path, pc, write_ascii=ascii_)
         out[name] = path.read_bytes()
     return out
 

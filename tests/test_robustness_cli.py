@@ -37,12 +37,12 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out: dict[str, Path] = {"table": d / "table.npz"}
     for name, ascii_ in (("ply", False), ("pcd", True)):
         full = d / f"table.{name}"
-        o3d.io.write_point_cloud(str(full), pc, write_ascii=ascii_)
+        o3d.io.write_point_cloud(full, pc, write_ascii=ascii_)
         data = full.read_bytes()
         (d / f"half.{name}").write_bytes(data[: len(data) // 2])
         out[f"half_{name}"] = d / f"half.{name}"
     ascii_ply = d / "ascii.ply"
-    o3d.io.write_point_cloud(str(ascii_ply), pc, write_ascii=True)
+    o3d.io.write_point_cloud(ascii_ply, pc, write_ascii=True)
     lines = ascii_ply.read_text().splitlines()
     lines[len(lines) // 2] = "0.5 oops 0.72"
     (d / "badtoken.ply").write_text("\n".join(lines) + "\n")
