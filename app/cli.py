@@ -302,6 +302,12 @@ def _summary(r: dict, out: Path) -> str:
         f"verdict        {r['verdict'].upper()}"
         + (f", failing area {r['failing_area_m2'] * 1e4:.1f} cm²" if r["verdict"] != "pass" else "")
     )
+    final = r.get("executed", r.get("predicted", {}))
+    if final.get("unreachable_by_light_cells"):  # reported apart, not failed (issue 13)
+        lines.append(
+            f"unreachable    {final['unreachable_by_light_cells']} surface points no lamp pose lights,"
+            f" {final['unreachable_by_light_area_m2'] * 1e4:.1f} cm² (listed in cells.csv, marked in the picture)"
+        )
     if "sensors" in r:
         s = r["sensors"]
         lines.append(f"UV sensors     {s['verdict']} (measured/model ratio {s['ratio_min']} … {s['ratio_max']})")

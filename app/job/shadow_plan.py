@@ -103,16 +103,23 @@ def _fly(
     from app.robot.ik import LampIk
     from app.robot.lamp_timing import time_lamp_path
 
-    bases = [p.T_world_base for p in robot.parts] + [robot.trajectory.Ts_world_base[-1]]
-    iks = [LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
-           for T in bases]  # fmt: skip
+    stands = [p.T_world_base for p in robot.parts] + [robot.trajectory.Ts_world_base[-1]]
     motions, dropped = [], []
     for p in passes:
         mid = p.waypoints.positions_m.mean(axis=0)
-        order = np.argsort([np.linalg.norm(T[:2, 3] - mid[:2]) for T in bases])
-        for b in order:
+        # The job's base poses, each also slid along its heading to beside the pass (a sweep's base drives
+        # along the table: the same line of floor, free of the table), nearest first.
+        cands = []
+        for T in stands:
+            heading = T[:3, 0] / np.linalg.norm(T[:3, 0])
+            slid = T.copy()
+            slid[:3, 3] += heading * float((mid - T[:3, 3]) @ heading)
+            cands += [slid, T]
+        cands.sort(key=lambda T: float(np.linalg.norm(T[:2, 3] - mid[:2])))
+        for T in cands:
+            ik = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
             try:
-                motions.append(time_lamp_path(iks[b], p.waypoints, bases[b]).trajectory)
+                motions.append(time_lamp_path(ik, p.waypoints, T).trajectory)
                 break
             except UnreachableError:
                 continue
