@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -14,15 +14,20 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 
 
-@pytest.fixture(autouse=True)
-def uvbot_data_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """Every test's history database and report folders live in a temporary data directory, never the user's;
-    the UV-C arming countdown is short (0.2 s instead of 10 s) unless a test sets it."""
+@pytest.fixture(scope="session", autouse=True)
+def uvbot_data_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Every test's history and report folders are in a temporary data dir, never the user's; arming 0.2 s.
+
+    The UV-C arming countdown is short (0.2 s instead of 10 s) unless a test sets it. Session-scoped so
+    that it is in place before module-scoped fixtures start an app (a function-scoped
+    one would come after them).
+    """
     path = tmp_path_factory.mktemp("uvbot-data")
-    monkeypatch.setenv("UVBOT_DATA_DIR", str(path))
-    monkeypatch.delenv("UVBOT_DB", raising=False)
-    monkeypatch.setenv("UVBOT_ARMING_DELAY", "0.2")
-    return path
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("UVBOT_DATA_DIR", str(path))
+        mp.delenv("UVBOT_DB", raising=False)
+        mp.setenv("UVBOT_ARMING_DELAY", "0.2")
+        yield path
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
