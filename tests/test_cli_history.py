@@ -32,9 +32,11 @@ def _plan(table_cloud: Path, *extra: str) -> list[str]:
 
 
 def test_intrusion_resumes_by_itself_passes_and_is_recorded(
-    table_cloud: Path, uvbot_data_dir: Path, capsys: pytest.CaptureFixture[str]
+    table_cloud: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """--intrusion-at: lamp off, the CLI resumes once clear after the countdown, PASS; history and report say so."""
+    uvbot_data_dir = tmp_path / "data"
+    monkeypatch.setenv("UVBOT_DATA_DIR", str(uvbot_data_dir))
     args = _plan(table_cloud, "--surface", "ward 3, bed table 2", "--intrusion-at", "8", "--intrusion-for", "0.3")
     assert main([*args, "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
