@@ -96,3 +96,21 @@ def test_inside_of_mug_is_reported_unreachable_not_hidden(demo: Scene) -> None:
     assert v.to_dict()["unreachable_by_light_cells"] == lost
     assert v.unreachable_area_m2 == pytest.approx(lost * 2.5e-5)
     assert not judge(surf, np.where(served, 100.0, dose), 79.7).passed  # without the split they fail
+
+
+def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
+    """The demo table with its mug and box: PASS on its real surface, executed (shadow passes flown by the arm)."""
+    import math
+
+    from app.job import JobRequest, execute_job, plan_job
+    from app.world.surface_helpers import auto_corners
+
+    request = JobRequest(corners_world_m=auto_corners(demo.cloud), pathogen="ebola", reduction_percent=99.9)
+    plan = plan_job(demo, request)
+    assert any("shadow passes" in n for n in plan.notes)
+    result = execute_job(plan, time_scale=math.inf, scene=demo).wait()
+    v = result.executed.surface_verdict
+    assert v is not None and v.passed, v.to_dict()
+    assert v.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
+    lost = result.executed.surface.unreachable  # type: ignore[union-attr]
+    assert lost is not None and 0 < v.unreachable_area_m2 < 0.02  # reported, a few percent of the table at most

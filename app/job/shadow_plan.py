@@ -23,6 +23,9 @@ if TYPE_CHECKING:
 
 FloatArray = npt.NDArray[np.float64]
 
+SLIDE_STEP_M = 0.25
+"""A pass's base pose is a job's base pose slid along its heading by a multiple of this [m]."""
+
 SETTLE_S = 1.0
 """The arm holds still this long before a pass's lamp goes on (as before every lamp path of the job) [s]."""
 
@@ -104,28 +107,33 @@ def _fly(
     from app.robot.lamp_timing import time_lamp_path
 
     stands = [p.T_world_base for p in robot.parts] + [robot.trajectory.Ts_world_base[-1]]
-    motions, dropped = [], []
+    iks: dict[tuple[int, int], object] = {}
+    flown, dropped = [], []
     for p in passes:
         mid = p.waypoints.positions_m.mean(axis=0)
         # The job's base poses, each also slid along its heading to beside the pass (a sweep's base drives
-        # along the table: the same line of floor, free of the table), nearest first.
+        # along the table: the same line of floor, free of the table) in SLIDE_STEP_M steps, so that
+        # neighbouring passes share a stand; nearest first.
         cands = []
-        for T in stands:
+        for i, T in enumerate(stands):
             heading = T[:3, 0] / np.linalg.norm(T[:3, 0])
-            slid = T.copy()
-            slid[:3, 3] += heading * float((mid - T[:3, 3]) @ heading)
-            cands += [slid, T]
-        cands.sort(key=lambda T: float(np.linalg.norm(T[:2, 3] - mid[:2])))
-        for T in cands:
-            ik = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
+            for step in {0, int(round(float((mid - T[:3, 3]) @ heading) / SLIDE_STEP_M))}:
+                slid = T.copy()
+                slid[:3, 3] += heading * step * SLIDE_STEP_M
+                cands.append(((i, step), slid))
+        cands.sort(key=lambda c: float(np.linalg.norm(c[1][:2, 3] - mid[:2])))
+        for key, T in cands:
+            if key not in iks:
+                iks[key] = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
             try:
-                motions.append(time_lamp_path(ik, p.waypoints, T).trajectory)
+                flown.append((key, time_lamp_path(iks[key], p.waypoints, T).trajectory))  # type: ignore[arg-type]
                 break
             except UnreachableError:
                 continue
         else:
             dropped.append(p)
-    return motions, dropped
+    flown.sort(key=lambda f: f[0])  # stand by stand, along each: one drive per stand
+    return [m for _, m in flown], dropped
 
 
 def _append(
