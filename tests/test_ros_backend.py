@@ -19,8 +19,10 @@ from app.exceptions import RobotFaultError
 from app.job import JobRequest, execute_job, plan_job
 from tests.ros_rig import RosRig, SimRobot, start_sim_robot
 
-STRIP = np.array([[0.5, -0.25, 0.72], [0.7, -0.25, 0.72], [0.7, 0.25, 0.72], [0.5, 0.25, 0.72]])
-"""A 0.2 × 0.5 m strip of the demo table, covered from the base at the scan (a ~24 s job)."""
+PATCH = np.array([[0.6, -0.1, 0.72], [0.8, -0.1, 0.72], [0.8, 0.1, 0.72], [0.6, 0.1, 0.72]])
+"""A 0.2 × 0.2 m patch of the demo table, covered from one base pose (a ~13 s job)."""
+BASE = (0.1, 0.0, 0.0)
+"""10 cm ahead of the base at the scan: the run first drives there on /cmd_vel (arm tucked)."""
 
 
 @pytest.fixture(scope="module")
@@ -46,9 +48,23 @@ def scanned(fetch):
     from app.job.ros_scene import load_job_scene
 
     scene = load_job_scene("ros", fetch)
-    request = JobRequest(corners_world_m=STRIP, reduction_percent=99.9, pathogen="ebola", base_pose_xy_yaw=(0, 0, 0),
-                         cell_m=0.01)  # fmt: skip
-    return scene, plan_job(scene, request)
+    request = JobRequest(corners_world_m=PATCH, reduction_percent=99.9, pathogen="ebola", base_pose_xy_yaw=BASE,
+                         drive_along=False, cell_m=0.01)  # fmt: skip
+    return scene, _lamp_off_at_the_end(plan_job(scene, request))
+
+
+def _lamp_off_at_the_end(plan):
+    """The plan with its lamp off for the last two samples (20 ms), for both robots alike.
+
+    The simulator keeps the lamp of the last sample on while its lagging joints settle after the trajectory's
+    end (up to ~1 s at the last pose), the ROS run switches it off at the end: a plan ending with the lamp on
+    would compare the simulator's settling, not the two runs of the plan.
+    """
+    traj = plan.robot.trajectory
+    lamp_on = traj.lamp_on.copy()
+    lamp_on[-2:] = False
+    robot = dataclasses.replace(plan.robot, trajectory=dataclasses.replace(traj, lamp_on=lamp_on))
+    return dataclasses.replace(plan, robot=robot)
 
 
 def test_job_end_to_end_matches_simulator(fetch, scanned, tmp_path: Path):
@@ -63,6 +79,7 @@ def test_job_end_to_end_matches_simulator(fetch, scanned, tmp_path: Path):
     assert on_ros is not None
     assert on_sim is not None
     assert not on_ros.stopped_early
+    assert any("moved from the measured pose" in n for n in on_ros.notes)  # the drive to the job's start
     ros, sim = on_ros.executed.grid_dose_j_per_m2, on_sim.executed.grid_dose_j_per_m2
     print(f"executed dose on ROS / simulator: mean {ros.mean():.2f} / {sim.mean():.2f}, min {ros.min():.2f}"
           f" / {sim.min():.2f} J/m², median cell difference {np.median(np.abs(ros - sim) / sim):.2%}")  # fmt: skip

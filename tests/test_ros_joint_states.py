@@ -64,6 +64,32 @@ def test_robot_check_reports_topics_rate_and_runstop(ros_rig: RosRig, split_robo
     assert report["topics"]["/joint_states"]["found"] == "sensor_msgs/JointState"
 
 
+def test_an_error_in_the_dose_stream_stops_the_robot_and_is_raised(ros_rig: RosRig, split_robot: SimRobot):
+    """on_state raising (a fault of the job layer) 0.5 s in: the run stops at once, goal cancelled, the error raised."""
+    from app.ros.backend import RosFetch
+
+    fetch = RosFetch(ros_rig.url)
+    states: list[MeasuredState] = []
+
+    def on_state(s: MeasuredState) -> None:
+        states.append(s)
+        if len(states) == 50:
+            raise RuntimeError("accumulator failed")
+
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError, match="accumulator failed"):
+            fetch.run_job(_hold(np.asarray(INITIAL_POSE), 10.0), on_state=on_state)
+    finally:
+        fetch.close()
+    assert time.monotonic() - t0 < 5.0
+    assert len(states) == 50
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and split_robot.events("goal")[-1]["outcome"] != "preempted":
+        time.sleep(0.05)
+    assert split_robot.events("goal")[-1]["outcome"] == "preempted"
+
+
 def test_joint_states_that_stop_end_the_run(ros_rig: RosRig, split_robot: SimRobot):
     """The robot's joint states stop 1 s into a run: the run ends within the timeout, stopped, saying why."""
     from app.ros.backend import RosFetch

@@ -213,14 +213,18 @@ class RosFetch:
             T_wb = T_world_odom @ mon.odom.T_odom_base(sample.stamp_s)
             states.put(MeasuredState(t_s=t, q=sample.q, T_world_base=T_wb, lamp_on=bool(mon.lamp_on)))
 
-        consumer = threading.Thread(target=_consume, args=(states, on_state), name="uvbot-ros-states", daemon=True)
+        failed: list[BaseException] = []  # what on_state raised (the job layer's own stop, a fault): re-raised here
+        consumer = threading.Thread(target=_consume, args=(states, on_state, failed, self._stop),
+                                    name="uvbot-ros-states", daemon=True)  # fmt: skip
         consumer.start()
         mon.add_listener(listen)
         goal = Goal(self._arm, goal_message(trajectory, prm.arm_joints, t0))
         goal.send()
         tracker = BaseTracker(trajectory, lag_s=self.controller_lag_s if on_state is not None else 0.0,
                               max_linear_m_per_s=prm.max_linear_m_per_s,
-                              max_angular_rad_per_s=prm.max_angular_rad_per_s)  # fmt: skip
+                              max_angular_rad_per_s=prm.max_angular_rad_per_s,
+                              position_tolerance_m=prm.position_tolerance_m,
+                              yaw_tolerance_rad=prm.yaw_tolerance_rad)  # fmt: skip
         try:
             fault, stopped = self._stream(trajectory, goal, tracker, t0, T_world_odom)
         finally:
@@ -228,6 +232,8 @@ class RosFetch:
             mon.remove_listener(listen)
             states.put(None)
             consumer.join(timeout=30.0)
+        if failed:
+            raise failed[0]
         t_last = last["t"] if math.isfinite(last["t"]) else 0.0
         first = last["first"] if math.isfinite(last["first"]) else t_last
         n = int(last["n"])
@@ -311,14 +317,27 @@ class RosFetch:
             time.sleep(0.02)
 
 
-def _consume(states: queue.Queue[MeasuredState | None], on_state: StateCallback | None) -> None:
-    """Hand the measured states on outside roslibpy's thread (the dose accumulates here)."""
+def _consume(
+    states: queue.Queue[MeasuredState | None],
+    on_state: StateCallback | None,
+    failed: list[BaseException],
+    stop: threading.Event,
+) -> None:
+    """Hand the measured states on outside roslibpy's thread (the dose accumulates here).
+
+    What on_state raises stops the run (as it would the simulator's) and is kept in ``failed``; later states
+    are dropped.
+    """
     while True:
         s = states.get()
         if s is None:
             return
-        if on_state is not None:
-            on_state(s)
+        if on_state is not None and not failed:
+            try:
+                on_state(s)
+            except BaseException as exc:
+                failed.append(exc)
+                stop.set()
 
 
 def _failed(fault: str) -> RunOutcome:
