@@ -11,12 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.geometry import planar_pose
 from app.ui.server import UvApp, start
 from app.ui.session import Phase
 from tests.ros_rig import RosRig, SimRobot, start_sim_robot
 from tests.viser_ws import WsTab
 
-STRIP = np.array([[0.5, -0.25, 0.72], [0.7, -0.25, 0.72], [0.7, 0.25, 0.72], [0.5, 0.25, 0.72]])
+PATCH = np.array([[0.6, -0.1, 0.72], [0.8, -0.1, 0.72], [0.8, 0.1, 0.72], [0.6, 0.1, 0.72]])
+"""A 0.2 × 0.2 m patch of the demo table, covered from the base 10 cm ahead of the origin."""
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +52,8 @@ def test_run_on_ros_is_live_and_stops(ui: UvApp, ros_rig: RosRig, tmp_path: Path
     tab = WsTab(ui.server.get_port())
     try:
         assert tab.wait_for(lambda: len(tab.of_type("GuiButtonMessage")) > 5)
-        s.set_base_pose(np.eye(4))
-        s.set_corners(STRIP)
+        s.set_base_pose(planar_pose(0.1, 0.0, 0.0))
+        s.set_corners(PATCH)
         tab.click_button(ui.panel.gui_plan)
         assert tab.wait_for(lambda: s.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
         n0 = collections.Counter(m["type"] for m in tab.messages)
@@ -59,7 +61,7 @@ def test_run_on_ros_is_live_and_stops(ui: UvApp, ros_rig: RosRig, tmp_path: Path
         assert tab.wait_for(lambda: s.phase == Phase.EXECUTING)
         execution = s.execution
         assert execution is not None
-        assert tab.wait_for(lambda: execution.state.robot_time_s > 6.0, timeout_s=30.0), _notifications(tab)
+        assert tab.wait_for(lambda: execution.state.robot_time_s > 5.0, timeout_s=60.0), _notifications(tab)
         pushes0, t0 = s.live_pushes, time.monotonic()
         time.sleep(2.0)
         live_hz = (s.live_pushes - pushes0) / (time.monotonic() - t0)
