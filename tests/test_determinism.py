@@ -32,9 +32,14 @@ def table_scene(tmp_path_factory: pytest.TempPathFactory):
 SMALL_PATCH = np.array([[0.5, -0.1, 0.72], [0.7, -0.1, 0.72], [0.7, 0.1, 0.72], [0.5, 0.1, 0.72]])
 
 
-def _run(scene, out: Path, corners: np.ndarray | None = None, *, cell_m: float = 0.005) -> dict:
+def _run(
+    scene, out: Path, corners: np.ndarray | None = None, *, cell_m: float = 0.005, real_surface_dose: bool = True
+) -> dict:
     corners = auto_corners(scene.cloud) if corners is None else corners
-    request = JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola", cell_m=cell_m)
+    request = JobRequest(
+        corners_world_m=corners, reduction_percent=99.9, pathogen="ebola", cell_m=cell_m,
+        real_surface_dose=real_surface_dose,
+    )  # fmt: skip
     plan = plan_job(scene, request)
     result = execute_job(plan, time_scale=math.inf, scene=scene).wait()
     report = write_report(out, plan, result, build_report(plan, result), images=False)
@@ -57,10 +62,12 @@ def test_demo_job_with_auto_corners_is_reproducible(tmp_path: Path) -> None:
     """The issue's case: `plan --scene demo --corners auto --pathogen ebola --reduction 99.9 --execute` twice.
 
     Five such runs gave three results (the two sides in either order, executed minimum 1.757, 1.781 or
-    2.439 J/m²) before auto-corners' RANSAC was seeded.
+    2.439 J/m²) before auto-corners' RANSAC was seeded. Judged on the plane grid (no real-surface map, so
+    no shadow passes: those take minutes on the demo table) to keep the test short.
     """
     scene = load_scene("demo")
-    _assert_same(_run(scene, tmp_path / "a"), _run(scene, tmp_path / "b"), tmp_path)
+    first = _run(scene, tmp_path / "a", real_surface_dose=False)
+    _assert_same(first, _run(scene, tmp_path / "b", real_surface_dose=False), tmp_path)
 
 
 def _assert_same(first: dict, second: dict, tmp_path: Path) -> None:
