@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 from app.ui import memory
 
 
@@ -14,5 +12,5 @@ def test_release_and_schedule_do_not_fail() -> None:
     for _ in range(20):
         memory.schedule_release(0.2)
     assert len(memory._pending) == 1
-    time.sleep(0.5)
+    memory._pending[0].join(timeout=30.0)  # a full collection of a large test process takes a while
     assert not memory._pending[0].is_alive()
