@@ -28,8 +28,8 @@ class BaseTracker:
         max_linear_m_per_s: float = 0.6,
         max_angular_rad_per_s: float = 1.5,
         k_x_per_s: float = 2.0,
-        k_y_per_m2: float = 20.0,
-        k_theta_per_m: float = 4.0,
+        k_y_per_m2: float = 40.0,
+        k_theta_per_m: float = 10.0,
         position_tolerance_m: float = 0.02,
         yaw_tolerance_rad: float = 0.03,
     ) -> None:
