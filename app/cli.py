@@ -227,7 +227,8 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
     if args.execute:
         from app.history.commands import guard_for
 
-        execution = execute_job(plan, time_scale=math.inf, scene=scene, interlocks=guard_for(args), backend=backend)
+        guard = guard_for(args, backend)
+        execution = execute_job(plan, time_scale=math.inf, scene=scene, interlocks=guard, backend=backend)
         progress.watch(execution, planned_s=plan.planned_duration_s, required_dose_j_per_m2=plan.required_dose_j_per_m2)
         try:
             result = execution.wait()

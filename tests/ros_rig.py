@@ -78,8 +78,11 @@ class RosRig:
 
 
 @pytest.fixture(scope="session")
-def ros_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RosRig]:
-    """A real roscore + rosbridge_server on free ports (skipped with the reason when the rig is absent)."""
+def ros_rig(shared_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RosRig]:
+    """A real roscore + rosbridge_server on free ports (skipped with the reason when the rig is absent).
+
+    It reads ../shared (the rig), so it takes the shared_dir fixture: its tests carry the ``shared`` marker.
+    """
     if not (RIG_SRC / "start.sh").is_file():
         pytest.skip(f"the ROS test rig {RIG_SRC} is absent (users don't have ../shared; CI does)")
     if not (BUILD / "env.sh").is_file():

@@ -7,7 +7,7 @@ import datetime as dt
 import json
 import re
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.exceptions import InputError
 from app.history.paths import reports_dir
@@ -15,6 +15,10 @@ from app.history.record import job_block, record_run
 from app.history.store import JobHistory
 from app.io.manifest import check_folder, read_manifest
 from app.job.interlocks import DEFAULT_MAX_LAMP_ON_S, InterlockGuard, InterlockParams, SimulatedIntrusion
+from app.job.ros_scene import watch_area
+
+if TYPE_CHECKING:
+    from app.ros.backend import RosFetch
 
 
 def _seconds(text: str) -> float:
@@ -49,13 +53,18 @@ def add_plan_args(p: argparse.ArgumentParser) -> None:
                    help="how long the simulated person stays in the area [s] (default 5)")  # fmt: skip
 
 
-def guard_for(args: argparse.Namespace) -> InterlockGuard:
-    """The interlocks of a CLI run: the countdown, the lamp-on limit, a simulated person; resumes by itself."""
+def guard_for(args: argparse.Namespace, backend: RosFetch | None = None) -> InterlockGuard:
+    """The interlocks of a CLI run: the countdown, the lamp-on limit, a simulated person; resumes by itself.
+
+    On a robot on ROS (``backend``), its presence topic and base laser report to the guard's area monitor.
+    """
     kw: dict[str, Any] = {"max_lamp_on_s": args.max_lamp_on, "auto_resume": True}
     if args.arming_delay is not None:
         kw["arming_delay_s"] = args.arming_delay
     sources = () if args.intrusion_at is None else (SimulatedIntrusion(args.intrusion_at, args.intrusion_for),)
-    return InterlockGuard(InterlockParams(**kw), sources=sources)
+    guard = InterlockGuard(InterlockParams(**kw), sources=sources)
+    watch_area(backend, guard.monitor)
+    return guard
 
 
 def _slug(text: str) -> str:

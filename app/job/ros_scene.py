@@ -10,7 +10,9 @@ from app.exceptions import InputError
 from app.job.scene import Scene, load_scene
 
 if TYPE_CHECKING:
+    from app.job.interlocks import AreaMonitor
     from app.ros.backend import RosFetch
+    from app.ros.presence import RosAreaWatch
 
 
 def robot_backend(robot: str = "sim", profile_path: str | None = None) -> RosFetch | None:
@@ -66,3 +68,12 @@ def robot_and_scene(
     """:func:`robot_backend` and then :func:`load_job_scene` with it (the CLI's and the web app's start)."""
     backend = robot_backend(robot, profile_path)
     return backend, load_job_scene(spec, backend, cloud_to_base=cloud_to_base, seed=seed)
+
+
+def watch_area(backend: RosFetch | None, monitor: AreaMonitor) -> RosAreaWatch | None:
+    """A Fetch on ROS reports people in the treated area (presence topic, base laser) to ``monitor``; None on sim."""
+    if backend is None:
+        return None
+    from app.ros.presence import RosAreaWatch
+
+    return RosAreaWatch(backend.bridge, backend.profile, monitor.report).start()

@@ -51,6 +51,15 @@ class RobotProfile:
     lamp_state: str = "/uv_lamp/state"
     head_camera: str = "/head_camera/depth_registered/points"
     camera_transform: str = "fk"
+    presence: str = "/uvbot/presence"
+    """std_msgs/Bool: True while a person is in the treated area (a door contact, a PIR sensor, a person
+    detector); "" turns the topic off."""
+    laser_scan: str = "/base_scan"
+    """sensor_msgs/LaserScan of the base laser, watched for new returns when laser_radius_m > 0."""
+    laser_radius_m: float = 0.0
+    """New laser returns within this range of the base hold the job [m]; 0 turns the laser watch off."""
+    laser_margin_m: float = 0.15
+    """A return is new when it is this much nearer than the same beam's return at the start of the watch [m]."""
 
     def __post_init__(self) -> None:
         """Validate the values a run depends on."""
@@ -69,6 +78,11 @@ class RobotProfile:
                 raise InputError(f"{field} = {getattr(self, field)}; must be > 0")
         if not self.scan_pans_rad:
             raise InputError("head.scan_pans_rad must hold at least one pan angle")
+        if not self.laser_radius_m >= 0 or not self.laser_margin_m > 0:
+            raise InputError(
+                f"safety.laser_radius_m = {self.laser_radius_m} must be ≥ 0 (0: off) and safety.laser_margin_m ="
+                f" {self.laser_margin_m} > 0"
+            )
         if self.camera_transform != "fk":
             raise InputError(f"camera.transform = {self.camera_transform!r}; only 'fk' (our URDF) is supported")
 
@@ -100,6 +114,10 @@ _KEYS: dict[tuple[str, str], str] = {
     ("topics", "lamp_state"): "lamp_state",
     ("topics", "head_camera"): "head_camera",
     ("camera", "transform"): "camera_transform",
+    ("safety", "presence"): "presence",
+    ("safety", "laser_scan"): "laser_scan",
+    ("safety", "laser_radius_m"): "laser_radius_m",
+    ("safety", "laser_margin_m"): "laser_margin_m",
 }
 
 

@@ -18,11 +18,10 @@ from app.dose.pathogens import find_pathogen
 from app.exceptions import InputError, UvAppError
 from app.formats.lamp_files import load_lamp
 from app.geometry import rotation_to_wxyz
-from app.job.ros_scene import load_job_scene, robot_backend
+from app.job.ros_scene import load_job_scene, robot_backend, watch_area
 from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
 from app.ui import memory
 from app.ui.heatmap import HeatmapLayer, HeatmapStyle, legend_html
-from app.ui.surface_mesh import SurfaceDoseMesh
 from app.ui.history_panel import HistoryPanel
 from app.ui.listen import check_listen_address, moved_port_note
 from app.ui.panel import Panel, notify_error, plan_summary, result_summary, wire
@@ -31,6 +30,7 @@ from app.ui.safety_panel import SafetyPanel
 from app.ui.scene_view import SceneView, first_view
 from app.ui.sensor_panel import SensorPanel
 from app.ui.session import Phase, Session, Topic
+from app.ui.surface_mesh import SurfaceDoseMesh
 from app.world.cloud_io import voxel_downsample
 from app.world.surface_helpers import auto_corners, snap_to_surface
 
@@ -442,6 +442,7 @@ def start(
     if backend is not None:  # a Fetch on ROS: runs in real time; its connection's news goes to every tab
         app.session.backend, app.session.paced = backend, backend.paced
         backend.bridge.on_event(lambda message: notify_all(server, "Robot", message))
+        watch_area(backend, app.session.area)  # its presence topic / base laser hold the job like the button
     return server, app
 
 
