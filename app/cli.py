@@ -7,7 +7,6 @@ import contextlib
 import json
 import math
 import os
-import signal
 import sys
 import threading
 from collections.abc import Iterator
@@ -17,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from app.exceptions import InputError, UvAppError
+from app.signals import sigterm_as_interrupt
 
 if TYPE_CHECKING:
     from app.cli_progress import CliProgress
@@ -388,26 +388,11 @@ def _stdout_for_results() -> Iterator[None]:
         os.close(saved)
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM stops a command as Ctrl-C does (a report being written is dropped whole, a server stops cleanly)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(_signum: int, _frame: object) -> None:
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``uvbot``; returns the exit code (see ``EXIT_FAIL``; 2 for bad input)."""
-    with _stdout_for_results(), _sigterm_as_interrupt():
+    with _stdout_for_results(), sigterm_as_interrupt():
         return _main(argv)
 
 

@@ -6,11 +6,8 @@ import argparse
 import contextlib
 import json
 import math
-import signal
 import sys
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +17,7 @@ from app.exceptions import InputError, UvAppError
 from app.sensors.recordings import SensorReplay, read_sensor_csv, recording_from_reader, replay_chunks, write_sensor_csv
 from app.sensors.serial_reader import PORT_HELP, SensorArrayReader, SensorSnapshot
 from app.sensors.stream import MODES
+from app.signals import sigterm_as_interrupt
 
 PROG = "uvbot sensors"
 EXIT_FAIL = 3
@@ -77,7 +75,7 @@ def _read(args: argparse.Namespace) -> tuple[SensorArrayReader, str]:
     reader = SensorArrayReader(url, baud=args.baud, count=args.count, mode=args.mode, unit=args.unit, label=source)
     try:
         reader.start()
-        with contextlib.suppress(KeyboardInterrupt), _sigterm_as_interrupt():  # Ctrl-C or SIGTERM: stop, report
+        with contextlib.suppress(KeyboardInterrupt), sigterm_as_interrupt():  # Ctrl-C or SIGTERM: stop, report
             _wait(args, replay, reader)
     finally:
         reader.stop()
@@ -86,21 +84,6 @@ def _read(args: argparse.Namespace) -> tuple[SensorArrayReader, str]:
     return reader, source
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt as Ctrl-C does (main thread only), so the result is still printed."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(_signum: int, _frame: object) -> None:
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
 
 
 def _wait(args: argparse.Namespace, replay: SensorReplay | None, reader: SensorArrayReader) -> None:
