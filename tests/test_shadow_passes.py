@@ -13,6 +13,7 @@ from app.dose.verdict import judge
 from app.formats.lamp_files import load_lamp
 from app.job.scene import Scene, load_scene
 from app.planning.shadow_passes import plan_shadow_passes
+from tests.exact_demo import exact_raycasting_scene
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -23,15 +24,6 @@ def demo() -> Scene:
     return load_scene("demo")
 
 
-def _exact_scene(scene: Scene) -> o3d.t.geometry.RaycastingScene:
-    rc = o3d.t.geometry.RaycastingScene()
-    for name in ("table_top", "mug", "box"):
-        m = scene.demo.object(name).mesh  # type: ignore[attr-defined]
-        rc.add_triangles(
-            o3d.core.Tensor(np.asarray(m.vertices, np.float32)),  # pyright: ignore[reportCallIssue]
-            o3d.core.Tensor(np.asarray(m.faces, np.uint32)),  # pyright: ignore[reportCallIssue]
-        )
-    return rc
 
 
 def _samples(points: np.ndarray) -> SurfaceSamples:
@@ -54,7 +46,7 @@ def test_tilted_pass_at_box_foot_matches_exact_line_integral(demo: Scene) -> Non
     acc = DoseAccumulator(lamp, surf, occluder=demo.occluder)
     acc.add_path(first.lamp_path())
     # Truth: 1 mm steps along the pass, exact mesh shadows, the irradiance function without any occluder.
-    rc = _exact_scene(demo)
+    rc = exact_raycasting_scene(demo)
     w = first.waypoints
     length = float(np.linalg.norm(w.positions_m[1] - w.positions_m[0]))
     n = int(np.ceil(length / 0.001))

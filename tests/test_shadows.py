@@ -10,6 +10,7 @@ from app.dose.irradiance import irradiance_w_per_m2
 from app.formats.lamp_files import load_lamp
 from app.job.scene import Scene, load_scene
 from app.world.mesh_occluder import MeshOccluder
+from tests.exact_demo import exact_raycasting_scene
 
 LAMP_HEIGHT_M = 0.30
 GRID = np.arange(-0.25, 0.2501, 0.01)
@@ -23,15 +24,6 @@ def demo() -> Scene:
     return scene
 
 
-def _truth(scene: Scene) -> o3d.t.geometry.RaycastingScene:
-    rc = o3d.t.geometry.RaycastingScene()
-    for name in ("table_top", "mug", "box"):
-        m = scene.demo.object(name).mesh  # type: ignore[attr-defined]
-        rc.add_triangles(
-            o3d.core.Tensor(np.asarray(m.vertices, np.float32)),  # pyright: ignore[reportCallIssue]
-            o3d.core.Tensor(np.asarray(m.faces, np.uint32)),  # pyright: ignore[reportCallIssue]
-        )
-    return rc
 
 
 def _lit_fraction(point: np.ndarray, visible) -> float:
@@ -69,7 +61,7 @@ def _feet(scene: Scene, d: float) -> dict[str, list[np.ndarray]]:
 @pytest.mark.parametrize("d", [0.002, 0.005, 0.01, 0.02, 0.04])
 def test_lit_fraction_at_object_feet_matches_exact_meshes(demo: Scene, d: float) -> None:
     """Beam-weighted lit fraction at the box's and mug's feet: ±0.05 at ≥ 5 mm, ±0.02 at ≥ 2 cm, never > +0.05."""
-    exact = _exact(_truth(demo))
+    exact = _exact(exact_raycasting_scene(demo))
     for name, points in _feet(demo, d).items():
         for point in points:
             truth = _lit_fraction(point, exact)

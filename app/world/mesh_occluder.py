@@ -20,17 +20,10 @@ import open3d as o3d
 
 from app.compiled import numba
 from app.exceptions import CloudError, InputError
+from app.world.occluder import find_keys, point_keys
 from app.world.voxel_raycast import point_horizons
 
 FloatArray = npt.NDArray[np.float64]
-
-_KEY_STEP_M = 1e-5
-"""Points are recognised again by their coordinates rounded to this step [m] (as in the voxel occluder)."""
-
-
-def _point_keys(points_m: FloatArray) -> npt.NDArray[np.int64]:
-    q = np.round(points_m / _KEY_STEP_M).astype(np.int64) & 0x1FFFFF
-    return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
 
 
 def depth_image_from_points(
@@ -161,8 +154,7 @@ def _grown_tops(ij, z, nx, ny):  # pragma: no cover - compiled
     top = np.full((nx, ny), -np.inf)
     for n in range(z.shape[0]):
         i, j = ij[n, 0], ij[n, 1]
-        if z[n] > top[i, j]:
-            top[i, j] = z[n]
+        top[i, j] = max(top[i, j], z[n])
     out = top.copy()
     for i in range(1, nx - 1):
         for j in range(1, ny - 1):
@@ -289,7 +281,9 @@ class MeshOccluder:
         for c in range(3):
             np.add.at(vn, f[:, c], fn)
         self._vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-        self.solid_vertices_m, self.solid_triangles = (np.empty((0, 3)), np.empty((0, 3), np.int32)) if solid is None else solid
+        self.solid_vertices_m, self.solid_triangles = (
+            (np.empty((0, 3)), np.empty((0, 3), np.int32)) if solid is None else solid
+        )
         self._rays = _ray_scene([(v, f), (self.solid_vertices_m, self.solid_triangles)])
         self._origin, self._top_z = self._height_map()
         self._keys = np.empty(0, dtype=np.int64)
@@ -351,11 +345,9 @@ class MeshOccluder:
         self, points_m: FloatArray
     ) -> tuple[npt.NDArray[np.int64], FloatArray, npt.NDArray[np.float32], npt.NDArray[np.int64]]:
         """(rows, ray starts, horizons, last blockers) for the points, adding unseen points' rows (one snapshot)."""
-        keys = _point_keys(points_m)
+        keys = point_keys(points_m)  # points are recognised again by their coordinates, as in the voxel occluder
         with self._lock:
-            idx = np.searchsorted(self._keys, keys)
-            known = idx < self._keys.size
-            known[known] = self._keys[idx[known]] == keys[known]
+            idx, known = find_keys(self._keys, keys)
             if not np.all(known):
                 new_keys, first = np.unique(keys[~known], return_index=True)
                 fresh_pts = points_m[~known][first]
@@ -431,7 +423,9 @@ class MeshOccluder:
         start = o + np.minimum(t0, 0.5 * length)[:, None] * u
         return np.ascontiguousarray(start), np.ascontiguousarray(lamps_m - start)
 
-    def _cast_segments(self, origin: FloatArray, seg: FloatArray) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]]:
+    def _cast_segments(
+        self, origin: FloatArray, seg: FloatArray
+    ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]]:
         """(free, the hit triangle's index in the joined mesh) per segment, by Embree."""
         rays = np.hstack([origin, seg]).astype(np.float32)
         hit = self._rays.cast_rays(o3d.core.Tensor(rays), nthreads=numba.get_num_threads())  # pyright: ignore[reportCallIssue]
@@ -474,6 +468,7 @@ def _hits_triangle(origin, seg, tri, v, f):  # pragma: no cover - compiled
         out[i] = 0.0 < tt < 1.0
     return out
 
+
 def occluder_from_depth(
     depth_images_m: Sequence[npt.NDArray[np.float32]],
     K: FloatArray,
@@ -513,4 +508,3 @@ def occluder_from_depth(
     z = origin[2] + (np.arange(solid.shape[2]) + 0.5) * res
     solid &= ~(z[None, None, :] < top[:, :, None] - res)
     return MeshOccluder(v, f, solid=voxel_faces(solid, origin, res), viewpoint_m=Ts[:, :3, 3].mean(axis=0))
-

@@ -21,10 +21,20 @@ _KEY_STEP_M = 1e-5
 hold for any point within it, so two points that share a key may share a horizon."""
 
 
-def _point_keys(points_m: FloatArray) -> npt.NDArray[np.int64]:
+def point_keys(points_m: FloatArray) -> npt.NDArray[np.int64]:
     """One int64 per point: its coordinates in 10 µm steps, 21 bits each (they wrap every 21 m)."""
     q = np.round(points_m / _KEY_STEP_M).astype(np.int64) & 0x1FFFFF
     return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
+
+
+def find_keys(
+    sorted_keys: npt.NDArray[np.int64], keys: npt.NDArray[np.int64]
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.bool_]]:
+    """(row of each key in ``sorted_keys``, whether it is there): the per-point tables' look-up."""
+    idx = np.searchsorted(sorted_keys, keys)
+    known = idx < sorted_keys.size
+    known[known] = sorted_keys[idx[known]] == keys[known]
+    return idx, known
 
 
 class VoxelOccluder:
@@ -114,11 +124,9 @@ class VoxelOccluder:
         The three come from one consistent snapshot: another thread adding points re-sorts the tables
         into new arrays and never touches the ones handed out.
         """
-        keys = _point_keys(points_m)
+        keys = point_keys(points_m)
         with self._lock:
-            idx = np.searchsorted(self._keys, keys)
-            known = idx < self._keys.size
-            known[known] = self._keys[idx[known]] == keys[known]
+            idx, known = find_keys(self._keys, keys)
             if not np.all(known):
                 new_keys, first = np.unique(keys[~known], return_index=True)
                 keys_all = np.concatenate([self._keys, new_keys])
