@@ -91,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --execute: measure the run with a simulated 15-sensor UV bar read over serial",
     )
     p.add_argument("--lamp-decay", action="store_true", help="apply the lamp's measured output decay")
+    p.add_argument("--no-shadow-passes", action="store_true",
+                   help="plan the lanes only (faster): shadowed real-surface points are reported, not dosed")  # fmt: skip
     p.add_argument(
         "--parts", action="store_true",
         help="cover the region part by part from fixed base poses instead of driving the base along the lanes",
@@ -215,6 +217,7 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
         use_robot=not args.no_robot,
         drive_along=not args.parts,
         lamp_decay=args.lamp_decay,
+        shadow_passes=not args.no_shadow_passes,
         adaptive_speed=args.adaptive_speed,
     )
     with progress.step("planning: lanes, speed, base, arm, predicted dose"):

@@ -106,3 +106,19 @@ def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
     assert v.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
     lost = result.executed.surface.unreachable  # type: ignore[union-attr]
     assert lost is not None and 0 < v.unreachable_area_m2 < 0.02  # reported, a few percent of the table at most
+
+
+def test_shadow_passes_can_be_turned_off_and_the_shadows_then_fail(demo: Scene) -> None:
+    """shadow_passes=False (CLI --no-shadow-passes, the app's checkbox): lanes only, the object feet stay below D_req."""
+    from app.job import JobRequest, plan_job
+    from app.world.surface_helpers import auto_corners
+
+    corners = auto_corners(demo.cloud)
+    plan = plan_job(demo, JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola",
+                                     shadow_passes=False))  # fmt: skip
+    assert not any("shadow passes" in n for n in plan.notes)
+    v = plan.predicted.surface_verdict
+    assert v is not None
+    assert not v.passed  # the feet of the mug and the box are in the lanes' shadow
+    assert 0.002 < v.failing_area_m2 < 0.05  # tens of cm² at the feet, not the table (0.65 m²)
+    assert plan.predicted.grid_verdict.passed  # the plane grid (no shadows) is covered by the lanes alone

@@ -125,7 +125,9 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     )
     shadow_s = 0.0
     for rnd in range(SHADOW_ROUNDS):  # tilted passes for what the lanes leave in shadow; again for what is left
-        if scene is None or predicted.surface is None or predicted.surface_dose_j_per_m2 is None:
+        if not request.shadow_passes or scene is None or predicted.surface is None:
+            break
+        if predicted.surface_dose_j_per_m2 is None:
             break
         if predicted.surface_verdict is not None and predicted.surface_verdict.passed:
             break
@@ -221,7 +223,8 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
         plan.lamp, prior.grid, prior.surface, required_dose_j_per_m2, occluder=occluder, apply_decay=plan.request.lamp_decay,
         paths=paths, prior=prior,
     )  # fmt: skip
-    if scene is not None and predicted.surface is not None and predicted.surface_dose_j_per_m2 is not None:
+    shadows = plan.request.shadow_passes and scene is not None and predicted.surface is not None
+    if shadows and predicted.surface_dose_j_per_m2 is not None:
         from app.job.shadow_plan import add_shadow_passes  # the same tilted passes fix a shadowed spot
 
         shadow = add_shadow_passes(scene, plan.region, plan.lamp, required_dose_j_per_m2, predicted.surface,

@@ -54,6 +54,9 @@ class JobRequest:
     False commands the plan as is (the seed paper's robot, whose lane ends the lag overdosed)."""
     real_surface_dose: bool = True
     """Also accumulate dose on the real surface points (cloud) with occlusion, when a scene exists."""
+    shadow_passes: bool = True
+    """Plan tilted passes for the real-surface points the lanes leave in shadow (docs/world.md); False plans the
+    lanes only, faster, and the shadowed points stay below D_req in the verdict."""
     paper_lane_spacing_m: float | None = None
     """With the paper's speed rule: lanes this far apart [m] (None: one kernel row, 11 cm)."""
 

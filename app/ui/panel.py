@@ -115,6 +115,10 @@ class Panel:
                 "Height [m]", min=0.10, max=0.60, step=0.01, initial_value=defaults.height_m
             )
             self.gui_speed_rule = gui.add_dropdown("Speed rule", SPEED_RULES, initial_value=defaults.speed_rule)
+            self.gui_shadow_passes = gui.add_checkbox(
+                "Shadow passes", initial_value=defaults.shadow_passes,
+                hint="Tilted passes for the points the lanes leave in shadow (object feet); off: faster, reported only",
+            )  # fmt: skip
             self.gui_initial_pose = gui.add_button("Initial pose")
             self.gui_tuck = gui.add_button("Tuck arm")
         with gui.add_folder("Job"):
@@ -164,6 +168,7 @@ class Panel:
             self.gui_lamp.value = s.lamp
             self.gui_height.value = s.height_m
             self.gui_speed_rule.value = s.speed_rule
+            self.gui_shadow_passes.value = s.shadow_passes
             if s.pathogen in self.library:
                 self.gui_pathogen_info.content = pathogen_markdown(self.library[s.pathogen], lamp_wavelength_nm)
             self.gui_rate_text.content = f"Selected: **{s.reduction_percent:g} %** ({_log_reduction(s):.0f}-log)"

@@ -135,6 +135,8 @@ class UvApp:
         wire(p.gui_lamp, "Lamp", lambda: s.update_settings(lamp=p.gui_lamp.value))
         wire(p.gui_height, "Height", lambda: s.update_settings(height_m=float(p.gui_height.value)))
         wire(p.gui_speed_rule, "Speed rule", lambda: s.update_settings(speed_rule=p.gui_speed_rule.value))
+        wire(p.gui_shadow_passes, "Shadow passes",
+             lambda: s.update_settings(shadow_passes=bool(p.gui_shadow_passes.value)))  # fmt: skip
         wire(p.gui_pathogen, "Pathogen", self._pick_pathogen)
         wire(p.gui_pathogen_find, "Find pathogen", self._find_pathogen)
         wire(p.gui_plan, "Plan path", self._plan)

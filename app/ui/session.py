@@ -145,6 +145,8 @@ class JobSettings:
     height_m: float = job.JobRequest.height_m
     """Lamp face above the surface [m]."""
     speed_rule: SpeedRule = job.JobRequest.speed_rule
+    shadow_passes: bool = job.JobRequest.shadow_passes
+    """Plan tilted passes for what the lanes leave in shadow (slower to plan and to run)."""
 
     @property
     def required_dose_j_per_m2(self) -> float:
@@ -372,6 +374,7 @@ class Session:
             lamp=s.lamp,
             height_m=s.height_m,
             speed_rule=s.speed_rule,
+            shadow_passes=s.shadow_passes,
             base_pose_xy_yaw=base,
         )
 
