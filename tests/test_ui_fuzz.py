@@ -82,12 +82,14 @@ def _random_value(h: Any, rng: np.random.Generator) -> Any:  # noqa: PLR0911 - o
 
 
 def _viser_refuses_nan(text: str) -> bool:
-    """Viser's own message handler rejects a NaN for an integer-stepped number before any callback of ours.
+    """Viser's own message handler rejects a NaN or ±inf for an integer-stepped number before any callback of ours.
 
     A page never sends that (its inputs hold numbers); a hostile client gets its one message dropped, logged
     by asyncio, and the server goes on (checked below with a fresh tab). Nothing of ours to guard.
     """
-    return "_handle_incoming_message" in text and "cannot convert float NaN to integer" in text
+    return "_handle_incoming_message" in text and (
+        "cannot convert float NaN to integer" in text or "cannot convert float infinity to integer" in text
+    )
 
 
 @pytest.fixture

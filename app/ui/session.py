@@ -25,7 +25,7 @@ from app.exceptions import InputError
 from app.history.station import Station
 from app.job.interlocks import AreaMonitor, InterlockGuard, InterlockParams
 from app.lamp_path import LampPath
-from app.planning.coverage import SpeedRule
+from app.planning.coverage import CoverageParams, SpeedRule
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -304,6 +304,7 @@ class Session:
         with self._lock:
             new = dataclasses.replace(self.settings, **changes)
             _ = new.required_dose_j_per_m2  # validates k and the reduction
+            CoverageParams(height_m=new.height_m, speed_rule=new.speed_rule)  # the height (finite, in range), the rule
             if new == self.settings:
                 return
             self.settings = new
