@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import os
 import re
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from tests.app_runner import running_app
 from tests.browser_flow import CHROMIUM, artifacts_dir
 
 pytestmark = pytest.mark.browser
@@ -30,18 +30,10 @@ def _viridis_like_pixels(img: np.ndarray) -> int:
 
 def test_supervisor_flow_in_chromium(tmp_path: Path) -> None:
     """The whole flow works from the page; the report is written; the screenshot shows the scene and the heat map."""
-    from app.ui.server import start
     from tests.browser_flow import chromium_page, run_flow
 
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
-        server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path / "reports")
-    try:
-        with chromium_page() as (_, page):
-            m = run_flow(app, page, artifacts_dir())
-    finally:
-        app.close()
-        server.stop()
+    with running_app("demo", report_root=tmp_path / "reports") as (_, app), chromium_page() as (_, page):
+        m = run_flow(app, page, artifacts_dir())
     v = app.session.result.executed.verdict
     match = re.search(r"Coverage (\d+\.\d) %", m.coverage_text)
     assert match is not None, m.coverage_text

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import threading
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -15,9 +14,10 @@ from viser import _messages
 
 from app import job
 from app.sensors.sim_bar import sensor_bar_on_region
-from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp, start
+from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp
 from app.ui.session import Phase, PreviewAhead
 from app.world.demo_scene import DemoSceneParams
+from tests.app_runner import running_app
 from tests.viser_ws import WsTab
 
 TABLE = DemoSceneParams()
@@ -28,12 +28,8 @@ REGION_XY_M = ((0.55, -0.10), (0.85, -0.10), (0.85, 0.10), (0.55, 0.10))
 @pytest.fixture(scope="module")
 def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UvApp]:
     """One app on the demo scene for the module (the scene's simulated scan takes a few seconds)."""
-    with warnings.catch_warnings():  # guv-calcs sets a pandas option that pandas 3 deprecates (on first load only)
-        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
-        server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path_factory.mktemp("reports"))
-    yield app
-    app.close()
-    server.stop()
+    with running_app("demo", report_root=tmp_path_factory.mktemp("reports")) as (_, app):
+        yield app
 
 
 @pytest.fixture

@@ -12,7 +12,6 @@ import logging
 import math
 import threading
 import time
-import warnings
 from collections.abc import Iterator
 from typing import Any
 
@@ -20,8 +19,9 @@ import numpy as np
 import pytest
 import viser
 
-from app.ui.server import UvApp, start
+from app.ui.server import UvApp
 from app.ui.session import Phase
+from tests.app_runner import running_app
 from tests.viser_ws import WsTab
 
 ACTIONS = 160
@@ -35,15 +35,9 @@ def fuzz_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UvApp]:
     rng = np.random.default_rng(0)
     xy = rng.uniform([0.3, -0.4], [1.1, 0.4], (30_000, 2))
     np.savez(d / "table.npz", points=np.column_stack([xy, 0.72 + rng.normal(0, 0.001, len(xy))]))
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
-        server, app = start(
-            str(d / "table.npz"), port=0, report_root=d / "reports", time_scale=1000.0,
-            db=f"sqlite:///{d / 'history.sqlite3'}",
-        )  # fmt: skip
-    yield app
-    app.close()
-    server.stop()
+    with running_app(str(d / "table.npz"), report_root=d / "reports", time_scale=1000.0,
+                     db=f"sqlite:///{d / 'history.sqlite3'}") as (_, app):  # fmt: skip
+        yield app
 
 
 def _handles(app: UvApp) -> list[Any]:

@@ -16,6 +16,7 @@ import pytest
 
 from app.ui.server import UvApp, start
 from app.ui.session import Phase
+from tests.app_runner import running_app
 from tests.viser_ws import WsTab
 
 REGION_M = np.array([[0.55, -0.10, 0.72], [0.85, -0.10, 0.72], [0.85, 0.10, 0.72], [0.55, 0.10, 0.72]])
@@ -26,13 +27,8 @@ REGION_M = np.array([[0.55, -0.10, 0.72], [0.85, -0.10, 0.72], [0.85, 0.10, 0.72
 def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UvApp]:
     """One app on the demo scene, its history in a temporary SQLite file."""
     db = tmp_path_factory.mktemp("db") / "history.sqlite3"
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
-        server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path_factory.mktemp("reports"),
-                            db=f"sqlite:///{db}")  # fmt: skip
-    yield app
-    app.close()
-    server.stop()
+    with running_app("demo", report_root=tmp_path_factory.mktemp("reports"), db=f"sqlite:///{db}") as (_, app):
+        yield app
 
 
 def _banner(ui: UvApp) -> str:

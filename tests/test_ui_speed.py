@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from collections.abc import Iterator
 
 import numpy as np
@@ -13,8 +12,9 @@ import pytest
 from app import job
 from app.exceptions import InputError
 from app.ui.panel import PLAN_HINT_NO_CORNERS
-from app.ui.server import UvApp, start
+from app.ui.server import UvApp
 from app.ui.session import SPEED_CHOICES, Phase
+from tests.app_runner import running_app
 from tests.viser_ws import WsTab
 
 REGION_XY_M = ((0.60, -0.05), (0.75, -0.05), (0.75, 0.05), (0.60, 0.05))
@@ -25,12 +25,8 @@ TABLE_Z_M = 0.72
 @pytest.fixture(scope="module")
 def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UvApp]:
     """One app on the demo scene for the module."""
-    with warnings.catch_warnings():  # guv-calcs sets a pandas option that pandas 3 deprecates (on first load only)
-        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
-        server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path_factory.mktemp("reports"))
-    yield app
-    app.close()
-    server.stop()
+    with running_app("demo", report_root=tmp_path_factory.mktemp("reports")) as (_, app):
+        yield app
 
 
 def _corners() -> np.ndarray:
