@@ -178,6 +178,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from app.cli_progress import CliProgress
 
     reduction = _reduction(args.reduction)
+    if args.execute:  # the run is recorded: a history that cannot be opened is said now, not after the job
+        from app.history.store import JobHistory
+
+        JobHistory(args.db).close()
     # A progress bar on a terminal only: --json and a pipe get the output alone.
     with CliProgress(enabled=not args.json and sys.stdout.isatty()) as progress:
         return _plan_steps(args, reduction, progress)

@@ -128,6 +128,8 @@ CASES: list[tuple[str, list[str], int, str]] = [
     ("out under a file", _plan("--out", "{a_file}/run"), 2, "which is a file"),
     ("out in /proc", _plan("--out", "/proc/uvbot-run"), 2, "cannot create a folder in '/proc'"),
     ("out holds other files", _plan("--out", "{other}"), 2, "notes.txt"),
+    ("history db cannot open", _plan("--execute", "--db", "sqlite:////proc/uvbot/h.db"), 2,
+     "cannot open the history database sqlite:////proc/uvbot/h.db"),
     ("lamp radii in mm", _plan("--lamp", "{lamp_mm}"), 2, "last radius 160 m"),
     ("port too large", ["serve", "--port", "70000"], 2, "--port 70000"),
     ("port negative", ["serve", "--port", "-1"], 2, "--port -1"),
