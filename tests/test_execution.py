@@ -162,7 +162,12 @@ def paper_run():
             lag_compensation=False,  # the paper's robot: its controller's lag shows at the lane ends
         ),
     )
-    res = execute_job(plan, time_scale=math.inf).wait()
+    # The paper's lamp was switched by hand: it burned on while the lagging arm caught up with the lane's end.
+    from app.robot.fetch import kinematics
+    from app.robot.sim_backend import SimParams, SimulatedFetch
+
+    seed_robot = SimulatedFetch(kinematics(), params=SimParams(lamp_on_until_settled=True))
+    res = execute_job(plan, time_scale=math.inf, backend=seed_robot).wait()
     return plan, res
 
 

@@ -105,3 +105,16 @@ def test_adaptive_speed_follows_lamp_output(planned):
     res = SimulatedFetch(kin, params=SimParams(adaptive_speed=True), lamp=lamp).execute(tr)
     assert np.median(res.progress_rate) == pytest.approx(0.8)
     assert res.times_s[-1] > tr.duration_s / 0.8 * 0.98
+
+
+def test_lamp_goes_off_when_the_command_ends_not_after_settling(planned):
+    """A trajectory that ends lamp-on: the measured lamp-on time is the command's, not plus the settling tail."""
+    import dataclasses
+
+    kin, tr = planned
+    lit = dataclasses.replace(tr, lamp_on=np.ones(tr.times_s.size, dtype=bool))  # on to the very end
+    res = SimulatedFetch(kin).execute(lit)
+    dt = float(np.median(np.diff(res.times_s)))
+    on_s = float(res.lamp_path.lamp_on[:-1].sum()) * dt
+    assert res.times_s[-1] > tr.duration_s + 0.5  # the joints settle for a while after the command ends
+    assert on_s == pytest.approx(tr.duration_s, abs=2 * dt)

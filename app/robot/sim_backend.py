@@ -44,6 +44,9 @@ class SimParams:
     """Scale the trajectory's progress by the lamp's current output relative to the planned output."""
     min_progress_rate: float = 0.2
     """Lowest progress rate adaptive speed may use (a dead lamp must not stall the job forever)."""
+    lamp_on_until_settled: bool = False
+    """Keep a lamp that the trajectory leaves on burning until the joints have settled (a lamp switched by hand,
+    as on the seed paper's robot); False switches it off when the command ends, as our lamp node does."""
 
     def __post_init__(self) -> None:
         acc = np.array(self.acceleration_limits, dtype=np.float64).reshape(-1)
@@ -183,7 +186,9 @@ class SimulatedFetch:
             target = q_ref[i] + w * (q_ref[i + 1] - q_ref[i])
             b_target = b_ref[i] + w * (b_ref[i + 1] - b_ref[i])
             T_wb = planar_pose(float(b[0]), float(b[1]), float(b[2]), z=z_base)
-            lamp_on = bool(tr.lamp_on[i])
+            # The lamp follows the command: off once it has ended, while the joints still settle (as the ROS lamp
+            # node does), unless the lamp is switched by hand (the seed paper's robot).
+            lamp_on = bool(tr.lamp_on[i]) and (tau < duration or prm.lamp_on_until_settled)
             ts.append(t)
             qs.append(q.copy())
             Ts.append(T_wb)
