@@ -7,6 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (derandomized), so a suite that passed passes again and a
+# certificate-grade CI run is reproducible; `--hypothesis-profile explore` draws fresh random examples.
+settings.register_profile("repro", derandomize=True)
+settings.register_profile("explore", derandomize=False, max_examples=1000)
+settings.load_profile("repro")
 
 from tests.ros_rig import ros_rig  # noqa: F401 (the real ROS rig, one per session for every ROS test)
 

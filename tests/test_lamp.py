@@ -113,3 +113,13 @@ def test_unknown_lamp_is_refused(tmp_path: Path) -> None:
     bad.write_bytes(b"\x00\x01")
     with pytest.raises(LampFileError, match=r"\.csv"):
         load_lamp(str(bad))
+
+
+@pytest.mark.parametrize("radii", [(-5.8e-85, 0.0), (0.0, 5e-324), (0.0, 0.0004)])
+def test_a_profile_narrower_than_a_millimetre_is_refused(radii: tuple[float, float]) -> None:
+    """Found by the property test: a last radius of 0 or a denormal divided by zero or gave a zero footprint."""
+    from app.dose.lamp import RadialProfile
+    from app.exceptions import LampFileError
+
+    with pytest.raises(LampFileError, match="last radius"):
+        RadialProfile(height_m=0.3, radius_m=np.array(radii), irradiance_w_per_m2=np.array([1.0, 0.5]))

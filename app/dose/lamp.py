@@ -22,6 +22,8 @@ _LUT_SIZE = 8193
 MAX_PROFILE_RADIUS_M = 1.0
 """A lamp profile's last radius at most [m]: hand-held UV lamps light ≤ 0.2 m at 0.3 m; a larger last
 radius is a unit slip (mm) whose footprint would make the planner's dose tables gigabytes large."""
+MIN_PROFILE_RADIUS_M = 0.001
+"""A lamp profile's last radius at least [m]: a beam measured over less than a millimetre is not a profile."""
 MAX_PROFILE_SPREAD = 4.0
 """Last radius over measuring height at most (a beam cone of ≤ 76° half-angle)."""
 MAX_PROFILE_HEIGHT_M = 3.0
@@ -67,12 +69,19 @@ class RadialProfile:
             raise LampFileError(
                 f"a profile's height {self.height_m} m is not allowed: it must lie in (0, {MAX_PROFILE_HEIGHT_M:g}] m"
             )
+        if r[-1] < MIN_PROFILE_RADIUS_M:
+            raise LampFileError(
+                f"a lamp profile's last radius {r[-1]:g} m is not allowed: the radii must reach at least"
+                f" {MIN_PROFILE_RADIUS_M:g} m (radii in km by mistake?)"
+            )
         if r[-1] > MAX_PROFILE_RADIUS_M or r[-1] > MAX_PROFILE_SPREAD * self.height_m:
             raise LampFileError(
                 f"a lamp profile's last radius {r[-1]:g} m (measured at {self.height_m:g} m) is not allowed: radii must"
                 f" lie in [0, {min(MAX_PROFILE_RADIUS_M, MAX_PROFILE_SPREAD * self.height_m):g}] m (at most"
                 f" {MAX_PROFILE_RADIUS_M:g} m and {MAX_PROFILE_SPREAD:g}× the height; radii in mm by mistake?)"
             )
+        r = r.copy()
+        r[0] = 0.0  # a start within 1e-12 m of 0 is 0 (a "-0.0" or a rounding in the file)
         r.setflags(write=False)
         e.setflags(write=False)
         object.__setattr__(self, "radius_m", r)
