@@ -20,8 +20,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.job import JobRequest, execute_job, plan_job
-from app.job.robot_plan import lamp_ik
 from app.job.scene import load_scene
+from app.robot.fetch import lamp_ik
 from app.robot.lamp_timing import densify, fillet_corners, to_base
 from app.robot.trajectory import TimingParams
 

@@ -26,7 +26,8 @@ def _robot_sweep(
     region: object, grid: object, lamp: object, required_dose_j_per_m2: float, t_min: float
 ) -> dict[str, object]:
     """The table as the robot covers it: drive-along sweep from both sides, timed with the real limits, executed."""
-    from app.job.robot_plan import kinematics, plan_robot
+    from app.job.robot_plan import plan_robot
+    from app.robot.fetch import kinematics
     from app.robot.sim_backend import SimulatedFetch
 
     t0 = time.perf_counter()

@@ -9,11 +9,12 @@ from app.dose.accumulator import DoseAccumulator
 from app.dose.pathogens import dose_for_reduction
 from app.formats.lamp_files import load_lamp
 from app.job import JobRequest, execute_job, plan_job
-from app.job.robot_plan import kinematics, plan_robot
+from app.job.robot_plan import plan_robot
 from app.job.scene import load_scene
 from app.planning.coverage import CoverageParams, cross_track_profile
 from app.planning.region import make_region
 from app.planning.surface_grid import region_grid
+from app.robot.fetch import kinematics
 from app.robot.sim_backend import SimulatedFetch
 
 LAMP = load_lamp("seed-flashlight")

@@ -22,7 +22,7 @@ import numpy.typing as npt
 from app.exceptions import InputError
 from app.job.events import JobEvent
 from app.robot.backend import MeasuredState, RobotBackend, RunOutcome, StateCallback
-from app.robot.timing import JointTrajectory
+from app.robot.trajectory import JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -260,7 +260,7 @@ def warm_up(scene: Scene | None = None) -> None:
     import app.robot.sweep
     import app.robot.transfers  # noqa: F401 - ruckig loads on import
     from app.dose.pathogens import pathogen_library
-    from app.job.robot_plan import kinematics, lamp_ik
+    from app.robot.fetch import kinematics, lamp_ik
 
     pathogen_library()
     kinematics()

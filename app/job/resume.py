@@ -10,7 +10,7 @@ import numpy.typing as npt
 
 from app.exceptions import InputError
 from app.geometry import planar_pose, wrap_angle, xy_yaw
-from app.robot.timing import JointTrajectory
+from app.robot.trajectory import JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 
