@@ -168,8 +168,8 @@ def test_plan_sends_the_lanes_then_the_plan_as_one_colour_lines(ui: UvApp, tab: 
     """The Plan button sends the lanes' preview, then the plan; lanes and lamp-off moves are one-colour lines.
 
     The lamp-on lanes fly at the table's height + the working height (0.72 + 0.30 m, within 1 cm: the arm's
-    lane changes are joint moves, along which the lamp rises or dips by a few mm); the app's timing record
-    counts the segments it sent.
+    lane changes are joint moves, along which the lamp rises or dips by a few mm); the plan's shadow passes
+    fly lower; the app's timing record counts the segments it sent.
     """
     _place_region(ui, tab)
     n0 = len(tab.of_type("LineSegmentsMessage"))
@@ -184,11 +184,22 @@ def test_plan_sends_the_lanes_then_the_plan_as_one_colour_lines(ui: UvApp, tab: 
     assert t.preview_sent_at_s is not None
     assert t.plan_sent_at_s is not None
     assert t.received_at_s <= t.preview_sent_at_s <= t.plan_sent_at_s
+    working_z_m = TABLE.table_height_m + ui.session.settings.height_m
+    at_height = []
     for m, segments in zip(lanes, (t.preview_segments, t.plan_segments), strict=True):
         pts = m["props"]["points"].reshape(-1, 2, 3)
         assert len(pts) == segments > 10
         assert tuple(m["props"]["colors"]) == PATH_RGB
-        assert np.allclose(pts[..., 2], TABLE.table_height_m + ui.session.settings.height_m, atol=0.01)
+        on_lane = np.all(np.abs(pts[..., 2] - working_z_m) < 0.01, axis=1)
+        at_height.append(int(on_lane.sum()))
+        # Off the working height only the plan's shadow passes, which tilt the lamp closer to the table.
+        assert np.all(pts[~on_lane][..., 2] < working_z_m)
+    assert at_height[0] == t.preview_segments  # the preview is the lanes alone
+    assert (
+        abs(at_height[1] - at_height[0]) <= 0.05 * at_height[0]
+    )  # the plan's lanes are the preview's (±5 %: the arm's lane changes)
+    if ui.session.plan is not None and not any("shadow pass" in n for n in ui.session.plan.notes):
+        assert at_height[1] == t.plan_segments
     moves = [m for m in new() if m["name"] == TRANSFER_NODE][-1]
     assert tuple(moves["props"]["colors"]) == TRANSFER_RGB
 

@@ -114,6 +114,9 @@ class UvApp:
         self._lamp_cache: dict[str, Any] = {}
         self.plan_timing: PlanTiming | None = None
         self._live_ticks = 0
+        # The session publishes from the UI's callbacks, the preview thread and the planning thread: one
+        # render at a time, so two of them never clear and redraw the same scene nodes at once.
+        self._render_lock = threading.RLock()
         self._wire()
         self.session.subscribe(self._render)
         self.view.set_robot(self._q, np.eye(4))
@@ -224,6 +227,10 @@ class UvApp:
 
     # ---- rendering (from the session only) ----------------------------------------------------
     def _render(self, topic: Topic) -> None:
+        with self._render_lock:
+            self._render_locked(topic)
+
+    def _render_locked(self, topic: Topic) -> None:
         s = self.session
         self._render_safety(topic)
         if topic == Topic.CORNERS:
