@@ -2,18 +2,18 @@
 
 Prints one JSON object: plan time, lamp-on time and job duration of the drive-along job on the demo
 table (auto corners, Ebola 99.9 %), the predicted verdict on the real surface (below D_req though
-reachable, unreachable by light) with the shadow passes and without (``SHADOW_ROUNDS = 0``).
+reachable, unreachable by light) with the shadow passes and without (``JobRequest.shadow_passes=False``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
 
 import numpy as np
 
-import app.job.plan as job_plan
 from app.job.plan import plan_job, warm_up
 from app.job.request import JobRequest
 from app.job.scene import load_scene
@@ -26,8 +26,7 @@ def _lamp_on_s(plan) -> float:
     return float(np.sum(dt[tr.lamp_on[:-1]]))
 
 
-def _run(scene, request, rounds: int) -> dict[str, object]:
-    job_plan.SHADOW_ROUNDS = rounds
+def _run(scene, request) -> dict[str, object]:
     t0 = time.perf_counter()
     plan = plan_job(scene, request)
     v = plan.predicted.surface_verdict
@@ -51,10 +50,8 @@ def main() -> None:
     warm_up(scene)
     warm_s = time.perf_counter() - t0
     request = JobRequest(corners_world_m=auto_corners(scene.cloud), pathogen="ebola", reduction_percent=99.9)
-    rounds = job_plan.SHADOW_ROUNDS
-    without = _run(scene, request, 0)
-    with_passes = _run(scene, request, rounds)
-    job_plan.SHADOW_ROUNDS = rounds
+    without = _run(scene, dataclasses.replace(request, shadow_passes=False))
+    with_passes = _run(scene, request)
     print(json.dumps({
         "name": "bench_shadows",
         "cpu_count": os.cpu_count(),

@@ -123,26 +123,13 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     predicted, _, _ = dose_maps(
         lamp, grid, surface3d, required_dose_j_per_m2, occluder=occluder, apply_decay=request.lamp_decay, paths=paths
     )
-    shadow_s = 0.0
-    for rnd in range(SHADOW_ROUNDS):  # tilted passes for what the lanes leave in shadow; again for what is left
-        if not request.shadow_passes or scene is None or predicted.surface is None:
-            break
-        if predicted.surface_dose_j_per_m2 is None:
-            break
-        if predicted.surface_verdict is not None and predicted.surface_verdict.passed:
-            break
-        from app.job.shadow_plan import add_shadow_passes
+    if request.shadow_passes and scene is not None:
+        from app.job.shadow_plan import shadow_rounds  # tilted passes for what the lanes leave in shadow
 
-        shadow = add_shadow_passes(scene, region, lamp, required_dose_j_per_m2, predicted.surface,
-                                   predicted.surface_dose_j_per_m2, robot, paths,
-                                   finish=rnd == SHADOW_ROUNDS - 1)  # fmt: skip
-        notes += shadow.notes
-        shadow_s += shadow.lamp_on_s
-        robot, paths = shadow.robot, shadow.paths
-        predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=occluder,
-                                    apply_decay=request.lamp_decay, paths=paths)  # fmt: skip
-    if shadow_s > 0:
-        notes.append(f"shadow passes: {shadow_s:.1f} s lamp-on in all")
+        rounds = shadow_rounds(scene, region, lamp, required_dose_j_per_m2, grid, predicted, robot, paths,
+                               apply_decay=request.lamp_decay)  # fmt: skip
+        predicted, robot, paths = rounds.predicted, rounds.robot, rounds.paths
+        notes += rounds.notes
     return JobPlan(
         request=request,
         lamp=lamp,
@@ -159,9 +146,6 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         planning_time_s=time.perf_counter() - t0,
     )
 
-
-SHADOW_ROUNDS = 3
-"""Shadow passes are planned on the predicted dose, then again on what the passes before left short."""
 
 TOUCH_UP_PAD_M = 0.01
 """A touch-up pass covers the under-dosed cells grown by this much (within the region) [m]."""
@@ -223,8 +207,12 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
         plan.lamp, prior.grid, prior.surface, required_dose_j_per_m2, occluder=occluder, apply_decay=plan.request.lamp_decay,
         paths=paths, prior=prior,
     )  # fmt: skip
-    shadows = plan.request.shadow_passes and scene is not None and predicted.surface is not None
-    if shadows and predicted.surface_dose_j_per_m2 is not None:
+    if (
+        plan.request.shadow_passes
+        and scene is not None
+        and predicted.surface is not None
+        and predicted.surface_dose_j_per_m2 is not None
+    ):
         from app.job.shadow_plan import add_shadow_passes  # the same tilted passes fix a shadowed spot
 
         shadow = add_shadow_passes(scene, plan.region, plan.lamp, required_dose_j_per_m2, predicted.surface,

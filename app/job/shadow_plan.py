@@ -17,6 +17,7 @@ from app.planning.shadow_passes import ShadowPass, plan_shadow_passes
 from app.world.obstacles import ObstacleBox, obstacle_boxes
 
 if TYPE_CHECKING:
+    from app.job.maps import DoseMaps
     from app.job.robot_plan import RobotPlan
     from app.job.scene import Scene
     from app.robot.trajectory import JointTrajectory
@@ -28,6 +29,56 @@ SLIDE_STEP_M = 0.25
 
 SETTLE_S = 1.0
 """The arm holds still this long before a pass's lamp goes on (as before every lamp path of the job) [s]."""
+
+
+SHADOW_ROUNDS = 3
+"""Shadow passes are planned on the predicted dose, then again on what the passes before left short."""
+
+
+class ShadowRounds(NamedTuple):
+    """The job after its shadow rounds."""
+
+    predicted: DoseMaps
+    robot: RobotPlan | None
+    paths: list[LampPath]
+    notes: list[str]
+    lamp_on_s: float
+    """Lamp-on time of all the shadow passes [s]."""
+
+
+def shadow_rounds(
+    scene: Scene,
+    region: Region,
+    lamp: Lamp,
+    required_dose_j_per_m2: float,
+    grid: SurfaceSamples,
+    predicted: DoseMaps,
+    robot: RobotPlan | None,
+    paths: list[LampPath],
+    *,
+    apply_decay: bool = False,
+) -> ShadowRounds:
+    """Up to SHADOW_ROUNDS rounds of shadow passes, each on the dose the plan so far predicts, until it passes."""
+    from app.job.maps import dose_maps
+
+    notes: list[str] = []
+    shadow_s = 0.0
+    for rnd in range(SHADOW_ROUNDS):
+        if predicted.surface is None or predicted.surface_dose_j_per_m2 is None:
+            break
+        if predicted.surface_verdict is not None and predicted.surface_verdict.passed:
+            break
+        shadow = add_shadow_passes(scene, region, lamp, required_dose_j_per_m2, predicted.surface,
+                                   predicted.surface_dose_j_per_m2, robot, paths,
+                                   finish=rnd == SHADOW_ROUNDS - 1)  # fmt: skip
+        notes += shadow.notes
+        shadow_s += shadow.lamp_on_s
+        robot, paths = shadow.robot, shadow.paths
+        predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=scene.occluder,
+                                    apply_decay=apply_decay, paths=paths)  # fmt: skip
+    if shadow_s > 0:
+        notes.append(f"shadow passes: {shadow_s:.1f} s lamp-on in all")
+    return ShadowRounds(predicted, robot, paths, notes, shadow_s)
 
 
 class ShadowAddition(NamedTuple):
@@ -124,7 +175,11 @@ def _fly(
         cands.sort(key=lambda c: float(np.linalg.norm(c[1][:2, 3] - mid[:2])))
         for key, T in cands:
             if key not in iks:
-                iks[key] = LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T)) if boxes else lamp_ik()
+                iks[key] = (
+                    LampIk(kinematics(), collision=make_box_collision_checker(lamp_ik(), boxes, T))
+                    if boxes
+                    else lamp_ik()
+                )
             try:
                 flown.append((key, time_lamp_path(iks[key], p.waypoints, T).trajectory))  # type: ignore[arg-type]
                 break
