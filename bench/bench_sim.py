@@ -14,8 +14,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from app.lamp_path import LampWaypoints
 from app.robot.ik import LampIk
 from app.robot.kinematics import FetchKinematics
-from app.robot.sim_backend import SimulatedFetch
 from app.robot.lamp_timing import time_lamp_path
+from app.robot.sim_backend import SimulatedFetch
 
 
 def _lanes(xs=(0.5, 0.55, 0.6), half=0.25, run_up=0.2, speed=0.19) -> LampWaypoints:

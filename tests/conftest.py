@@ -15,7 +15,7 @@ settings.register_profile("repro", derandomize=True)
 settings.register_profile("explore", derandomize=False, max_examples=1000)
 settings.load_profile("repro")
 
-from tests.ros_rig import ros_rig  # noqa: F401 (the real ROS rig, one per session for every ROS test)
+from tests.ros_rig import ros_rig  # noqa: E402, F401 (the real ROS rig, one per session; after the hypothesis profile)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"

@@ -27,7 +27,7 @@ def test_profile_refuses_a_negative_laser_radius(tmp_path):
 
     f = tmp_path / "p.toml"
     f.write_text("[safety]\nlaser_radius_m = -1.0\n")
-    with pytest.raises(InputError, match="laser_radius_m = -1.0"):
+    with pytest.raises(InputError, match=r"laser_radius_m = -1\.0"):
         load_profile(f)
 
 
@@ -53,7 +53,8 @@ def test_presence_topic_and_base_laser_through_the_bridge(ros_rig: RosRig):
     monitor = AreaMonitor()
     watch = RosAreaWatch(watcher_bridge, profile, monitor.report).start()
     try:
-        assert watcher_bridge.wait_connected(10.0) and peer.wait_connected(10.0)
+        assert watcher_bridge.wait_connected(10.0)
+        assert peer.wait_connected(10.0)
         time.sleep(1.0)  # rosbridge wires the subscription to the peer's advertisement
 
         def scan(ranges: list[float]) -> dict:
@@ -77,7 +78,8 @@ def test_presence_topic_and_base_laser_through_the_bridge(ros_rig: RosRig):
         person[28:33] = [0.7] * 5
         peer.publish(profile.laser_scan, "sensor_msgs/LaserScan", scan(person))
         _wait(lambda: monitor.cause is not None, 5.0)
-        assert "0.70 m" in monitor.cause and "5 beams" in monitor.cause  # type: ignore[operator]
+        assert "0.70 m" in monitor.cause
+        assert "5 beams" in monitor.cause
         peer.publish(profile.laser_scan, "sensor_msgs/LaserScan", scan(empty))
         _wait(lambda: monitor.cause is None, 5.0)
     finally:

@@ -76,7 +76,8 @@ def test_failing_and_unreachable_points_are_marked(table) -> None:
     assert len(scene.nodes["/dose/surface/below"]) == int(np.sum(region[:5]))  # type: ignore[arg-type]
     assert len(scene.nodes["/dose/surface/unreachable"]) == int(np.sum(region[5:8]))  # type: ignore[arg-type]
     layer.show(occ.vertices_m, occ.triangles, samples, np.full(samples.count, 100.0), style, force=True)
-    assert "/dose/surface/below" not in scene.nodes and "/dose/surface/unreachable" not in scene.nodes
+    assert "/dose/surface/below" not in scene.nodes
+    assert "/dose/surface/unreachable" not in scene.nodes
 
 
 def test_mesh_vertices_lie_on_the_samples(table) -> None:

@@ -167,7 +167,9 @@ class JobExecution:
                     self.plan, self.backend, stop_event=self._stop, on_samples=self._on_samples, execute=execute_robot
                 )
             else:
-                duration, notes = execute_robot(self.plan, self.backend, stop_event=self._stop, on_samples=self._on_samples)
+                duration, notes = execute_robot(
+                    self.plan, self.backend, stop_event=self._stop, on_samples=self._on_samples
+                )
             self._finish(duration, notes, stopped_early=self._stop.is_set())
         except Exception as exc:  # a fault mid-run: the dose delivered so far is still the run's result
             self.error = exc
@@ -218,7 +220,7 @@ def execute_job(
 
 
 def simulated_backend(plan: JobPlan, *, time_scale: float = 1.0) -> SimulatedFetch:
-    """The simulated Fetch for a plan: paced at ``time_scale`` (inf: as fast as possible), the lamp's decay on request."""
+    """The simulated Fetch for a plan: paced at ``time_scale`` (inf: as fast as possible), lamp decay on request."""
     from app.robot.sim_backend import SimParams, SimulatedFetch
 
     req = plan.request

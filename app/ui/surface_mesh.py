@@ -50,7 +50,9 @@ def region_mesh(
     return v, f, nearest.astype(np.int64)
 
 
-def vertex_colors(dose_j_per_m2: npt.ArrayLike, nearest: npt.NDArray[np.int64], style: HeatmapStyle) -> npt.NDArray[np.uint8]:
+def vertex_colors(
+    dose_j_per_m2: npt.ArrayLike, nearest: npt.NDArray[np.int64], style: HeatmapStyle
+) -> npt.NDArray[np.uint8]:
     """RGBA per vertex from its nearest sample's dose (the heat map's colour scale), shape (P, 4)."""
     d = np.asarray(dose_j_per_m2, dtype=np.float64)[nearest]
     rgb = colormap_rgb(d / style.scale_max_j_per_m2)
@@ -111,10 +113,12 @@ class SurfaceDoseMesh:
         region = samples.region_mask
         lost = samples.unreachable if samples.unreachable is not None else np.zeros_like(region)
         below = region & ~lost & (d < style.required_dose_j_per_m2)
-        for tag, mask, rgb in (("below", below, UNDER_DOSE_RGB), ("unreachable", lost & region, UNREACHABLE_MARKER_RGB)):
+        markers = (("below", below, UNDER_DOSE_RGB), ("unreachable", lost & region, UNREACHABLE_MARKER_RGB))
+        for tag, mask, rgb in markers:
             pts = (samples.points_m[mask] + 0.004 * samples.normals[mask]).astype(np.float32)
             if pts.shape[0]:
-                self.server.scene.add_point_cloud(f"{self.name}/{tag}", pts, np.asarray(rgb, np.uint8), point_size=0.008)
+                rgb_u8 = np.asarray(rgb, np.uint8)
+                self.server.scene.add_point_cloud(f"{self.name}/{tag}", pts, rgb_u8, point_size=0.008)
             else:
                 self.server.scene.remove_by_name(f"{self.name}/{tag}")
         self._key, self._last_s = key, now
