@@ -10,11 +10,16 @@ import dataclasses
 import functools
 import math
 import warnings
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from app.dose.pathogen_names import resolve_species
 from app.exceptions import InputError
+
+if TYPE_CHECKING:
+    import pandas
 
 STANDARD_REDUCTIONS_PERCENT = (90.0, 99.0, 99.9, 99.99, 99.999)
 """The disinfection rates offered in the UI (log 1 … log 5)."""
@@ -110,6 +115,34 @@ def dose_for_reduction(k_m2_per_j: object, reduction_percent: object) -> float:
     return -math.log1p(-pct / 100.0) / check_k(k_m2_per_j)
 
 
+_TABLE_FILE = ("data", "UVC Inactivation Constants.csv")
+"""guv-calcs' table of rate constants, inside its package (what ``InactivationData.get_full()`` reads)."""
+
+
+def _inactivation_table(pd: ModuleType) -> pandas.DataFrame:
+    """guv-calcs' full inactivation table, as ``InactivationData.get_full()`` returns it.
+
+    Read straight from the package's CSV: importing ``guv_calcs`` loads its room model, plotting and
+    seaborn (3–5 s of CPU on this machine, the slowest load of a first plan); its loader is the same
+    ``read_csv`` and drop of the two index columns. Falls back to the import if the file is not there.
+    """
+    import importlib.util
+    import os
+
+    spec = importlib.util.find_spec("guv_calcs")  # finds the package without importing it
+    roots = list(spec.submodule_search_locations or []) if spec is not None else []
+    for root in roots:
+        path = os.path.join(root, *_TABLE_FILE)
+        if os.path.isfile(path):
+            return pd.read_csv(path).drop(columns=["Unnamed: 0", "Index"])
+    with warnings.catch_warnings():
+        # guv-calcs sets a pandas option that pandas 3 deprecates; nothing for our users to act on.
+        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
+        from guv_calcs.efficacy.data import InactivationData
+
+        return InactivationData.get_full()
+
+
 @functools.cache
 def pathogen_library() -> dict[str, Pathogen]:
     """All entries by name: one per (species, medium, wavelength) of guv-calcs' table, plus the seed's.
@@ -117,13 +150,9 @@ def pathogen_library() -> dict[str, Pathogen]:
     Each entry is the median k1 of that group's rows (k1 [cm²/mJ] x 0.1 = k [m²/J]), with the
     reference of the row nearest the median.
     """
-    with warnings.catch_warnings():
-        # guv-calcs sets a pandas option that pandas 3 deprecates; nothing for our users to act on.
-        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
-        import pandas as pd
-        from guv_calcs.efficacy.data import InactivationData  # pandas-heavy: imported on first use
+    import pandas as pd  # imported on first use
 
-        df = InactivationData.get_full()
+    df = _inactivation_table(pd)
     df = df[np.isfinite(df["k1 [cm2/mJ]"].astype(float)) & (df["k1 [cm2/mJ]"].astype(float) > 0)]
     lib: dict[str, Pathogen] = {
         SEED_PATHOGEN: Pathogen(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from app.compiled import numba
 from app.exceptions import InputError
 from app.lamp_path import LampPath, LampWaypoints
 
@@ -24,6 +25,20 @@ def _strokes(waypoints: LampWaypoints) -> list[tuple[int, int]]:
             cuts.append(i)
     cuts.append(len(u))
     return [(cuts[j], cuts[j + 1]) for j in range(len(cuts) - 1)]
+
+
+@numba.njit(cache=True)
+def _speed_passes(v, two_a_ds):  # pragma: no cover - compiled
+    """The forward and backward passes in place: v² changes by at most ``two_a_ds`` per step.
+
+    Compiled: as a Python loop over ~10⁴ steps per stroke it was 0.3–1.9 s of a table's plan (the same
+    operations in the same order, so the same numbers).
+    """
+    n = v.shape[0]
+    for i in range(1, n):
+        v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + two_a_ds))
+    for i in range(n - 2, -1, -1):
+        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + two_a_ds))
 
 
 def time_waypoints(
@@ -60,13 +75,10 @@ def time_waypoints(
         seg = np.clip(np.searchsorted(s_nodes, s, side="right") - 1, 0, len(lengths) - 1)
         v_lim = waypoints.speed_m_per_s[first:last][seg]
         step = total / (n - 1)
-        v = v_lim.copy()
+        v = v_lim.astype(np.float64)  # a copy
         v[0] = v[-1] = 0.0
         two_a_ds = 2.0 * accel_m_per_s2 * step
-        for i in range(1, n):
-            v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + two_a_ds))
-        for i in range(n - 2, -1, -1):
-            v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + two_a_ds))
+        _speed_passes(v, float(two_a_ds))
         v_sum = v[1:] + v[:-1]
         # A step that starts and ends at rest (a stroke only one step long): half accelerating, half braking.
         dt = np.where(v_sum > 1e-9, 2.0 * step / np.maximum(v_sum, 1e-12), 2.0 * np.sqrt(step / accel_m_per_s2))
