@@ -16,6 +16,7 @@ from app.planning.region import make_region
 from app.planning.surface_grid import region_grid
 from app.robot.fetch import kinematics
 from app.robot.sim_backend import SimulatedFetch
+from app.robot.trajectory import lead
 
 LAMP = load_lamp("seed-flashlight")
 D_REQ = dose_for_reduction(0.0867, 99.9)
@@ -33,7 +34,9 @@ def strip_run():
     )  # fmt: skip
     assert robot is not None
     assert "drive-along sweep" in notes[0]
-    res = SimulatedFetch(kinematics()).execute(robot.trajectory)  # type: ignore[arg-type]
+    sim = SimulatedFetch(kinematics())
+    # Commanded as the job's executor commands it: τ ahead (JobRequest.lag_compensation, on by default).
+    res = sim.execute(lead(robot.trajectory, sim.controller_lag_s))  # type: ignore[arg-type]
     return region, robot, res
 
 
@@ -94,8 +97,9 @@ def demo_sweep():
     y1 = p.table_size_m[1] / 2 - 0.02
     z = p.table_height_m
     corners = np.array([[x0, -y1, z], [x1, -y1, z], [x1, y1, z], [x0, y1, z]])
-    plan = plan_job(scene, JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola"))
-    return scene, plan
+    # The lanes alone (the shadow passes after them are tests/test_shadow_passes.py's).
+    request = JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola", shadow_passes=False)
+    return scene, plan_job(scene, request)
 
 
 def test_demo_table_is_swept_from_both_sides_clear_of_the_table(demo_sweep) -> None:
@@ -137,7 +141,8 @@ def test_small_patch_lane_ends_are_dosed(demo_sweep) -> None:
     """
     scene, _ = demo_sweep
     corners = np.array([[x, y, 0.72] for x, y in ((0.55, -0.10), (0.85, -0.10), (0.85, 0.10), (0.55, 0.10))])
-    plan = plan_job(scene, JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola"))
+    request = JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola", shadow_passes=False)
+    plan = plan_job(scene, request)
     assert plan.robot is not None
     assert plan.robot.mode == "drive_along"
     res = execute_job(plan, time_scale=math.inf, scene=scene).wait()

@@ -292,6 +292,7 @@ def _plan_sweeps(
         params,
         max_speed_m_per_s=min(params.max_speed_m_per_s, sp.base_max_speed_m_per_s),
         accel_m_per_s2=min(params.accel_m_per_s2, sp.base_accel_m_per_s2),
+        braking_lane_ends=True,  # the base brakes on the lane's line: no run-ups past the region's ends
     )
     ik = lamp_ik()
 

@@ -25,6 +25,7 @@ from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError
 from app.lamp_path import LampPath, LampWaypoints
+from app.planning.lane_ends import EndModel
 from app.planning.region import Region
 from app.planning.surface_grid import SurfaceOffset
 from app.planning.timing import time_waypoints
@@ -59,6 +60,14 @@ class CoverageParams:
     of speed·τ past the lane's dosing stretch (only that part is credited to the lane ends)."""
     turn_speed_m_per_s: float = 0.25
     """Speed limit on the sidestep between lanes [m/s]."""
+    braking_lane_ends: bool = False
+    """Lanes brake to rest on the surface instead of running up beyond the region's ends: each lane stops at the
+    least offset from the region's end (inside it when the braking lamp's dwell doses the end strip enough;
+    ``app/planning/lane_ends.py``) and has no run-up. For drive-along sweeps, whose base brakes on the lane's
+    line; arm-driven lanes, whose lagging controller cuts the turn-arounds, keep their run-ups."""
+    braking_end_uncredited_s: float = 0.25
+    """With braking lane ends: the last this many seconds before each stop are not credited to the lane's end
+    (the lane change sets off before the base stops, and a lagging controller stops short) [s]."""
     per_lane_speeds: bool = True
     """Let the layout give each lane its own speed (a linear program; outer lanes typically slower); False
     keeps one speed for all lanes."""
@@ -202,6 +211,13 @@ def _run_up_m(params: CoverageParams, speed_m_per_s: float) -> float:
     return max(params.run_up_m, speed_m_per_s**2 / (2 * params.accel_m_per_s2), speed_m_per_s * params.run_up_time_s)
 
 
+def _end_model(lamp: Lamp, params: CoverageParams) -> EndModel | None:
+    """The braking lane ends' dose model, or None when the lanes run up beyond the region's ends."""
+    if not params.braking_lane_ends:
+        return None
+    return EndModel(lamp, params.height_m, uncredited_s=params.braking_end_uncredited_s)
+
+
 def _optimal_layout(
     lamp: Lamp, params: CoverageParams, target_dose_j_per_m2: float, width_m: float, length_m: float
 ) -> tuple[int, float, float, float]:
@@ -216,6 +232,7 @@ def _optimal_layout(
     n_lo = max(1, int(np.floor(width_m / (2 * radius))))
     n_hi = max(n_lo, min(int(np.ceil(width_m / 0.01)) + 1, n_lo + 40))
     a = params.accel_m_per_s2
+    ends = _end_model(lamp, params)
     best_n_total: dict[int, float] = {}
     for n in range(n_lo, n_hi + 1):
         if (
@@ -235,16 +252,23 @@ def _optimal_layout(
                 continue
             s = float(spacings[k])
             v_side = min(params.max_speed_m_per_s, g_min[k] / target_dose_j_per_m2)
-            for o in np.linspace(0.0, radius, 17):
+            # Braking ends: lanes at the cross-track speed, stopping where the braking lamp still doses the ends.
+            t_stop = (
+                None if ends is None else ends.stop_offset_m(offsets[k], np.full(n, v_side), a, y, target_dose_j_per_m2)
+            )
+            for o in np.linspace(0.0, radius, 17) if ends is None else ([] if t_stop is None else [t_stop]):
                 # The lamp is at or below the lane speed over the run-up, so a lane end collects at
                 # least F(o + run-up); run-up is at least the braking distance.
-                credited = o + _run_up_m(params, v_side) - v_side * params.run_up_time_s / 2
-                f_o = cum[np.searchsorted(c, min(max(credited, 0.0), c[-1]))]
-                end_min = _lane_dose(c, f_o, offsets[k], y).min()
-                v = min(v_side, end_min / target_dose_j_per_m2)
+                if ends is None:
+                    credited = o + _run_up_m(params, v_side) - v_side * params.run_up_time_s / 2
+                    f_o = cum[np.searchsorted(c, min(max(credited, 0.0), c[-1]))]
+                    v = min(v_side, _lane_dose(c, f_o, offsets[k], y).min() / target_dose_j_per_m2)
+                    lane_t = (length_m + 2 * o) / v + 4 * _run_up_m(params, v) / v
+                else:  # a lane from rest to rest: v/a longer than at constant speed
+                    v = v_side
+                    lane_t = max(length_m + 2 * o, 0.0) / v + v / a
                 if v < params.min_speed_m_per_s:
                     continue
-                lane_t = (length_m + 2 * o) / v + 4 * _run_up_m(params, v) / v
                 total = n * lane_t + (n - 1) * _sidestep_time_s(max(s, 1e-3), params.turn_speed_m_per_s, a)
                 best_n_total[n] = min(best_n_total.get(n, np.inf), total)
                 if best is None or total < best[0]:
@@ -298,6 +322,10 @@ def _weighted_layout(
     lane_len = length_m + 2 * overshoot + 4 * run_up
     side_t = _sidestep_time_s(max(spacing, 1e-3), params.turn_speed_m_per_s, params.accel_m_per_s2)
     best_t = lane_len * n / speed + (n - 1) * side_t
+    ends = _end_model(lamp, params)
+    y_full = np.concatenate([-y[:0:-1], y])
+    if ends is not None:  # braking ends: the LP holds the middle, the stop offset then the ends
+        best_t = n * (max(length_m + 2 * overshoot, 0.0) / speed + speed / params.accel_m_per_s2) + (n - 1) * side_t
     best = uniform
     bounds = (1.0 / params.max_speed_m_per_s, 1.0 / params.min_speed_m_per_s)
     for m in (n - 1, n):
@@ -308,20 +336,30 @@ def _weighted_layout(
             pos = np.linspace(-width_m / 2 + inset, width_m / 2 - inset, m)
             k = np.minimum(np.arange(m), m - 1 - np.arange(m))
             half = (m + 1) // 2
-            A = np.zeros((2 * y.size, half))
+            rows = y.size if ends is not None else 2 * y.size
+            A = np.zeros((rows, half))
             for j in range(m):
                 A[: y.size, k[j]] += np.interp(y - pos[j], c, g, left=0.0, right=0.0)
-                A[y.size :, k[j]] += np.interp(y - pos[j], c, f_o, left=0.0, right=0.0)
+                if ends is None:
+                    A[y.size :, k[j]] += np.interp(y - pos[j], c, f_o, left=0.0, right=0.0)
             cost = np.bincount(k, minlength=half).astype(float)
-            res = linprog(cost, A_ub=-A, b_ub=np.full(2 * y.size, -target_dose_j_per_m2), bounds=bounds, method="highs")
+            res = linprog(cost, A_ub=-A, b_ub=np.full(rows, -target_dose_j_per_m2), bounds=bounds, method="highs")
             if res.status != 0:
                 continue
-            t = lane_len * float(res.fun) + (m - 1) * _sidestep_time_s(
-                pos[1] - pos[0], params.turn_speed_m_per_s, params.accel_m_per_s2
-            )
+            side = (m - 1) * _sidestep_time_s(pos[1] - pos[0], params.turn_speed_m_per_s, params.accel_m_per_s2)
+            speeds = 1.0 / res.x[k]
+            stop = overshoot
+            if ends is not None:
+                t_stop = ends.stop_offset_m(pos, speeds, params.accel_m_per_s2, y_full, target_dose_j_per_m2)
+                if t_stop is None:
+                    continue
+                stop = t_stop
+                t = float(np.sum(max(length_m + 2 * stop, 0.0) / speeds + speeds / params.accel_m_per_s2)) + side
+            else:
+                t = lane_len * float(res.fun) + side
             if t < best_t * 0.999:
                 best_t = t
-                best = _Layout(offsets_m=pos, speeds_m_per_s=1.0 / res.x[k], overshoot_m=overshoot)
+                best = _Layout(offsets_m=pos, speeds_m_per_s=speeds, overshoot_m=stop)
     return best
 
 
@@ -491,7 +529,7 @@ def _optimal_rows(region: Region, lamp: Lamp, required_dose_j_per_m2: float, par
         speeds_m_per_s=layout.speeds_m_per_s,
         spacing_m=float(np.min(np.diff(offsets))) if offsets.size > 1 else 0.0,
         overshoot_m=layout.overshoot_m,
-        run_up_m=_run_up_m(params, speed),
+        run_up_m=0.0 if params.braking_lane_ends else _run_up_m(params, speed),
     )
 
 
@@ -508,10 +546,12 @@ def _lanes_on_rows(
     half_band = max(rows.spacing_m / 2, 1e-3) if n > 1 else (v1 - v0) / 2 + 1e-6
     lanes: list[Lane] = []
     for v_lane, v_speed in zip(rows.offsets_m, rows.speeds_m_per_s, strict=True):
-        for a, b in _merge(_lane_intervals(region, float(v_lane), half_band), 2 * (overshoot + run_up)):
+        for a, b in _merge(_lane_intervals(region, float(v_lane), half_band), max(2 * (overshoot + run_up), 0.0)):
             h = _lane_height(region, float(v_lane), a, b, params, surface_offset, half_band)
+            # A lane braking inside the region (overshoot < 0) keeps at least 2 cm of length.
+            o = max(overshoot, -(b - a) / 2 + 0.01)
             lanes.append(
-                Lane(v_m=float(v_lane), u_start_m=a - overshoot, u_end_m=b + overshoot, lamp_height_m=h,
+                Lane(v_m=float(v_lane), u_start_m=a - o, u_end_m=b + o, lamp_height_m=h,
                      speed_m_per_s=float(v_speed))
             )  # fmt: skip
     if not lanes:

@@ -232,6 +232,8 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
         a, b = (lane.u_start_m, lane.u_end_m) if u_to > u_from else (lane.u_end_m, lane.u_start_m)
         us = [u_from, a, b, u_to]
         on = [False, True, False]
+        if abs(u_from - a) < 1e-9 and abs(u_to - b) < 1e-9:  # lanes that brake on the surface: no run-ups
+            us, on = [a, b], [True]
         if u_prev is not None and abs(u_prev - u_from) > 1e-3:
             # This lane starts elsewhere along the table than the last one ended (a non-rectangular
             # region): the base first drives there on the new lane's line, lamp on (it only adds dose).
