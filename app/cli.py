@@ -20,6 +20,7 @@ from app.signals import sigterm_as_interrupt
 
 if TYPE_CHECKING:
     from app.cli_progress import CliProgress
+    from app.job.scene import Scene
 
 
 class _Parser(argparse.ArgumentParser):
@@ -91,8 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --execute: measure the run with a simulated 15-sensor UV bar read over serial",
     )
     p.add_argument("--lamp-decay", action="store_true", help="apply the lamp's measured output decay")
-    p.add_argument("--no-shadow-passes", action="store_true",
-                   help="plan the lanes only (faster): shadowed real-surface points are reported, not dosed")  # fmt: skip
+    p.add_argument(
+        "--no-shadow-passes", action="store_true",
+        help="plan the lanes only (faster): shadowed real-surface points are reported, not dosed",
+    )  # fmt: skip
     p.add_argument(
         "--parts", action="store_true",
         help="cover the region part by part from fixed base poses instead of driving the base along the lanes",
@@ -226,6 +229,7 @@ def _plan_steps(args: argparse.Namespace, reduction: float, progress: CliProgres
     )
     with progress.step("planning: lanes, speed, base, arm, predicted dose"):
         plan = plan_job(scene, request)
+    scene.save_cache()  # the shadow tests' per-point table, for the next run on this scene (app/job/scene_cache.py)
     result = None
     if args.execute and args.no_robot:
         raise InputError("--execute needs the robot: drop --no-robot")
@@ -333,9 +337,29 @@ def _cmd_warm_up(args: argparse.Namespace) -> int:
     from app.job.scene import load_scene
 
     t0 = time.perf_counter()
-    warm_up(None if args.scene == "none" else load_scene(args.scene))
+    scene = None if args.scene == "none" else load_scene(args.scene)
+    warm_up(scene)
+    if scene is not None:
+        _warm_shadow_table(scene)
+        scene.save_cache()
     print(f"warmed up in {time.perf_counter() - t0:.1f} s (compiled kernels are cached on disk)")
     return 0
+
+
+def _warm_shadow_table(scene: Scene) -> None:
+    """The mesh occluder's per-point table for the real surface under the scene's suggested corners (kept on disk).
+
+    The first plan there would otherwise compute it (~10 s for the demo table).
+    """
+    from app.job.maps import surface_samples_3d
+    from app.planning.region import make_region
+    from app.world.surface_helpers import auto_corners
+
+    with contextlib.suppress(UvAppError):  # no suggested corners: the first plan builds it
+        samples = surface_samples_3d(scene, make_region(auto_corners(scene.cloud)))
+        if samples is not None:
+            above = samples.points_m.mean(axis=0, keepdims=True) + np.array([0.0, 0.0, 0.4])
+            scene.occluder.visible(above, samples.points_m)
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
@@ -393,8 +417,6 @@ def _stdout_for_results() -> Iterator[None]:
         sys.stdout = real
         os.dup2(saved, 1)
         os.close(saved)
-
-
 
 
 def main(argv: list[str] | None = None) -> int:

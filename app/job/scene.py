@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from functools import cached_property
 from pathlib import Path
@@ -22,6 +23,8 @@ DEMO_HEAD_PANS_RAD = (-0.55, 0.0, 0.55)
 """The demo robot looks left, ahead and right to see the whole table (the Carmine's FoV is 58°)."""
 DEMO_HEAD_TILT_RAD = 0.75
 """Head tilt for the demo scan (down towards the table) [rad]."""
+DEMO_CLOUD_VOXEL_M = 0.005
+"""The demo scan's cloud is thinned by a voxel filter of this edge [m]."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -52,14 +55,49 @@ class Scene:
 
     @cached_property
     def occluder(self):
-        """Shadow test: the mesh of the depth frames when the scan's frames are known, else the voxels."""
+        """Shadow test: the mesh of the depth frames when the scan's frames are known, else the voxels.
+
+        The mesh occluder and its per-point table come from the disk cache (``app/job/scene_cache.py``) when
+        the same frames were seen before by the same code; :meth:`save_cache` stores what a plan added.
+        """
         if self.depth_images_m is not None and self.camera_K is not None and self.Ts_world_camera is not None:
+            from app.job import scene_cache
             from app.world.mesh_occluder import occluder_from_depth
 
-            return occluder_from_depth(self.depth_images_m, self.camera_K, self.Ts_world_camera)
+            key = scene_cache.key_of("mesh-occluder", *self.depth_images_m, self.camera_K, self.Ts_world_camera)
+            stored = scene_cache.load(key)
+            occ = None
+            if stored is not None:
+                with contextlib.suppress(Exception):  # another form of occluder: built again below
+                    occ = scene_cache.occluder_from_arrays(stored)
+            if occ is None:
+                occ = occluder_from_depth(self.depth_images_m, self.camera_K, self.Ts_world_camera)
+                arrays = scene_cache.occluder_arrays(occ)
+                if arrays is not None:
+                    scene_cache.store(key, arrays)
+            table = scene_cache.load(f"{key}-table")
+            restored = table is not None and scene_cache.restore_table(occ, table)
+            self.__dict__["_occluder_key"] = key
+            self.__dict__["_table_rows_stored"] = scene_cache.table_rows(occ) if restored else 0
+            return occ
         from app.world.occluder import VoxelOccluder
 
         return VoxelOccluder(self.voxels)
+
+    def save_cache(self) -> None:
+        """Store the mesh occluder's per-point table on disk when plans added points to it (CLI: after a plan)."""
+        key = self.__dict__.get("_occluder_key")
+        occ = self.__dict__.get("occluder")
+        if key is None or occ is None:
+            return
+        from app.job import scene_cache
+
+        rows = scene_cache.table_rows(occ)
+        if rows > self.__dict__.get("_table_rows_stored", 0):
+            table = scene_cache.table_arrays(occ)
+            if table is not None:
+                scene_cache.store(f"{key}-table", table)
+                self.__dict__["_table_rows_stored"] = rows
 
     def surface_offset(self, points_m: FloatArray, direction: FloatArray) -> FloatArray:
         """Distance along ``direction`` to the real surface under each point (NaN where none) [m]."""
@@ -79,6 +117,7 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
     if spec == "demo":
         if cloud_to_base is not None:
             raise InputError("--cloud-to-base applies to a cloud file, not to the demo scene")
+        from app.job import scene_cache
         from app.robot.kinematics import FetchKinematics
         from app.world.cloud import Cloud
         from app.world.demo_scene import build_demo_scene
@@ -86,12 +125,28 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
         from app.world.mesh_occluder import depth_image_from_points
 
         demo = build_demo_scene()
-        kin = FetchKinematics()
-        Ts = np.stack([kin.T_base_head_camera((pan, DEMO_HEAD_TILT_RAD)) for pan in DEMO_HEAD_PANS_RAD])
-        frames = scan_frames(demo, Ts, seed=seed)
-        cloud = voxel_downsample(Cloud.concatenate([f.cloud_world() for f in frames]), 0.005)
-        K = DepthCameraParams().K
-        depths = tuple(depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape) for f in frames)
+        key = scene_cache.key_of("demo-scan", seed, DEMO_HEAD_PANS_RAD, DEMO_HEAD_TILT_RAD, DEMO_CLOUD_VOXEL_M)
+        stored = scene_cache.load(key)
+        if stored is not None and {"points_m", "frame", "source", "Ts", "K", "depths"} <= stored.keys():
+            cloud = Cloud(
+                points_m=stored["points_m"], colors_rgb=stored.get("colors_rgb"), frame=str(stored["frame"]),
+                source=str(stored["source"]),
+            )  # fmt: skip
+            Ts, K, depths = stored["Ts"], stored["K"], tuple(stored["depths"])
+        else:
+            kin = FetchKinematics()
+            Ts = np.stack([kin.T_base_head_camera((pan, DEMO_HEAD_TILT_RAD)) for pan in DEMO_HEAD_PANS_RAD])
+            frames = scan_frames(demo, Ts, seed=seed)
+            cloud = voxel_downsample(Cloud.concatenate([f.cloud_world() for f in frames]), DEMO_CLOUD_VOXEL_M)
+            K = DepthCameraParams().K
+            depths = tuple(
+                depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape) for f in frames
+            )
+            arrays = {"points_m": cloud.points_m, "frame": np.array(cloud.frame), "source": np.array(cloud.source),
+                      "Ts": Ts, "K": K, "depths": np.stack(depths)}  # fmt: skip
+            if cloud.colors_rgb is not None:
+                arrays["colors_rgb"] = cloud.colors_rgb
+            scene_cache.store(key, arrays)
         return Scene(
             name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts, viewpoint_m=Ts[:, :3, 3].mean(axis=0),
             depth_images_m=depths, camera_K=K,
