@@ -1,11 +1,15 @@
 """Benchmark: how fast the demo table is planned (auto corners, Ebola Sudan 99.9 %), in the app and from the CLI.
 
 * ``app_plan``: ``plan_job`` in a warmed-up process (``warm_up(scene)`` ran, as the web app does at start),
-  ``repeats`` times: wall and CPU time (``time.process_time``, all threads of this process) of each, and the
-  CPU time of its parts (surface samples, robot side with the coverage plan and its dose checks, predicted maps).
-  Once with the scene's occluder (the mesh of the depth frames), once with the voxel occluder.
-* ``cli``: ``uvbot plan --scene demo --corners auto ... --json`` in a fresh process, no execution: its
-  ``planning_time_s`` and the whole run's wall and CPU time (user + system, from ``resource``).
+  ``repeats`` times, each with the corners dragged 1 mm further along x (a supervisor's corner drag: no run
+  repeats another's request): wall and CPU time (``time.process_time``, all threads of this process) of each,
+  and the CPU time of its parts (surface samples, robot side with the coverage plan and its dose checks,
+  predicted maps). Shadow passes off (``JobRequest(shadow_passes=False)``); once with the scene's occluder (the
+  mesh of the depth frames), once with the voxel occluder; then one plan with the shadow passes.
+* ``cli``: ``uvbot plan --scene demo --corners auto ... --json`` in fresh processes, no execution, with and without
+  ``--no-shadow-passes``: its ``planning_time_s`` and the whole run's wall and CPU time (user + system, from
+  ``resource``). The first run of a new checkout (or after an edit of the scene's code) fills the scene cache
+  (``app/job/scene_cache.py``): ``cold`` is that run with an empty cache, ``warm`` the next.
 
 The machine's load average is printed with the figures: wall times on a busy machine say little, CPU times
 more (they still grow when other processes share the cores' caches).
@@ -23,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -39,8 +45,8 @@ def _timed_parts() -> dict[str, float]:
 
     cpu: dict[str, float] = {}
 
-    def wrap(name: str, fn):  # noqa: ANN001, ANN202 - a timing shim
-        def timed(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+    def wrap(name: str, fn):
+        def timed(*args, **kwargs):
             t0 = time.process_time()
             try:
                 return fn(*args, **kwargs)
@@ -51,57 +57,71 @@ def _timed_parts() -> dict[str, float]:
 
     for name in ("surface_samples_3d", "dose_maps"):
         setattr(plan_module, name, wrap(name, getattr(plan_module, name)))
-    import app.job.robot_plan as robot_plan
+    from app.job import robot_plan
 
     robot_plan.plan_robot = wrap("plan_robot (coverage, dose checks, sweep, IK, timing)", robot_plan.plan_robot)
     return cpu
 
 
-def app_plan(scene: object, request: JobRequest) -> dict[str, object]:
+def app_plan(scene: object, request: JobRequest, repeats: int = REPEATS) -> dict[str, object]:
     cpu_parts = _timed_parts()
     runs = []
-    for _ in range(REPEATS):
+    for k in range(repeats):
         cpu_parts.clear()
+        dragged = dataclasses.replace(
+            request, corners_world_m=request.corners_world_m + np.array([0.001 * (k + 1), 0.0, 0.0])
+        )
         w0, c0 = time.perf_counter(), time.process_time()
-        plan = plan_job(scene, request)  # type: ignore[arg-type]
+        plan = plan_job(scene, dragged)  # type: ignore[arg-type]
         runs.append(
             {
                 "wall_s": round(time.perf_counter() - w0, 3),
                 "cpu_s": round(time.process_time() - c0, 3),
                 "parts_cpu_s": {k: round(v, 3) for k, v in cpu_parts.items()},
                 "predicted_min_j_per_m2": round(plan.predicted.grid_verdict.min_dose_j_per_m2, 2),
+                "load_1min": round(os.getloadavg()[0], 2),
             }
         )
     return {"runs": runs, "best_wall_s": min(r["wall_s"] for r in runs), "best_cpu_s": min(r["cpu_s"] for r in runs)}
 
 
-def cli_run() -> dict[str, object]:
+def cli_run(cache_dir: Path, *extra: str) -> dict[str, object]:
     out = Path(tempfile.mkdtemp(prefix="uvbot-bench-"))
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     w0 = time.perf_counter()
     r = subprocess.run(
         [sys.executable, "-m", "app", "plan", "--scene", "demo", "--corners", "auto", "--pathogen", "ebola",
-         "--reduction", "99.9", "--out", str(out), "--json"],
-        capture_output=True, text=True, cwd=ROOT, check=False,
+         "--reduction", "99.9", "--out", str(out), "--json", *extra],
+        capture_output=True, text=True, cwd=ROOT, check=False, env={**os.environ, "UVBOT_CACHE_DIR": str(cache_dir)},
     )  # fmt: skip
     wall = time.perf_counter() - w0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     report = json.loads(r.stdout) if r.stdout.strip().startswith("{") else {}
     return {
+        "args": list(extra),
         "exit_code": r.returncode,
         "planning_time_s": round(float(report.get("planning_time_s", float("nan"))), 3),
         "whole_run_wall_s": round(wall, 2),
         "whole_run_cpu_s": round((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), 2),
+        "load_1min": round(os.getloadavg()[0], 2),
     }
 
 
 def main() -> None:
     load0 = os.getloadavg()
-    cli = cli_run()
+    cache = Path(tempfile.mkdtemp(prefix="uvbot-bench-cache-"))
+    cli = {
+        "cold": cli_run(cache, "--no-shadow-passes"),
+        "warm": cli_run(cache, "--no-shadow-passes"),
+        "warm_with_shadow_passes": cli_run(cache),
+    }
     scene = load_scene("demo")
     warm_up(scene)
-    request = JobRequest(corners_world_m=auto_corners(scene.cloud), reduction_percent=99.9, pathogen="ebola")
+    request = JobRequest(
+        corners_world_m=auto_corners(scene.cloud), reduction_percent=99.9, pathogen="ebola", shadow_passes=False
+    )
     app = app_plan(scene, request)
+    app_shadows = app_plan(scene, dataclasses.replace(request, shadow_passes=True), repeats=1)
     # Without the scan's depth frames the scene's shadows come from the voxel occluder (as before the mesh one).
     voxel_scene = dataclasses.replace(scene, depth_images_m=None)
     warm_up(voxel_scene)
@@ -114,6 +134,7 @@ def main() -> None:
                 "load_average_1min_before_after": [round(load0[0], 2), round(os.getloadavg()[0], 2)],
                 "cli": cli,
                 "app_plan": app,
+                "app_plan_with_shadow_passes": app_shadows,
                 "app_plan_voxel_occluder": app_voxel,
                 "targets": {"app_plan_wall_s": 1.0, "cli_planning_time_s": 0.8, "cli_whole_run_wall_s": 3.0},
             }

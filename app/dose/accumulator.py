@@ -11,7 +11,7 @@ import threading
 import numpy as np
 import numpy.typing as npt
 
-from app.dose.beam_kernel import accumulate, cone_candidates, merge_starts
+from app.dose.beam_kernel import accumulate, cone_candidates, lit_candidates, merge_starts, step_bounds_of
 from app.dose.irradiance import FloatArray, Occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
@@ -222,6 +222,13 @@ class DoseAccumulator:
             return
         args = (np.ascontiguousarray(pos), np.ascontiguousarray(ax), np.ascontiguousarray(step),
                 np.ascontiguousarray(axis_step), w_s)  # fmt: skip
-        visible = _ALL_VISIBLE if self.occluder is None else self.occluder.visible(args[0], points[cand])
+        visible = _ALL_VISIBLE
+        if self.occluder is not None:
+            # Shadow tests only for the points a footprint reaches (the kernel adds nothing to the others).
+            bounds = step_bounds_of(args[2], args[3])
+            cand = lit_candidates(*self.lamp.beam_tables, args[0], args[1], bounds, points, cand)
+            if cand.size == 0:
+                return
+            visible = self.occluder.visible(args[0], points[cand])
         with self._lock:
             accumulate(*self.lamp.beam_tables, *args, points, self._normals, cand, visible, self._dose)

@@ -402,15 +402,64 @@ def accumulate(
     ``visible`` with zero rows means everything is visible. Candidates are distinct, so the threads
     never write the same cell.
     """
-    step_bounds = np.empty((positions.shape[0], 2))
-    step_bounds[:, 0] = 0.5 * np.linalg.norm(steps, axis=1)
-    step_bounds[:, 1] = 0.5 * np.linalg.norm(axis_steps, axis=1)
+    step_bounds = step_bounds_of(steps, axis_steps)
     args = (luts, inv_dr, h0, positions, axes, steps, axis_steps, step_bounds, weights_s, points, normals, candidates,
             visible, dose)  # fmt: skip
     if positions.shape[0] * candidates.shape[0] < SERIAL_BELOW:
         _accumulate_range(*args, 0, candidates.shape[0])
     else:
         _accumulate_parallel(*args)
+
+
+@numba.njit(cache=True)
+def lit_candidates(
+    luts: FloatArray,
+    inv_dr: FloatArray,
+    h0: FloatArray,
+    positions: FloatArray,
+    axes: FloatArray,
+    step_bounds: FloatArray,
+    points: FloatArray,
+    candidates: npt.NDArray[np.intp],
+) -> npt.NDArray[np.intp]:
+    """The candidates some sub-step's footprint can reach: those :func:`accumulate` may add dose to.
+
+    A candidate is dropped only when, for every sub-step, it lies behind the lamp or beyond every profile's
+    rim by more than the sub-step's reach — the kernel's own skips, with a margin — so its dose is the
+    same. For the shadow test: a chunk's cone candidates are a quarter more than the points it lights.
+    """
+    n_prof = h0.shape[0]
+    edge_max = 0.0
+    for i in range(n_prof):
+        edge_max = max(edge_max, _last_index(luts) / (inv_dr[i] * h0[i]))
+    out = np.empty(candidates.shape[0], dtype=np.intp)
+    count = 0
+    for kk in range(candidates.shape[0]):
+        k = candidates[kk]
+        x, y, z = points[k, 0], points[k, 1], points[k, 2]
+        for m in range(positions.shape[0]):
+            dx = x - positions[m, 0]
+            dy = y - positions[m, 1]
+            dz = z - positions[m, 2]
+            h = dx * axes[m, 0] + dy * axes[m, 1] + dz * axes[m, 2]
+            if h <= 0.0:
+                continue
+            inv_h = 1.0 / h
+            rho = math.sqrt(max(dx * dx + dy * dy + dz * dz - h * h, 0.0)) * inv_h
+            reach = 1.2 * (step_bounds[m, 0] * (1.0 + rho) * inv_h + (1.0 + rho * rho) * step_bounds[m, 1])
+            if rho <= (edge_max + reach) * (1.0 + 1e-6) + 1e-9:
+                out[count] = k
+                count += 1
+                break
+    return out[:count]
+
+
+def step_bounds_of(steps: FloatArray, axis_steps: FloatArray) -> FloatArray:
+    """Half of each sub-step's move and axis turn, shape (M, 2): how far a pose strays from its middle."""
+    out = np.empty((steps.shape[0], 2))
+    out[:, 0] = 0.5 * np.linalg.norm(steps, axis=1)
+    out[:, 1] = 0.5 * np.linalg.norm(axis_steps, axis=1)
+    return out
 
 
 @numba.njit(cache=True)

@@ -95,7 +95,10 @@ class SensorComparison:
         n = self.measured_j_per_m2.shape[0]
         required_dose_j_per_m2 = self.required_j_per_m2
         if self.passed:
-            text = f"all {n} sensors reached D_req = {required_dose_j_per_m2:.1f} J/m² (min {self.measured_j_per_m2.min():.1f} J/m²)"
+            text = (
+                f"all {n} sensors reached D_req = {required_dose_j_per_m2:.1f} J/m²"
+                f" (min {self.measured_j_per_m2.min():.1f} J/m²)"
+            )
         else:
             low = np.flatnonzero(self.below_required)
             items = ", ".join(f"#{i + 1} {self.measured_j_per_m2[i]:.1f}" for i in low)
