@@ -84,7 +84,7 @@ def surface_samples_on_cloud(
     if not np.any(inside):
         raise CloudError(f"no cloud point lies over the region ({region.area_m2:.3f} m²) after filtering")
     r = float(normal_radius_m)
-    counts = KDTree(pts).query_ball_point(pts[inside], r, return_length=True)
+    counts = KDTree(pts).query_ball_point(pts[inside], r, return_length=True, workers=-1)  # counts: exact
     area = np.pi * r * r / np.maximum(np.asarray(counts, dtype=np.float64), 1.0)
     pts, nrm = pts[inside], nrm[inside]
     if viewpoint_m is None:
