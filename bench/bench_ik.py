@@ -4,7 +4,9 @@ Two plans of the same table: part by part (one base pose per arm's reach: the de
 default drive-along sweep (one lane layout, the base drives each lane from both sides of the table).
 Efficiency T_min/T: over the lamp-on time (the coverage motion with the robot's real limits: base
 acceleration along lanes, arm joint limits for the lane changes) and over the whole job (plus the arm's
-moves, settling, and the drive around the table).
+moves, settling, and the drive around the table). Issue 15's targets: ≥ 0.75 and ≥ 0.65.
+
+Without the shadow passes (``JobRequest(shadow_passes=False)``: the lanes' job); ``--shadow-passes`` plans them too.
 """
 
 from __future__ import annotations
@@ -26,6 +28,20 @@ from app.robot.lamp_timing import densify, fillet_corners, to_base
 from app.robot.trajectory import TimingParams
 
 INSET_M = 0.02
+SHADOW_PASSES = "--shadow-passes" in sys.argv[1:]
+
+
+def lamp_off_moves(p: object) -> dict[str, float]:
+    """The lamp-off time before the first lamp-on sample and the lamp-off time between sides [s]."""
+    traj = p.robot.trajectory  # type: ignore[attr-defined]
+    on = np.flatnonzero(traj.lamp_on)
+    dt = np.diff(traj.times_s)
+    off = ~traj.lamp_on[:-1]
+    first, last = int(on[0]), int(on[-1])
+    return {
+        "t_before_first_lamp_on_s": round(float(traj.times_s[first]), 2),
+        "t_lamp_off_between_s": round(float(np.sum(dt[first:last][off[first:last]])), 2),
+    }
 
 
 def main() -> None:
@@ -36,12 +52,13 @@ def main() -> None:
     z = p.table_height_m
     corners = np.array([[x0, -y1, z], [x1, -y1, z], [x1, y1, z], [x0, y1, z]])
     t0 = time.perf_counter()
-    sweep = plan_job(scene, JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola"))
+    common = {
+        "corners_world_m": corners, "reduction_percent": 99.9, "pathogen": "ebola", "shadow_passes": SHADOW_PASSES,
+    }  # fmt: skip
+    sweep = plan_job(scene, JobRequest(**common))  # type: ignore[arg-type]
     t_plan_sweep = time.perf_counter() - t0
     t0 = time.perf_counter()
-    plan = plan_job(
-        scene, JobRequest(corners_world_m=corners, reduction_percent=99.9, pathogen="ebola", drive_along=False)
-    )
+    plan = plan_job(scene, JobRequest(**common, drive_along=False))  # type: ignore[arg-type]
     t_plan = time.perf_counter() - t0
     robot = plan.robot
     ik = lamp_ik()
@@ -119,13 +136,16 @@ def main() -> None:
             "t_total_s": round(total_sweep, 1),
             "efficiency_lamp_on": round(t_min / on_sweep, 3),
             "efficiency_total": round(t_min / total_sweep, 3),
+            **lamp_off_moves(sweep),
             **executed(sweep),
         },
         "target_ik_s": 1.0,
         "pass_ik": t_dense < 1.0,
-        "target_efficiency": 0.6,
-        "pass_efficiency_lamp_on": t_min / on_sweep >= 0.6,
-        "pass_efficiency_total": t_min / total_sweep >= 0.6,
+        "shadow_passes": SHADOW_PASSES,
+        "target_efficiency_lamp_on": 0.75,
+        "target_efficiency_total": 0.65,
+        "pass_efficiency_lamp_on": t_min / on_sweep >= 0.75,
+        "pass_efficiency_total": t_min / total_sweep >= 0.65,
     }
     out["pass"] = bool(
         out["pass_ik"] and out["pass_efficiency_lamp_on"] and out["sweep_plan"]["executed_grid_pass"]  # type: ignore[index]

@@ -29,6 +29,7 @@ def _robot_sweep(
     from app.job.robot_plan import plan_robot
     from app.robot.fetch import kinematics
     from app.robot.sim_backend import SimulatedFetch
+    from app.robot.trajectory import lead
 
     t0 = time.perf_counter()
     _, robot, _, _ = plan_robot(
@@ -40,7 +41,8 @@ def _robot_sweep(
     traj = robot.trajectory
     dt = np.diff(traj.times_s)
     t_on = float(np.sum(dt[traj.lamp_on[:-1]]))
-    res = SimulatedFetch(kinematics()).execute(traj)  # type: ignore[arg-type]
+    sim = SimulatedFetch(kinematics())
+    res = sim.execute(lead(traj, sim.controller_lag_s))  # type: ignore[arg-type]  # τ ahead, as the job's executor
     acc = DoseAccumulator(lamp, grid)  # type: ignore[arg-type]
     acc.add_path(res.lamp_path)  # the actual motion's lamp poses (FK of the lagging joints and base)
     v = judge(grid, acc.dose_j_per_m2, required_dose_j_per_m2)  # type: ignore[arg-type]

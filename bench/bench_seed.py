@@ -81,7 +81,10 @@ def _row(scene: object, request: JobRequest) -> dict[str, object]:
 def main() -> None:
     scene = load_scene("demo")
     corners = _corners(scene)
-    common = {"corners_world_m": corners, "reduction_percent": 99.9, "pathogen": "ebola"}
+    common = {
+        "corners_world_m": corners, "reduction_percent": 99.9, "pathogen": "ebola",
+        "shadow_passes": "--shadow-passes" in sys.argv[1:],  # off by default: the lanes' job, for both methods
+    }  # fmt: skip
     seed = _row(scene, JobRequest(**common, speed_rule="paper", paper_lane_spacing_m=SEED_LANE_SPACING_M))  # type: ignore[arg-type]
     ours = _row(scene, JobRequest(**common))  # type: ignore[arg-type]
     print(

@@ -335,13 +335,14 @@ def assign_sides(
 
 HOP_BEFORE_STOP = 0.5
 """Fraction of a lane change that runs while the base still brakes at the end of a lane's run-up."""
-HOP_INTO_NEXT = 0.35
+HOP_INTO_NEXT = 0.25
 """Fraction of a lane change that runs after the base has set off on the next lane.
 
 Rule: small enough that the lamp is on the next lane's line before the base has left its run-up, so the lane
 ends keep ≥ D_req in the executed (lagging) motion; any overlap saves lamp-on time over none. With lanes that
 brake on the surface (no run-ups), on the demo table: 0.15 → lamp-on 64.9 s, executed minimum at the lane ends
-104 J/m²; 0.35 → 63.5 s, 97; 0.5 → 62.5 s, 87 (D_req 79.7, planned 83.7): 0.35 keeps the ends well clear.
+104 J/m²; 0.35 → 63.5 s, 97; 0.5 → 62.5 s, 87 (D_req 79.7, planned 83.7); but on bench_planning's bare 1.0 x 0.6 m
+table 0.35 left its lane ends at 81.0 (below the planned 83.7), 0.25 and 0.15 at ≥ 84.0: 0.25.
 ``tests/test_sweep.py`` (``test_small_patch_lane_ends_are_dosed``, ``test_demo_table_executed_sweep_passes``)
 executes the sweeps on the lagging simulator and checks it; ``bench/bench_ik.py`` measures the lamp-on time."""
 
