@@ -107,25 +107,33 @@ def cli_run(cache_dir: Path, *extra: str) -> dict[str, object]:
     }
 
 
+def _guarded(fn, *args, **kwargs) -> dict[str, object]:
+    """A section's figures, or the error that stopped it (the other sections still report)."""
+    try:
+        return fn(*args, **kwargs)
+    except Exception as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
 def main() -> None:
     load0 = os.getloadavg()
     cache = Path(tempfile.mkdtemp(prefix="uvbot-bench-cache-"))
     cli = {
-        "cold": cli_run(cache, "--no-shadow-passes"),
-        "warm": cli_run(cache, "--no-shadow-passes"),
-        "warm_with_shadow_passes": cli_run(cache),
+        "cold": _guarded(cli_run, cache, "--no-shadow-passes"),
+        "warm": _guarded(cli_run, cache, "--no-shadow-passes"),
+        "warm_with_shadow_passes": _guarded(cli_run, cache),
     }
     scene = load_scene("demo")
     warm_up(scene)
     request = JobRequest(
         corners_world_m=auto_corners(scene.cloud), reduction_percent=99.9, pathogen="ebola", shadow_passes=False
     )
-    app = app_plan(scene, request)
-    app_shadows = app_plan(scene, dataclasses.replace(request, shadow_passes=True), repeats=1)
+    app = _guarded(app_plan, scene, request)
     # Without the scan's depth frames the scene's shadows come from the voxel occluder (as before the mesh one).
     voxel_scene = dataclasses.replace(scene, depth_images_m=None)
     warm_up(voxel_scene)
-    app_voxel = app_plan(voxel_scene, request)
+    app_voxel = _guarded(app_plan, voxel_scene, request)
+    app_shadows = _guarded(app_plan, scene, dataclasses.replace(request, shadow_passes=True), repeats=1)
     print(
         json.dumps(
             {
@@ -134,8 +142,8 @@ def main() -> None:
                 "load_average_1min_before_after": [round(load0[0], 2), round(os.getloadavg()[0], 2)],
                 "cli": cli,
                 "app_plan": app,
-                "app_plan_with_shadow_passes": app_shadows,
                 "app_plan_voxel_occluder": app_voxel,
+                "app_plan_with_shadow_passes": app_shadows,
                 "targets": {"app_plan_wall_s": 1.0, "cli_planning_time_s": 0.8, "cli_whole_run_wall_s": 3.0},
             }
         )
