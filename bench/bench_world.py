@@ -1,6 +1,8 @@
 """Benchmark of the world model: voxel model from a 640×480 cloud, and 3D dose accumulation with occlusion.
 
-Prints one JSON object. Targets (issue 4): world model from a 640×480 cloud < 1 s; 3D accumulation for
+Prints one JSON object. Rates per wall-clock second and per CPU second (``time.process_time``, all threads:
+less sensitive to other processes on a shared machine); the 1-minute load average at start and end.
+Targets (issue 4): world model from a 640×480 cloud < 1 s; 3D accumulation for
 50 000 surface points ≥ 2 000 lamp samples/s. Lamp samples are 2 mm apart along lanes 0.30 m above the
 demo table (one integration sub-step each), over the mug and the box, so the occluder has work to do.
 """
@@ -20,8 +22,14 @@ from app.formats.lamp_files import load_lamp
 from app.planning.region import make_region
 from app.planning.surface_samples_3d import surface_samples_on_cloud
 from app.world.demo_scene import build_demo_scene
-from app.world.depth_camera import DepthCameraParams, T_world_camera_from_pan_tilt, render_depth, scan_frames, scan_scene
-from app.world.mesh_occluder import depth_image_from_points, occluder_from_depth
+from app.world.depth_camera import (
+    DepthCameraParams,
+    T_world_camera_from_pan_tilt,
+    render_depth,
+    scan_frames,
+    scan_scene,
+)
+from app.world.mesh_occluder import MeshOccluder, depth_image_from_points, occluder_from_depth
 from app.world.occluder import VoxelOccluder
 from app.world.voxel_model import VoxelModel
 
@@ -73,27 +81,34 @@ def main() -> None:
     lamp = load_lamp("seed-flashlight")
     times, pos, axes = _lanes()
 
-    def run(occluder: VoxelOccluder | None) -> float:
+    cpu_rates: dict[str, float] = {}
+
+    def run(occluder: VoxelOccluder | MeshOccluder | None, name: str = "") -> float:
+        """Lamp samples per wall-clock second; per CPU second (all threads, time.process_time) kept by name."""
         acc = DoseAccumulator(lamp, surf, occluder=occluder)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         acc.add_samples(times, pos, axes)
+        rate_cpu = pos.shape[0] / (time.process_time() - c0)
+        if name:
+            cpu_rates[name] = max(cpu_rates.get(name, 0.0), rate_cpu)
         return pos.shape[0] / (time.perf_counter() - t0)
 
     run(occ)  # compile, and fill the occluder's column cache
-    rate_open = max(run(None) for _ in range(2))
-    rate_occ = max(run(occ) for _ in range(2))
+    rate_open = max(run(None, "open") for _ in range(2))
+    rate_occ = max(run(occ, "voxel") for _ in range(2))
     embree = VoxelOccluder(world, ray_caster="embree")
     run(embree)
     rate_embree = max(run(embree) for _ in range(2))
 
     # The mesh occluder (issue 13) of the same three frames: TSDF + carved space, Embree.
     K = DepthCameraParams().K
-    depths = [depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape) for f in scan_frames(scene, Ts, seed=0)]
-    t0 = time.perf_counter()
+    frames = scan_frames(scene, Ts, seed=0)
+    depths = [depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape) for f in frames]
+    t0, c0 = time.perf_counter(), time.process_time()
     mesh = occluder_from_depth(depths, K, np.stack(Ts))
-    mesh_build_s = time.perf_counter() - t0
+    mesh_build_s, mesh_build_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     run(mesh)
-    rate_mesh = max(run(mesh) for _ in range(2))
+    rate_mesh = max(run(mesh, "mesh") for _ in range(2))
 
     # The occluder alone: pairs per second over the candidates of one chunk of 24 sub-steps.
     lamps = pos[400:424]
@@ -122,8 +137,14 @@ def main() -> None:
         "samples_per_s_target": 2000,
         "accumulation_pass": rate_occ >= 2000,
         "mesh_occluder_build_s": round(mesh_build_s, 2),
+        "mesh_occluder_build_cpu_s": round(mesh_build_cpu_s, 2),
+        "mesh_occluder_solid_boxes": int(mesh.solid_boxes_m.shape[0]),
         "mesh_occluder_triangles": mesh.triangle_count + int(mesh.solid_triangles.shape[0]),
         "samples_per_s_with_mesh_occluder": round(rate_mesh, 1),
+        "samples_per_cpu_s_no_occluder": round(cpu_rates["open"], 1),
+        "samples_per_cpu_s_with_occluder": round(cpu_rates["voxel"], 1),
+        "samples_per_cpu_s_with_mesh_occluder": round(cpu_rates["mesh"], 1),
+        "load_avg_1min_end": os.getloadavg()[0],
         "mesh_occluder_pairs_cast_fraction": round(mesh.pairs_cast / max(mesh.pairs_total, 1), 4),
         "accumulation_mesh_pass": rate_mesh >= 2000,
         "occluder_pairs_per_s": round(lamps.shape[0] * near.shape[0] / pair_s),

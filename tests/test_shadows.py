@@ -24,8 +24,6 @@ def demo() -> Scene:
     return scene
 
 
-
-
 def _lit_fraction(point: np.ndarray, visible) -> float:
     """Share of the irradiance a straight-down lamp 0.30 m up puts on the point from a ±0.25 m grid, beam-weighted."""
     gx, gy = np.meshgrid(GRID, GRID)
@@ -45,24 +43,71 @@ def _exact(rc: o3d.t.geometry.RaycastingScene):
     return visible
 
 
-def _feet(scene: Scene, d: float) -> dict[str, list[np.ndarray]]:
-    """Table points d from the walls the camera saw: the box's front (−x) face, the mug's side."""
+def _around(scene: Scene, d: float) -> dict[str, list[np.ndarray]]:
+    """Table points d from every wall: each side of the box (5 along it) and the mug (every 30°)."""
+    p = scene.demo.params  # type: ignore[attr-defined]
+    z = scene.demo.table_top_z_m  # type: ignore[attr-defined]
+    bx, by = p.box_xy_m
+    hx, hy = p.box_size_m[0] / 2, p.box_size_m[1] / 2
+    mx, my = p.mug_xy_m
+    r = p.mug_radius_m
+    along = (-0.8, -0.4, 0.0, 0.4, 0.8)
+    return {
+        "box -x": [np.array([bx - hx - d, by + o * hy, z]) for o in along],
+        "box +x": [np.array([bx + hx + d, by + o * hy, z]) for o in along],
+        "box -y": [np.array([bx + o * hx, by - hy - d, z]) for o in along],
+        "box +y": [np.array([bx + o * hx, by + hy + d, z]) for o in along],
+        "mug": [
+            np.array([mx + (r + d) * np.cos(a), my + (r + d) * np.sin(a), z]) for a in np.radians(range(0, 360, 30))
+        ],
+    }
+
+
+def _seen(scene: Scene, points: list[np.ndarray]) -> list[np.ndarray]:
+    """The points the camera saw: a cloud point within 4 mm (table behind an object from the camera is not)."""
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(scene.cloud.points_m).query(np.array(points))
+    return [q for q, e in zip(points, dist, strict=True) if e < 0.004]
+
+
+@pytest.mark.parametrize("d", [0.002, 0.005, 0.01, 0.02, 0.04])
+def test_never_brighter_than_exact_meshes_on_any_side(demo: Scene, d: float) -> None:
+    """On every side of the box and around the mug, where the table was seen: never brighter than truth + 0.05."""
+    exact = _exact(exact_raycasting_scene(demo))
+    checked = 0
+    for name, points in _around(demo, d).items():
+        for point in _seen(demo, points):
+            truth = _lit_fraction(point, exact)
+            ours = _lit_fraction(point, demo.occluder.visible)
+            assert ours <= truth + 0.05, (name, d, point, ours, truth)
+            checked += 1
+    assert checked >= 15, checked  # the box's -x and -y sides and most of the mug were seen
+
+
+def _observed_feet(scene: Scene, d: float) -> dict[str, list[np.ndarray]]:
+    """Feet whose lamp rays pass only through space some camera ray crossed (see docs/world.md).
+
+    The box's front (−x) face from its middle to its +y end, the mug's +y side. Elsewhere the lamp rays
+    cross space no camera ray reached — in front of the box's −y side, which gave no return, behind the
+    mug's handle — which the occluder counts as solid: darker than the truth there.
+    """
     p = scene.demo.params  # type: ignore[attr-defined]
     z = scene.demo.table_top_z_m  # type: ignore[attr-defined]
     bx, by = p.box_xy_m
     mx, my = p.mug_xy_m
     r = p.mug_radius_m
     return {
-        "box": [np.array([bx - p.box_size_m[0] / 2 - d, by + o, z]) for o in (-0.03, 0.0, 0.03)],
-        "mug": [np.array([mx + (r + d) * np.cos(a), my + (r + d) * np.sin(a), z]) for a in np.pi * np.array([1, 0.75, 1.25, 0.5])],
+        "box": [np.array([bx - p.box_size_m[0] / 2 - d, by + o, z]) for o in (0.0, 0.02, 0.04)],
+        "mug": [np.array([mx, my + r + d, z])],
     }
 
 
 @pytest.mark.parametrize("d", [0.002, 0.005, 0.01, 0.02, 0.04])
-def test_lit_fraction_at_object_feet_matches_exact_meshes(demo: Scene, d: float) -> None:
-    """Beam-weighted lit fraction at the box's and mug's feet: ±0.05 at ≥ 5 mm, ±0.02 at ≥ 2 cm, never > +0.05."""
+def test_lit_fraction_at_observed_feet_matches_exact_meshes(demo: Scene, d: float) -> None:
+    """Beam-weighted lit fraction where the camera saw around: ±0.05 at ≥ 5 mm, ±0.02 at ≥ 2 cm, never > +0.05."""
     exact = _exact(exact_raycasting_scene(demo))
-    for name, points in _feet(demo, d).items():
+    for name, points in _observed_feet(demo, d).items():
         for point in points:
             truth = _lit_fraction(point, exact)
             ours = _lit_fraction(point, demo.occluder.visible)
@@ -71,6 +116,20 @@ def test_lit_fraction_at_object_feet_matches_exact_meshes(demo: Scene, d: float)
                 assert ours == pytest.approx(truth, abs=0.02), (name, d, point)
             elif d >= 0.005:
                 assert ours == pytest.approx(truth, abs=0.05), (name, d, point)
+
+
+def test_unseen_side_of_the_box_is_not_brighter_than_truth(demo: Scene) -> None:
+    """The box's −y side gave no return (77–79° incidence): its feet are not brighter than the exact meshes."""
+    exact = _exact(exact_raycasting_scene(demo))
+    p = demo.demo.params  # type: ignore[attr-defined]
+    z = demo.demo.table_top_z_m  # type: ignore[attr-defined]
+    bx, by = p.box_xy_m
+    # The back half of that side, where unknown space counted free made it 0.14–0.22 too bright.
+    for o in (0.4, 0.8):
+        for d in (0.002, 0.005, 0.01):
+            point = np.array([bx + o * p.box_size_m[0] / 2, by - p.box_size_m[1] / 2 - d, z])
+            truth = _lit_fraction(point, exact)
+            assert _lit_fraction(point, demo.occluder.visible) <= truth + 0.05, (o, d)
 
 
 def test_voxel_occluder_is_the_fallback_without_frames(demo: Scene) -> None:

@@ -21,9 +21,13 @@ import open3d as o3d
 from app.compiled import numba
 from app.exceptions import CloudError, InputError
 from app.world.occluder import find_keys, point_keys
+from app.world.space_carving import solid_boxes
 from app.world.voxel_raycast import point_horizons
 
 FloatArray = npt.NDArray[np.float64]
+
+_GROUP = 6
+"""Lamps per ball in the second horizon test of :func:`_sky_pairs` (an accumulator chunk holds ~24)."""
 
 
 def depth_image_from_points(
@@ -31,29 +35,40 @@ def depth_image_from_points(
 ) -> npt.NDArray[np.float32]:
     """A depth image [m] from points in a camera's optical frame: each point into its pixel, nearest wins.
 
-    Keeps the points' lateral noise (a frame's own depth image would drop it). 0 where no point lands.
+    Keeps the points' lateral noise (a frame's own depth image would drop it). The noise leaves some pixels
+    without a point and gives others two. With an organized frame (one row per pixel, N = H·W, NaN where the
+    ray returned nothing) a pixel left empty takes its *own* return's depth: only rays that returned get a
+    depth, so a pixel that saw nothing (a face at grazing incidence, the unseen top of a box) stays empty and
+    frees no space behind it. Otherwise an empty pixel takes the median of its neighbours only where at least
+    6 of the 8 have a point and they agree (spread ≤ 3 % of the depth): at a depth edge the median may be the
+    far side, and a far depth in a pixel whose ray ended on the near side would free space inside the object.
+    0 where there is nothing.
 
     Args:
         points_camera_m: Shape (N, 3) [m], optical frame (z forward); non-finite rows are skipped.
         K: Intrinsics, shape (3, 3) [px].
         shape_hw: Image height and width [px].
     """
-    p = np.asarray(points_camera_m, dtype=np.float64).reshape(-1, 3)
-    p = p[np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0)]
+    p_all = np.asarray(points_camera_m, dtype=np.float64).reshape(-1, 3)
     h, w = shape_hw
+    ok_rows = np.all(np.isfinite(p_all), axis=1) & (p_all[:, 2] > 0)
+    p = p_all[ok_rows]
     u = np.round(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
     v = np.round(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
     ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     depth = np.full(h * w, np.inf)
     np.minimum.at(depth, v[ok] * w + u[ok], p[ok, 2])
+    if p_all.shape[0] == h * w:  # organized: row r is pixel r's own ray
+        own = ~np.isfinite(depth) & ok_rows
+        depth[own] = p_all[own, 2]
     depth = depth.reshape(h, w)
-    # The lateral noise leaves some pixels without a point and gives others two; a pixel left empty takes the
-    # median of its neighbours that have one (the TSDF would otherwise see a sieve: no update where it projects).
     pad = np.pad(depth, 1, constant_values=np.inf)
     nb = np.stack([pad[1 + di : 1 + di + h, 1 + dj : 1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1)])
     nb[~np.isfinite(nb)] = np.nan
-    hole = ~np.isfinite(depth) & (np.sum(np.isfinite(nb), axis=0) >= 3)
-    depth[hole] = np.nanmedian(nb[:, hole], axis=0)
+    hole = ~np.isfinite(depth) & (np.sum(np.isfinite(nb), axis=0) >= 6)
+    lo_m, hi_m = np.nanmin(nb[:, hole], axis=0), np.nanmax(nb[:, hole], axis=0)
+    fill = np.flatnonzero(hole.ravel())[hi_m - lo_m <= 0.03 * lo_m]
+    depth.ravel()[fill] = np.nanmedian(nb.reshape(9, -1)[:, fill], axis=0)
     depth[~np.isfinite(depth)] = 0.0
     return depth.astype(np.float32)
 
@@ -149,73 +164,124 @@ def _ray_scene(meshes: Sequence[tuple[FloatArray, npt.NDArray[np.int32]]]) -> o3
 
 
 @numba.njit(cache=True)
-def _grown_tops(ij, z, nx, ny):  # pragma: no cover - compiled
-    """Highest z per column, then the highest of each column's 3×3 neighbourhood."""
+def _column_tops(tri_ij, tri_top, box_ij, box_top, nx, ny):  # pragma: no cover - compiled
+    """Highest z per column: each triangle's and box's top entered into every column of its bounding box."""
     top = np.full((nx, ny), -np.inf)
-    for n in range(z.shape[0]):
-        i, j = ij[n, 0], ij[n, 1]
-        top[i, j] = max(top[i, j], z[n])
-    out = top.copy()
-    for i in range(1, nx - 1):
-        for j in range(1, ny - 1):
-            m = top[i, j]
-            for di in range(-1, 2):
-                for dj in range(-1, 2):
-                    m = max(m, top[i + di, j + dj])
-            out[i, j] = m
-    return out
+    for src_ij, src_top in ((tri_ij, tri_top), (box_ij, box_top)):
+        for n in range(src_top.shape[0]):
+            for i in range(src_ij[n, 0, 0], src_ij[n, 1, 0] + 1):
+                for j in range(src_ij[n, 0, 1], src_ij[n, 1, 1] + 1):
+                    top[i, j] = max(top[i, j], src_top[n])
+    return top
+
+
+def _box_triangles(boxes_m: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+    """The 12 triangles of each box's faces (box b owns triangles 12b … 12b + 11), vertices 8 per box."""
+    corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    lo, hi = boxes_m[:, 0], boxes_m[:, 1]
+    v = np.where(corners[None] == 1, hi[:, None, :], lo[:, None, :]).reshape(-1, 3)
+    quads = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]])
+    tri = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    f = (8 * np.arange(boxes_m.shape[0])[:, None, None] + tri[None]).reshape(-1, 3)
+    return np.ascontiguousarray(v), np.ascontiguousarray(f.astype(np.int32))
+
+
+@numba.njit(cache=True)
+def _ball_sees(sx, sy, sz, cx, cy, cz, radius, horizons_r, n_sectors, reach_m):  # pragma: no cover - compiled
+    """Whether every lamp within ``radius`` of (cx, cy, cz) is above the point's horizon (then it sees them all).
+
+    Tested against the highest horizon of the sectors the ball spans (all of them when it stands over the
+    point): the lowest corner of the ball over its farthest horizontal distance.
+    """
+    width = 2.0 * math.pi / n_sectors
+    bx, by = cx - sx, cy - sy
+    dist = math.sqrt(bx * bx + by * by)
+    bxy = dist + radius
+    bz = cz - sz - radius
+    if bz <= 0.0 or bxy >= reach_m:
+        return False
+    top = 0.0
+    if dist > radius + 1e-9:
+        half = math.asin(radius / dist)
+        az = math.atan2(by, bx) + math.pi
+        for q in range(math.floor((az - half) / width), math.floor((az + half) / width) + 1):
+            top = max(top, horizons_r[q % n_sectors])
+    else:
+        for q in range(n_sectors):
+            top = max(top, horizons_r[q])
+    return bz > top * bxy
+
+
+@numba.njit(cache=True)
+def _balls(lamps, first, stop):  # pragma: no cover - compiled
+    """Centre (3,) and radius of the ball around lamps[first:stop]."""
+    n = stop - first
+    c = np.zeros(3)
+    for m in range(first, stop):
+        for j in range(3):
+            c[j] += lamps[m, j] / n
+    radius = 0.0
+    for m in range(first, stop):
+        radius = max(
+            radius, math.sqrt((lamps[m, 0] - c[0]) ** 2 + (lamps[m, 1] - c[1]) ** 2 + (lamps[m, 2] - c[2]) ** 2)
+        )
+    return c, radius
 
 
 @numba.njit(cache=True, parallel=True)
 def _sky_pairs(lamps, starts, horizons, rows, n_sectors, reach_m):  # pragma: no cover - compiled
     """Visibility settled by the horizons, per pair (lamp m, point k): (lit, behind the point's own surface).
 
-    Pairs neither lit nor behind are ray cast.
+    Pairs neither lit nor behind are resolved further (:func:`_resolve_pairs`).
 
-    The lamps of one call lie close together (an accumulator chunk): one test of the ball around them
-    against the point's highest horizon settles most points for all of them at once.
+    The lamps of one call lie close together along the path (an accumulator chunk): one test of the ball
+    around them all settles most points at once; next, balls around groups of ``_GROUP`` consecutive lamps
+    (a point beside an object often sees part of the chunk whole); then each lamp.
     """
     m_count, k_count = lamps.shape[0], rows.shape[0]
     width = 2.0 * math.pi / n_sectors
-    cx, cy, cz = 0.0, 0.0, 0.0
-    for m in range(m_count):
-        cx += lamps[m, 0] / m_count
-        cy += lamps[m, 1] / m_count
-        cz += lamps[m, 2] / m_count
-    radius = 0.0
-    for m in range(m_count):
-        radius = max(radius, math.sqrt((lamps[m, 0] - cx) ** 2 + (lamps[m, 1] - cy) ** 2 + (lamps[m, 2] - cz) ** 2))
+    c_all, r_all = _balls(lamps, 0, m_count)
+    n_groups = (m_count + _GROUP - 1) // _GROUP
+    centres = np.empty((n_groups, 3))
+    radii = np.empty(n_groups)
+    for g in range(n_groups):
+        c, rad = _balls(lamps, g * _GROUP, min(m_count, (g + 1) * _GROUP))
+        centres[g] = c
+        radii[g] = rad
     out = np.zeros((m_count, k_count), dtype=np.bool_)
     back = np.zeros((m_count, k_count), dtype=np.bool_)
     for k in numba.prange(k_count):
         r = rows[k]
         sx, sy, sz = starts[r, 0], starts[r, 1], starts[r, 2]
-        top = 0.0
-        for q in range(n_sectors):
-            top = max(top, horizons[r, q])
-        bx, by = cx - sx, cy - sy
-        bxy = math.sqrt(bx * bx + by * by) + radius
-        bz = cz - sz - radius
-        if bz > 0.0 and bxy < reach_m and bz > top * bxy:
+        hz = horizons[r]
+        if _ball_sees(sx, sy, sz, c_all[0], c_all[1], c_all[2], r_all, hz, n_sectors, reach_m):
             for m in range(m_count):
                 out[m, k] = True
             continue
         nx, ny, nz = starts[r, 3], starts[r, 4], starts[r, 5]
-        for m in range(m_count):
-            dx = lamps[m, 0] - sx
-            dy = lamps[m, 1] - sy
-            dz = lamps[m, 2] - sz
-            if dx * nx + dy * ny + dz * nz <= 0.0:
-                back[m, k] = True  # behind the point's own surface: shadowed by it, no ray needed
+        for g in range(n_groups):
+            m0, m1 = g * _GROUP, min(m_count, (g + 1) * _GROUP)
+            if n_groups > 1 and _ball_sees(
+                sx, sy, sz, centres[g, 0], centres[g, 1], centres[g, 2], radii[g], hz, n_sectors, reach_m
+            ):
+                for m in range(m0, m1):
+                    out[m, k] = True
                 continue
-            dxy = math.sqrt(dx * dx + dy * dy)
-            if dz <= 0.0 or dxy >= reach_m:
-                continue
-            if dxy < 1e-9:
-                out[m, k] = horizons[r, 0] < np.inf
-                continue
-            s = int(math.floor((math.atan2(dy, dx) + math.pi) / width)) % n_sectors
-            out[m, k] = dz / dxy > horizons[r, s]
+            for m in range(m0, m1):
+                dx = lamps[m, 0] - sx
+                dy = lamps[m, 1] - sy
+                dz = lamps[m, 2] - sz
+                if dx * nx + dy * ny + dz * nz <= 0.0:
+                    back[m, k] = True  # behind the point's own surface: shadowed by it, no ray needed
+                    continue
+                dxy = math.sqrt(dx * dx + dy * dy)
+                if dz <= 0.0 or dxy >= reach_m:
+                    continue
+                if dxy < 1e-9:
+                    out[m, k] = hz[0] < np.inf
+                    continue
+                q = math.floor((math.atan2(dy, dx) + math.pi) / width) % n_sectors
+                out[m, k] = dz / dxy > hz[q]
     return out, back
 
 
@@ -224,11 +290,13 @@ class MeshOccluder:
 
     A point is lit by a lamp position when the segment from just off the point's own surface — the point
     moved onto the mesh along the nearest triangle's normal, then ``start_offset_m`` along the ray — to the
-    lamp meets no triangle (Open3D ``RaycastingScene``, Embree). Most pairs are settled without a ray: each point gets
-    a horizon over a height map of the mesh (the highest mesh point per ``cell_m`` column, grown by one
-    column; rise over distance in ``n_sectors`` azimuth sectors within ``reach_m``), and a lamp above its
-    sector's horizon sees the point. Columns rising less than ``clearance_m`` above the ray's start are the
-    point's own surface and do not count for the horizon (the ray cast never ignores anything).
+    lamp meets no triangle or solid box (Open3D ``RaycastingScene``, Embree). Most pairs are settled without a
+    ray: each point gets a horizon over a height map of the mesh and the solid (the highest point over each
+    ``cell_m`` column; rise over distance in ``n_sectors`` azimuth sectors within ``reach_m``), and a lamp
+    above its sector's horizon sees the point. Columns rising less than ``clearance_m`` above the ray's start
+    are the point's own surface and do not count for the horizon (the ray cast never ignores anything). The
+    rest: the blocker that last shadowed the point, a march over the columns and the solid voxels, and only
+    then Embree.
     """
 
     def __init__(
@@ -242,7 +310,7 @@ class MeshOccluder:
         reach_m: float = 0.35,
         n_sectors: int = 64,
         clearance_m: float = 0.004,
-        solid: tuple[FloatArray, npt.NDArray[np.int32]] | None = None,
+        solid_voxels: tuple[npt.NDArray[np.bool_], FloatArray, float] | None = None,
         viewpoint_m: FloatArray | None = None,
     ) -> None:
         """Create the occluder.
@@ -256,8 +324,9 @@ class MeshOccluder:
             reach_m: Horizontal reach of the horizons [m]; lamps farther away are always ray cast.
             n_sectors: Azimuth sectors of the horizons.
             clearance_m: Columns rising less than this above a ray's start do not count for its horizon [m].
-            solid: More triangles that block rays but that points are not snapped to (the faces of space seen
-                only behind surfaces, :func:`app.world.space_carving.occluded_voxels`): vertices, triangles.
+            solid_voxels: Space that blocks rays but that points are not snapped to (the space no camera ray
+                passed, :func:`app.world.space_carving.occluded_voxels`): occupancy (nx, ny, nz), the grid's
+                origin (3,) [m] and voxel edge [m].
             viewpoint_m: Where the sensor stood, shape (3,) [m]: a point's surface faces it (a noisy point
                 just under a surface snaps to the sheet's back; its normal is turned to the seen side).
         """
@@ -281,16 +350,15 @@ class MeshOccluder:
         for c in range(3):
             np.add.at(vn, f[:, c], fn)
         self._vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-        self.solid_vertices_m, self.solid_triangles = (
-            (np.empty((0, 3)), np.empty((0, 3), np.int32)) if solid is None else solid
-        )
+        self._solid, self._solid_origin_m, self._solid_voxel_m = _cropped(solid_voxels)
+        self.solid_boxes_m = solid_boxes(self._solid, self._solid_origin_m, self._solid_voxel_m)
+        self.solid_vertices_m, self.solid_triangles = _box_triangles(self.solid_boxes_m)
         self._rays = _ray_scene([(v, f), (self.solid_vertices_m, self.solid_triangles)])
-        self._origin, self._top_z = self._height_map()
+        self._origin, self._top_z = self._height_map()  # exact column tops: horizons need no growth
+        self._z_ceiling_m = float(np.max(self._top_z[np.isfinite(self._top_z)]))
         self._keys = np.empty(0, dtype=np.int64)
         self._starts = np.empty((0, 6))
         self._blockers = np.empty(0, dtype=np.int64)
-        self._all_v = np.ascontiguousarray(np.vstack([v, self.solid_vertices_m]))
-        self._all_f = np.ascontiguousarray(np.vstack([f, self.solid_triangles + v.shape[0]]).astype(np.int64))
         self._horizons = np.empty((0, self.n_sectors), dtype=np.float32)
         self._lock = threading.Lock()
         self.pairs_cast = 0
@@ -302,14 +370,22 @@ class MeshOccluder:
         return int(self.triangles.shape[0])
 
     def _height_map(self) -> tuple[FloatArray, FloatArray]:
-        """The highest mesh point per column (vertices and triangle centres, grown by one column)."""
-        # Vertices suffice: no triangle spans more than a column here (TSDF voxels and carved voxels ≤ cell_m),
-        # and the one-column growth covers what lies between them.
-        pts = np.vstack([self.vertices_m, self.solid_vertices_m])
+        """The highest point of the mesh and the solid over each column.
+
+        Exact: each triangle and box enters every column its bounding box touches, with its highest z.
+        """
+        b = self.solid_boxes_m
+        pts = np.vstack([self.vertices_m, b[:, 0], b[:, 1]])
         lo = pts.min(axis=0) - 2 * self.cell_m
-        ij = np.floor((pts[:, :2] - lo[:2]) / self.cell_m).astype(np.int64)
-        nx, ny = ij.max(axis=0) + 3
-        return lo, _grown_tops(ij, pts[:, 2].copy(), int(nx), int(ny))
+        nx, ny = np.floor((pts[:, :2] - lo[:2]) / self.cell_m).astype(np.int64).max(axis=0) + 3
+        tri = self.vertices_m[self.triangles]
+        tri_ij = np.floor((np.stack([tri.min(axis=1), tri.max(axis=1)], axis=1)[:, :, :2] - lo[:2]) / self.cell_m)
+        box_ij = np.floor((b[:, :, :2] - lo[:2]) / self.cell_m).astype(np.int64)
+        tops = _column_tops(
+            tri_ij.astype(np.int64), np.ascontiguousarray(tri[:, :, 2].max(axis=1)), box_ij,
+            np.ascontiguousarray(b[:, 1, 2]), int(nx), int(ny),
+        )  # fmt: skip
+        return lo, tops
 
     def ray_starts_m(self, points_m: npt.ArrayLike) -> FloatArray:
         """Each point on its surface: moved onto the mesh along the nearest triangle's normal, shape (K, 3) [m].
@@ -384,13 +460,15 @@ class MeshOccluder:
         pair_m, pair_k = np.nonzero(~(out | back))
         self.pairs_total += out.size
         if pair_m.size:
-            origin, seg = self._segments(starts[rows[pair_k]], lamps[pair_m])
-            # Shadows move little between lamp poses: the triangle that last shadowed a point mostly does again.
-            again = _hits_triangle(origin, seg, blockers[rows[pair_k]], self._all_v, self._all_f)
-            rest = np.flatnonzero(~again)
+            origin, seg, status = _resolve_pairs(
+                lamps, starts, rows, pair_m, pair_k, blockers, self.clearance_m, self.start_offset_m,
+                self.vertices_m, self.triangles, self.solid_boxes_m, self._top_z, self._origin, self.cell_m,
+                self._z_ceiling_m, self._solid, self._solid_origin_m, self._solid_voxel_m,
+            )  # fmt: skip
+            rest = np.flatnonzero(status == 2)
             self.pairs_cast += rest.size
             free, tri = self._cast_segments(origin[rest], seg[rest])
-            lit = np.zeros(pair_m.size, dtype=bool)
+            lit = status == 0
             lit[rest] = free
             out[pair_m, pair_k] = lit
             hit = rest[~free]
@@ -439,34 +517,154 @@ class MeshOccluder:
         return self._cast_segments(*self._segments(starts, lamps_m))[0]
 
 
+@numba.njit(cache=True)
+def _hits_blocker(ox, oy, oz, dx, dy, dz, t, v, f, boxes):  # noqa: PLR0911  # pragma: no cover - compiled
+    """Whether the segment o + s·d, 0 < s < 1, crosses its remembered blocker t (−1: none).
+
+    A blocker below ``f.shape[0]`` is a mesh triangle (Möller–Trumbore); above, triangle 12b … 12b + 11 of
+    solid box b, and the segment is tested against the whole box (slab test): any segment meeting a solid
+    box's volume crosses its faces, unless it starts inside it — then Embree hits them too.
+    """
+    if t < 0:
+        return False
+    n_tri = f.shape[0]
+    if t >= n_tri:
+        b = (t - n_tri) // 12
+        t0, t1 = 0.0, 1.0
+        for c in range(3):
+            o = ox if c == 0 else (oy if c == 1 else oz)
+            d = dx if c == 0 else (dy if c == 1 else dz)
+            lo, hi = boxes[b, 0, c], boxes[b, 1, c]
+            if abs(d) < 1e-15:
+                if o < lo or o > hi:
+                    return False
+                continue
+            a0, a1 = (lo - o) / d, (hi - o) / d
+            if a0 > a1:
+                a0, a1 = a1, a0
+            t0, t1 = max(t0, a0), min(t1, a1)
+            if t0 > t1:
+                return False
+        return t0 > 0.0
+    a, bb, cc = f[t, 0], f[t, 1], f[t, 2]
+    e1x, e1y, e1z = v[bb, 0] - v[a, 0], v[bb, 1] - v[a, 1], v[bb, 2] - v[a, 2]
+    e2x, e2y, e2z = v[cc, 0] - v[a, 0], v[cc, 1] - v[a, 1], v[cc, 2] - v[a, 2]
+    px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+    det = e1x * px + e1y * py + e1z * pz
+    if abs(det) < 1e-15:
+        return False
+    inv = 1.0 / det
+    sx, sy, sz = ox - v[a, 0], oy - v[a, 1], oz - v[a, 2]
+    uu = (sx * px + sy * py + sz * pz) * inv
+    if uu < 0.0 or uu > 1.0:
+        return False
+    qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+    vv = (dx * qx + dy * qy + dz * qz) * inv
+    if vv < 0.0 or uu + vv > 1.0:
+        return False
+    tt = (e2x * qx + e2y * qy + e2z * qz) * inv
+    return 0.0 < tt < 1.0
+
+
+def _cropped(
+    solid_voxels: tuple[npt.NDArray[np.bool_], FloatArray, float] | None,
+) -> tuple[npt.NDArray[np.bool_], FloatArray, float]:
+    """The occupancy grid cut to the bounding box of its solid voxels (an empty 1-voxel grid for none)."""
+    if solid_voxels is None or not np.any(solid_voxels[0]):
+        return np.zeros((1, 1, 1), dtype=bool), np.zeros(3), 1.0
+    solid, origin_m, voxel_m = solid_voxels
+    idx = np.argwhere(solid)
+    lo, hi = idx.min(axis=0), idx.max(axis=0) + 1
+    grid = np.ascontiguousarray(solid[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]])
+    return grid, np.asarray(origin_m, dtype=np.float64) + lo * float(voxel_m), float(voxel_m)
+
+
+@numba.njit(cache=True)
+def _march(
+    ox, oy, oz, dx, dy, dz, top, top_lo, cell_m, ceiling_m, solid, solid_lo, voxel_m, prove_block
+):  # pragma: no cover
+    """One segment o + s·d: 0 lit (above every column it crosses), 1 blocked (through a solid voxel), 2 cast it.
+
+    Rising segments only (others: 2). The columns crossed are walked exactly (2D Amanatides–Woo); a rising
+    segment is lowest where it enters a column, and nothing reaches above that column's top; past
+    ``ceiling_m`` (the highest top) nothing is left to hit. At the first column it does not clear the pair is
+    left to Embree — or, with ``prove_block``, samples half a voxel apart look for a solid voxel there, which
+    proves the block (measured slower than Embree's cast on the demo: off by default).
+    """
+    if dz <= 0.0:
+        return 2
+    if oz > ceiling_m:
+        return 0
+    nx, ny = top.shape
+    sx, sy, sz = solid.shape
+    t_end = min(1.0, (ceiling_m - oz) / dz)
+    ci = math.floor((ox - top_lo[0]) / cell_m)
+    cj = math.floor((oy - top_lo[1]) / cell_m)
+    step_i = 1 if dx > 0.0 else -1
+    step_j = 1 if dy > 0.0 else -1
+    big = 1e30
+    t_max_i = ((top_lo[0] + (ci + (1 if step_i > 0 else 0)) * cell_m) - ox) / dx if abs(dx) > 1e-15 else big
+    t_max_j = ((top_lo[1] + (cj + (1 if step_j > 0 else 0)) * cell_m) - oy) / dy if abs(dy) > 1e-15 else big
+    t_delta_i = cell_m / abs(dx) if abs(dx) > 1e-15 else big
+    t_delta_j = cell_m / abs(dy) if abs(dy) > 1e-15 else big
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    t_in = 0.0
+    unsure = False
+    while t_in < t_end:
+        t_out = min(t_max_i, t_max_j, t_end)
+        if 0 <= ci < nx and 0 <= cj < ny and not oz + t_in * dz > top[ci, cj]:
+            if not prove_block:
+                return 2
+            unsure = True
+            n = math.ceil((t_out - t_in) * length / (0.5 * voxel_m)) + 1
+            for q in range(n + 1):
+                t = t_in + (t_out - t_in) * q / n
+                vi = math.floor((ox + t * dx - solid_lo[0]) / voxel_m)
+                vj = math.floor((oy + t * dy - solid_lo[1]) / voxel_m)
+                vk = math.floor((oz + t * dz - solid_lo[2]) / voxel_m)
+                if 0 <= vi < sx and 0 <= vj < sy and 0 <= vk < sz and solid[vi, vj, vk]:
+                    return 1
+        if t_max_i < t_max_j:
+            ci += step_i
+            t_max_i += t_delta_i
+        else:
+            cj += step_j
+            t_max_j += t_delta_j
+        t_in = t_out
+    return 2 if unsure else 0
+
+
 @numba.njit(cache=True, parallel=True)
-def _hits_triangle(origin, seg, tri, v, f):  # pragma: no cover - compiled
-    """Whether each segment origin + t·seg, 0 < t < 1, crosses triangle tri (Möller–Trumbore; −1: no triangle)."""
-    out = np.zeros(origin.shape[0], dtype=np.bool_)
-    for i in numba.prange(origin.shape[0]):
-        t = tri[i]
-        if t < 0:
-            continue
-        a, b, c = f[t, 0], f[t, 1], f[t, 2]
-        e1x, e1y, e1z = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
-        e2x, e2y, e2z = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
-        dx, dy, dz = seg[i, 0], seg[i, 1], seg[i, 2]
-        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
-        det = e1x * px + e1y * py + e1z * pz
-        if abs(det) < 1e-15:
-            continue
-        inv = 1.0 / det
-        sx, sy, sz = origin[i, 0] - v[a, 0], origin[i, 1] - v[a, 1], origin[i, 2] - v[a, 2]
-        uu = (sx * px + sy * py + sz * pz) * inv
-        if uu < 0.0 or uu > 1.0:
-            continue
-        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
-        vv = (dx * qx + dy * qy + dz * qz) * inv
-        if vv < 0.0 or uu + vv > 1.0:
-            continue
-        tt = (e2x * qx + e2y * qy + e2z * qz) * inv
-        out[i] = 0.0 < tt < 1.0
-    return out
+def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, start_offset_m, v, f, boxes, top,
+                   top_lo, cell_m, ceiling_m, solid, solid_lo, voxel_m):  # fmt: skip  # pragma: no cover
+    """Per undecided pair: its segment (as ``MeshOccluder._segments``) and 0 lit, 1 blocked, 2 to be ray cast.
+
+    Shadows move little between lamp poses: first the blocker that last shadowed the point; then the march
+    over the height map and the solid voxels (:func:`_march`).
+    """
+    n = pair_m.shape[0]
+    origin = np.empty((n, 3))
+    seg = np.empty((n, 3))
+    status = np.empty(n, dtype=np.int8)
+    for i in numba.prange(n):
+        r = rows[pair_k[i]]
+        m = pair_m[i]
+        px, py, pz = starts[r, 0], starts[r, 1], starts[r, 2]
+        dx, dy, dz = lamps[m, 0] - px, lamps[m, 1] - py, lamps[m, 2] - pz
+        length = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
+        ux, uy, uz = dx / length, dy / length, dz / length
+        rise = ux * starts[r, 3] + uy * starts[r, 4] + uz * starts[r, 5]
+        t0 = clearance_m / rise if rise > 0.0 else 0.0
+        t0 = min(max(t0, start_offset_m), 0.01, 0.5 * length)
+        ox, oy, oz = px + t0 * ux, py + t0 * uy, pz + t0 * uz
+        sx, sy, sz = lamps[m, 0] - ox, lamps[m, 1] - oy, lamps[m, 2] - oz
+        origin[i, 0], origin[i, 1], origin[i, 2] = ox, oy, oz
+        seg[i, 0], seg[i, 1], seg[i, 2] = sx, sy, sz
+        if _hits_blocker(ox, oy, oz, sx, sy, sz, blockers[r], v, f, boxes):
+            status[i] = 1
+        else:
+            status[i] = _march(ox, oy, oz, sx, sy, sz, top, top_lo, cell_m, ceiling_m, solid, solid_lo, voxel_m, False)
+    return origin, seg, status
 
 
 def occluder_from_depth(
@@ -486,7 +684,7 @@ def occluder_from_depth(
         voxel_m: TSDF voxel edge [m].
         near_m: Surfaces are fused, and space carved, from the returns nearer than this (the work space) [m].
     """
-    from app.world.space_carving import occluded_voxels, voxel_faces
+    from app.world.space_carving import occluded_voxels
 
     Ts = np.asarray(Ts_world_camera, dtype=np.float64).reshape(-1, 4, 4)
     v, f = tsdf_mesh(depth_images_m, K, Ts, voxel_m=voxel_m, max_depth_m=near_m)
@@ -499,12 +697,16 @@ def occluder_from_depth(
     pts = np.vstack(near)
     bounds = np.array([pts.min(axis=0) - 0.02, pts.max(axis=0) + 0.02])
     solid, origin, res = occluded_voxels(depth_images_m, K, Ts, bounds)
-    # Solid under a seen surface only matters to rays that came up through that surface: dropped (the
-    # space under the table is all "seen behind"; keeping it would triple the triangles for nothing).
+    # Solid under the *lowest* seen surface of its column only matters to rays that came up through that
+    # surface: dropped (the space under the table is all unseen; keeping it would triple the triangles for
+    # nothing). Not under the highest: the space between a seen overhang (a mug's handle, a box's top seen
+    # at its edge) and the table under it is what shadows the table there.
     ij = np.floor((v[:, :2] - origin[:2]) / res).astype(np.int64)
     ok = np.all((ij >= 0) & (ij < solid.shape[:2]), axis=1)
-    top = np.full(solid.shape[:2], -np.inf)
-    np.maximum.at(top, (ij[ok, 0], ij[ok, 1]), v[ok, 2])
+    bottom = np.full(solid.shape[:2], -np.inf)
+    lowest = np.full(solid.shape[:2], np.inf)
+    np.minimum.at(lowest, (ij[ok, 0], ij[ok, 1]), v[ok, 2])
+    bottom = np.where(np.isfinite(lowest), lowest, -np.inf)
     z = origin[2] + (np.arange(solid.shape[2]) + 0.5) * res
-    solid &= ~(z[None, None, :] < top[:, :, None] - res)
-    return MeshOccluder(v, f, solid=voxel_faces(solid, origin, res), viewpoint_m=Ts[:, :3, 3].mean(axis=0))
+    solid &= ~(z[None, None, :] < bottom[:, :, None] - res)
+    return MeshOccluder(v, f, solid_voxels=(solid, origin, res), viewpoint_m=Ts[:, :3, 3].mean(axis=0))

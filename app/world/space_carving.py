@@ -1,16 +1,19 @@
-"""Space the depth frames saw behind a surface and never saw free: solid for the shadow test.
+"""Space no camera ray was seen to pass through: solid for the shadow test (never brighter than the truth).
 
 A TSDF holds only the surfaces the camera saw; faces it saw at grazing incidence (a box's side, its top
-from a head camera ~17 cm higher) give no return and leave holes a shadow ray slips through. A voxel that
-some view saw *behind* a measured surface (occluded) and no view saw *in front of* one (free) may be
-solid, and counts as solid: never brighter than the truth.
+from a head camera ~17 cm higher) give no return and leave holes a shadow ray slips through. The rule is
+the conservative one of free-space carving: a voxel is free only where some view's ray passed through it
+before that pixel's own measured return. Everything else inside a view's frustum — behind a return, or on
+a ray that returned nothing (the unseen top of a box, a face at grazing incidence) — may be solid and
+counts as solid. Outside every frustum nothing was observed either way; the carved box is the returns'
+bounding box plus a margin, so that is only its corners beyond the image edges, and it counts as free
+(see docs/world.md, "Mesh occluder", for what that costs).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -31,7 +34,7 @@ def occluded_voxels(
     margin_m: float = 0.012,
     max_voxels: int = 30_000_000,
 ) -> tuple[npt.NDArray[np.bool_], FloatArray, float]:
-    """Voxels seen behind a measured surface by some view and in front of or on one by none.
+    """Voxels inside some view's frustum that no view saw in front of or on a return (solid).
 
     Args:
         depth_images_m: One depth image per view, shape (H, W) [m], 0 where no return.
@@ -54,21 +57,57 @@ def occluded_voxels(
     dims = np.ceil((hi - lo) / res).astype(np.int64)
     Ts = np.asarray(Ts_world_camera, dtype=np.float64).reshape(-1, 4, 4)
     Ts_cam_world = np.ascontiguousarray(np.linalg.inv(Ts))
-    from scipy.ndimage import maximum_filter
-
     depths = np.ascontiguousarray(np.stack([np.asarray(d, dtype=np.float32) for d in depth_images_m]))
-    # Freed by the farthest return of a pixel's 3×3 neighbourhood: a voxel at a silhouette (or over a pixel
-    # the sensor dropped) is not kept solid by one pixel's rounding.
-    far = np.ascontiguousarray(np.stack([maximum_filter(d, size=3, mode="nearest") for d in depths]))
-    solid = _carve(depths, far, np.asarray(K, dtype=np.float64), Ts_cam_world, lo, res, int(dims[0]), int(dims[1]),
+    # A voxel spans ~3 pixels at 1 m: next to a ray that returned nothing it is freed by no view's pixel (one
+    # unreturned ray of its 3×3 neighbourhood keeps it), so the solid never falls short of the unseen space by
+    # a voxel's rounding. (Not the nearest depth of the neighbourhood: that would stand a row of solid voxels
+    # behind every silhouette, over table points beside an object that the camera saw.)
+    from scipy.ndimage import minimum_filter
+
+    seen = []
+    for d in depths:
+        f = free_depth_m(d, margin_m=margin_m)
+        seen.append(np.where(minimum_filter(f, size=3, mode="nearest") > 0, f, 0.0).astype(np.float32))
+    seen = np.ascontiguousarray(np.stack(seen))
+    solid = _carve(seen, np.asarray(K, dtype=np.float64), Ts_cam_world, lo, res, int(dims[0]), int(dims[1]),
                    int(dims[2]), float(margin_m))  # fmt: skip
     return solid, lo, res
 
 
+def free_depth_m(
+    depth_m: npt.NDArray[np.float32], *, margin_m: float = 0.012, min_neighbours: int = 6
+) -> npt.NDArray[np.float32]:
+    """How far each pixel's ray is known to be free, less the carving's on-surface margin [m]; 0: nothing known.
+
+    A pixel with a return: its return (the carving frees up to it plus ``margin_m``; the TSDF holds the
+    surface there). A pixel without one — a face at grazing incidence, the far side of a depth edge, a
+    dropout — saw no surface, though one is there somewhere along its ray. Only an isolated hole (at least
+    ``min_neighbours`` of its 8 neighbours returned) is freed, and only up to the *nearest* of their returns,
+    with no margin: an obstacle nearer than that would have to fit between rays that saw past it. Never the
+    farthest or the median of the neighbours: at the rim of a region without returns (the unseen top or side
+    of a box) the returns are often the floor behind, and would free the ray through the object. (Freeing
+    thinner gaps — returns on both sides within 1–2 px — made the box's unseen side up to 0.06 too bright.)
+
+    Args:
+        depth_m: Shape (H, W) [m], 0 where no return.
+        margin_m: The carving's on-surface margin [m] (subtracted where there is no return).
+        min_neighbours: Returned neighbours that make a hole isolated.
+    """
+    d = np.asarray(depth_m, dtype=np.float32)
+    h, w = d.shape
+    pad = np.pad(np.where(d > 0, d, np.inf), 1, constant_values=np.inf)
+    nb = np.stack([pad[1 + di : 1 + di + h, 1 + dj : 1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1)
+                   if (di, dj) != (0, 0)])  # fmt: skip
+    isolated = (d <= 0) & (np.sum(np.isfinite(nb), axis=0) >= min_neighbours)
+    fill = nb.min(axis=0) - margin_m
+    out = np.where(d > 0, d, np.where(isolated & (fill > 0), fill, 0.0))
+    return np.ascontiguousarray(out.astype(np.float32))
+
+
 @numba.njit(cache=True, parallel=True)
-def _carve(depths, far, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # pragma: no cover - compiled
-    """Per voxel: behind a measured surface in some view, and in front of or on one in none."""
-    n_views, h, w = depths.shape
+def _carve(seen, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # pragma: no cover - compiled
+    """Per voxel: inside some view's frustum, and in front of or on a return in none (solid)."""
+    n_views, h, w = seen.shape
     out = np.zeros((nx, ny, nz), dtype=np.bool_)
     for i in numba.prange(nx):
         x = lo[0] + (i + 0.5) * res
@@ -76,7 +115,7 @@ def _carve(depths, far, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # prag
             y = lo[1] + (j + 0.5) * res
             for k in range(nz):
                 z = lo[2] + (k + 0.5) * res
-                behind = False
+                observed = False
                 free = False
                 for c in range(n_views):
                     T = Ts_cam_world[c]
@@ -85,16 +124,15 @@ def _carve(depths, far, K, Ts_cam_world, lo, res, nx, ny, nz, margin_m):  # prag
                         continue
                     cx = T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]
                     cy = T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]
-                    u = int(math.floor(K[0, 0] * cx / cz + K[0, 2] + 0.5))
-                    v = int(math.floor(K[1, 1] * cy / cz + K[1, 2] + 0.5))
+                    u = math.floor(K[0, 0] * cx / cz + K[0, 2] + 0.5)
+                    v = math.floor(K[1, 1] * cy / cz + K[1, 2] + 0.5)
                     if u < 0 or u >= w or v < 0 or v >= h:
                         continue
-                    if far[c, v, u] > 0.0 and cz <= far[c, v, u] + margin_m:
-                        free = True  # in front of a measured surface, or on it (the TSDF has that)
+                    observed = True
+                    if seen[c, v, u] > 0.0 and cz <= seen[c, v, u] + margin_m:
+                        free = True  # in front of the pixel's return, or on it (the TSDF has that)
                         break
-                    if depths[c, v, u] > 0.0:
-                        behind = True
-                out[i, j, k] = behind and not free
+                out[i, j, k] = observed and not free
     return out
 
 
@@ -132,3 +170,62 @@ def voxel_faces(
     if not verts:
         return np.empty((0, 3)), np.empty((0, 3), dtype=np.int32)
     return np.vstack(verts), np.vstack(tris).astype(np.int32)
+
+
+def solid_boxes(solid: npt.NDArray[np.bool_], origin_m: FloatArray, voxel_m: float) -> FloatArray:
+    """The voxel set as disjoint axis-aligned boxes (greedy: runs along z, grown along y, then x), world frame.
+
+    A handful of boxes stands for what were millions of voxel faces: fewer triangles to ray cast, and a
+    remembered blocker (one box) that keeps blocking the next lamp poses of a shadowed point.
+
+    Returns:
+        Shape (B, 2, 3) [m]: each box's min and max corners.
+    """
+    ijk = _greedy_boxes(np.ascontiguousarray(solid))
+    return np.asarray(origin_m, dtype=np.float64) + float(voxel_m) * ijk.reshape(-1, 2, 3).astype(np.float64)
+
+
+@numba.njit(cache=True)
+def _greedy_boxes(solid):  # noqa: PLR0912  # pragma: no cover - compiled
+    """(B, 6) voxel index boxes [i0, j0, k0, i1, j1, k1) covering ``solid`` exactly, without overlaps."""
+    nx, ny, nz = solid.shape
+    used = np.zeros(solid.shape, dtype=np.bool_)
+    out = []
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if not solid[i, j, k] or used[i, j, k]:
+                    continue
+                k1 = k + 1
+                while k1 < nz and solid[i, j, k1] and not used[i, j, k1]:
+                    k1 += 1
+                j1 = j + 1
+                while j1 < ny:
+                    ok = True
+                    for kk in range(k, k1):
+                        if not solid[i, j1, kk] or used[i, j1, kk]:
+                            ok = False
+                            break
+                    if not ok:
+                        break
+                    j1 += 1
+                i1 = i + 1
+                while i1 < nx:
+                    ok = True
+                    for jj in range(j, j1):
+                        for kk in range(k, k1):
+                            if not solid[i1, jj, kk] or used[i1, jj, kk]:
+                                ok = False
+                                break
+                        if not ok:
+                            break
+                    if not ok:
+                        break
+                    i1 += 1
+                used[i:i1, j:j1, k:k1] = True
+                out.append((i, j, k, i1, j1, k1))
+    res = np.empty((len(out), 6), dtype=np.int64)
+    for n in range(len(out)):
+        for c in range(6):
+            res[n, c] = out[n][c]
+    return res
