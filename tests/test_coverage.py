@@ -146,3 +146,21 @@ def test_cartesian_timing_of_a_tiny_stroke() -> None:
     path = time_waypoints(wp, accel_m_per_s2=0.5)
     one_way = 0.2 / 0.2 + 0.2 / 0.5  # cruise + the accelerating and braking halves' extra time
     assert path.duration_s == pytest.approx(2 * one_way + 2 * np.sqrt(1e-5 / 0.5), abs=0.03)
+
+
+def test_lane_stops_split_at_the_slow_stretch() -> None:
+    """A lane with a slow stretch is three segments (fast, slow, fast) in either direction; without one, one segment."""
+    from app.planning.coverage import Lane
+
+    lane = Lane(v_m=0.0, u_start_m=-0.5, u_end_m=0.5, lamp_height_m=0.3, speed_m_per_s=0.2,
+                slow_stretches=((-0.1, 0.2, 0.15),))  # fmt: skip
+    us, v = lane.stops(-0.5, 0.5)
+    assert us == pytest.approx([-0.5, -0.1, 0.2, 0.5])
+    assert v == pytest.approx([0.2, 0.15, 0.2])
+    us, v = lane.stops(0.5, -0.5)
+    assert us == pytest.approx([0.5, 0.2, -0.1, -0.5])
+    assert v == pytest.approx([0.2, 0.15, 0.2])
+    # The time on the lane: 0.7 m at 0.2 m/s and 0.3 m at 0.15 m/s.
+    assert sum(abs(b - a) / s for a, b, s in zip(us[:-1], us[1:], v, strict=True)) == pytest.approx(0.7 / 0.2 + 2.0)
+    plain = Lane(v_m=0.0, u_start_m=-0.5, u_end_m=0.5, lamp_height_m=0.3, speed_m_per_s=0.2)
+    assert plain.stops(-0.5, 0.5) == ([-0.5, 0.5], [0.2])

@@ -13,6 +13,7 @@ Two speed rules share the same lamp model and the same dose accumulator:
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import Literal
 
 import numpy as np
@@ -123,6 +124,26 @@ class Lane:
     """Lamp height above the plane along its normal for this lane [m]."""
     speed_m_per_s: float
     """The lamp's speed along this lane's dosing stretch [m/s] (outer lanes may be slower than inner ones)."""
+    slow_stretches: tuple[tuple[float, float, float], ...] = ()
+    """(u_from [m], u_to [m], speed [m/s]) stretches where the lane runs slower than ``speed_m_per_s`` (over an
+    object on the surface: the rest of the lane keeps its speed)."""
+
+    def stops(self, u_a_m: float, u_b_m: float) -> tuple[list[float], list[float]]:
+        """The lane from u_a to u_b (either way): breakpoints [m] and each segment's speed [m/s]."""
+        lo, hi = min(u_a_m, u_b_m), max(u_a_m, u_b_m)
+        inner = sorted(min(max(x, lo), hi) for st in self.slow_stretches for x in st[:2])
+        cuts = [lo]
+        for x in [*inner, hi]:
+            if x - cuts[-1] > 1e-6:
+                cuts.append(x)
+        cuts[-1] = hi
+        speeds = []
+        for x0, x1 in itertools.pairwise(cuts):
+            mid = 0.5 * (x0 + x1)
+            speeds.append(min([self.speed_m_per_s] + [v for a, b, v in self.slow_stretches if a <= mid <= b]))
+        if u_a_m > u_b_m:
+            return cuts[::-1], speeds[::-1]
+        return cuts, speeds
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -416,7 +437,12 @@ def build_waypoints(region: Region, lanes: list[Lane], run_up_m: float, turn_spe
         forward = i % 2 == 0
         a, b = (lane.u_start_m, lane.u_end_m) if forward else (lane.u_end_m, lane.u_start_m)
         sgn = 1.0 if forward else -1.0
-        us = [a - sgn * run_up_m, a, b, b + sgn * run_up_m] if run_up_m > 0 else [a, b]
+        us, seg_v = lane.stops(a, b)
+        seg_on = [True] * len(seg_v)
+        if run_up_m > 0:
+            us = [a - sgn * run_up_m, *us, b + sgn * run_up_m]
+            seg_v = [lane.speed_m_per_s, *seg_v, lane.speed_m_per_s]
+            seg_on = [False, *seg_on, False]
         lane_pts = region.plane.to_world(
             np.column_stack([us, np.full(len(us), lane.v_m), np.full(len(us), lane.lamp_height_m)])
         )
@@ -426,8 +452,8 @@ def build_waypoints(region: Region, lanes: list[Lane], run_up_m: float, turn_spe
         for k, p in enumerate(lane_pts):
             pts.append(p)
             if k < len(lane_pts) - 1:
-                speeds.append(lane.speed_m_per_s)
-                surf.append(run_up_m == 0 or k == 1)
+                speeds.append(seg_v[k])
+                surf.append(seg_on[k])
     positions = np.asarray(pts)
     axes = np.tile(-region.plane.normal, (len(positions), 1))
     keep = np.concatenate([[True], np.linalg.norm(np.diff(positions, axis=0), axis=1) > 1e-9])
@@ -569,6 +595,55 @@ class _Timed:
     path: LampPath
 
 
+@dataclasses.dataclass(kw_only=True)
+class _Stretches:
+    """Per row of lanes: the stretch along u that runs slower, and how much slower than the row."""
+
+    lo_m: FloatArray
+    hi_m: FloatArray
+    factor: FloatArray
+    """Speed in the stretch / the row's speed (1: no stretch)."""
+
+
+def _localise(
+    d_ratio: FloatArray,
+    row_of_cell: IntArray,
+    u_cells: FloatArray,
+    row_ratio: FloatArray,
+    lane_length_m: FloatArray,
+    reach_m: float,
+    stretches: _Stretches,
+) -> FloatArray:
+    """Rows whose shortfall lies along a short stretch (an object) slow that stretch alone (updates ``stretches``).
+
+    Returns:
+        The factor each row's whole speed is scaled by (its cells outside the stretch set it).
+    """
+    f = np.clip(row_ratio / 1.005, 0.5, 2.0)
+    for r in range(row_ratio.size):
+        mine = row_of_cell == r
+        if not mine.any():
+            continue
+        typical = float(np.median(d_ratio[mine]))
+        low = mine & (d_ratio < min(typical, float(np.median(row_ratio))) / 1.01)
+        if not low.any():
+            continue
+        lo = float(u_cells[low].min()) - reach_m
+        hi = float(u_cells[low].max()) + reach_m
+        if stretches.factor[r] < 1.0:
+            lo, hi = min(lo, float(stretches.lo_m[r])), max(hi, float(stretches.hi_m[r]))
+        outside = mine & ((u_cells < lo) | (u_cells > hi))
+        if hi - lo > 0.6 * lane_length_m[r] or not outside.any():
+            continue
+        out_ratio = float(d_ratio[outside].min())
+        if row_ratio[r] >= out_ratio / 1.01:
+            continue
+        f[r] = np.clip(out_ratio / 1.005, 0.5, 2.0)
+        stretches.lo_m[r], stretches.hi_m[r] = lo, hi
+        stretches.factor[r] = float(np.clip(stretches.factor[r] * row_ratio[r] / out_ratio, 0.5, 1.0))
+    return f
+
+
 def _timed_lanes(
     region: Region,
     base_lanes: list[Lane],
@@ -576,18 +651,23 @@ def _timed_lanes(
     f_rows: FloatArray,
     run_up_m: float,
     params: CoverageParams,
+    stretches: _Stretches | None = None,
 ) -> _Timed:
-    """Lanes, waypoints and timed path with each row of lanes' speed scaled by its factor.
+    """Lanes, waypoints and timed path with each row of lanes' speed scaled by its factor (and its stretch's).
 
     Raises:
         InputError: A lane would have to run below the minimum speed.
     """
     v_cap = params.max_speed_m_per_s
-    scaled = [
-        dataclasses.replace(ln, speed_m_per_s=min(ln.speed_m_per_s * f_rows[row_of_lane[i]], v_cap))
-        for i, ln in enumerate(base_lanes)
-    ]
-    slowest = min(ln.speed_m_per_s for ln in scaled)
+    scaled = []
+    for i, ln in enumerate(base_lanes):
+        r = row_of_lane[i]
+        v = min(ln.speed_m_per_s * f_rows[r], v_cap)
+        slow: tuple[tuple[float, float, float], ...] = ()
+        if stretches is not None and stretches.factor[r] < 1.0:
+            slow = ((float(stretches.lo_m[r]), float(stretches.hi_m[r]), v * float(stretches.factor[r])),)
+        scaled.append(dataclasses.replace(ln, speed_m_per_s=v, slow_stretches=slow))
+    slowest = min([ln.speed_m_per_s for ln in scaled] + [st[2] for ln in scaled for st in ln.slow_stretches])
     if slowest < params.min_speed_m_per_s:
         raise InputError(
             f"the region needs a lamp speed of {slowest:.4f} m/s, below the minimum {params.min_speed_m_per_s} m/s"
@@ -618,6 +698,14 @@ def _refine_speeds(
     cells = _check_cells(surface, region)
     v_cells = region.plane.to_plane(cells.points_m)[:, 1]
     row_of_cell = np.argmin(np.abs(v_cells[:, None] - rows.offsets_m[None, :]), axis=1)
+    # Sweeps slow a row only over the stretch where it falls short (an object), the rest of the lane at speed.
+    stretches = None
+    if params.braking_lane_ends:
+        stretches = _Stretches(lo_m=np.zeros(n), hi_m=np.zeros(n), factor=np.ones(n))
+        u_cells = region.plane.to_plane(cells.points_m)[:, 0]
+        lane_length = np.zeros(n)
+        np.add.at(lane_length, row_of_lane, [ln.u_end_m - ln.u_start_m for ln in base_lanes])
+        reach = lamp.footprint_radius_m(params.height_m)
     for it in range(max_refinements):
         acc = DoseAccumulator(lamp, cells, occluder=occluder)
         acc.add_path(timed.path)
@@ -634,20 +722,23 @@ def _refine_speeds(
         row_ratio[~np.isfinite(row_ratio)] = dmin / target  # rows with no cell of their own
         if row_ratio.max() / row_ratio.min() > 1.03 and it < max_refinements - 1:
             # Some lanes fall short more than others (raised over an object, or the polygon's shape):
-            # slow those lanes alone, then check again.
-            f_rows = f_rows * np.clip(row_ratio / 1.005, 0.5, 2.0)
+            # slow those lanes alone (or their stretch over the object), then check again.
+            if stretches is not None:
+                f_rows = f_rows * _localise(d / target, row_of_cell, u_cells, row_ratio, lane_length, reach, stretches)
+            else:
+                f_rows = f_rows * np.clip(row_ratio / 1.005, 0.5, 2.0)
             notes.append(
                 f"predicted minimum {dmin:.1f} J/m² vs {target:.1f}: lane speeds set row by row"
                 f" ({min(ln.speed_m_per_s for ln in timed.lanes):.3f} … {fastest:.3f} m/s before)"
             )
-            timed = _timed_lanes(region, base_lanes, row_of_lane, f_rows, rows.run_up_m, params)
+            timed = _timed_lanes(region, base_lanes, row_of_lane, f_rows, rows.run_up_m, params, stretches)
             continue
         # Dose scales as 1/speed when every lane scales alike: aim 0.5 % above the target.
         ratio = dmin / (target * 1.005)
         if dmin < target:
             notes.append(f"predicted minimum {dmin:.1f} J/m² < {target:.1f}: every lane {1 / ratio:.3f}x slower")
         f_rows = f_rows * ratio
-        timed = _timed_lanes(region, base_lanes, row_of_lane, f_rows, rows.run_up_m, params)
+        timed = _timed_lanes(region, base_lanes, row_of_lane, f_rows, rows.run_up_m, params, stretches)
         # Every cell of the region is dosed at its lanes' speed (run-ups lie outside it and only slow
         # down), so its dose scales exactly as 1/speed: a small correction needs no second check.
         # The job's predicted map, computed from the final path, is the verdict's anyway.

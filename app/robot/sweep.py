@@ -230,18 +230,20 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
         T_bl = kin.fk(q, LAMP_FRAME)
         lamp_b = T_bl[:3, 3]
         a, b = (lane.u_start_m, lane.u_end_m) if u_to > u_from else (lane.u_end_m, lane.u_start_m)
-        us = [u_from, a, b, u_to]
-        on = [False, True, False]
+        v_lane = min(lane.speed_m_per_s, params.base_max_speed_m_per_s)
+        mid_us, mid_v = lane.stops(a, b)  # slower stretches over objects, if any
+        us = [u_from, *mid_us, u_to]
+        seg_v = [v_lane, *(min(v, params.base_max_speed_m_per_s) for v in mid_v), v_lane]
+        on = [False, *([True] * len(mid_v)), False]
         if abs(u_from - a) < 1e-9 and abs(u_to - b) < 1e-9:  # lanes that brake on the surface: no run-ups
-            us, on = [a, b], [True]
+            us, seg_v, on = us[1:-1], seg_v[1:-1], on[1:-1]
         if u_prev is not None and abs(u_prev - u_from) > 1e-3:
             # This lane starts elsewhere along the table than the last one ended (a non-rectangular
             # region): the base first drives there on the new lane's line, lamp on (it only adds dose).
-            us, on = [u_prev, *us], [False, *on]
+            us, seg_v, on = [u_prev, *us], [v_lane, *seg_v], [False, *on]
         P = plane.to_world(np.column_stack([us, np.full(len(us), lane.v_m), np.full(len(us), lane.lamp_height_m)]))
-        v_lane = min(lane.speed_m_per_s, params.base_max_speed_m_per_s)
         wp = LampWaypoints(
-            positions_m=P, axes=np.tile(-plane.normal, (len(us), 1)), speed_m_per_s=np.full(len(us) - 1, v_lane),
+            positions_m=P, axes=np.tile(-plane.normal, (len(us), 1)), speed_m_per_s=np.array(seg_v),
             on_surface=np.array(on),
         )  # fmt: skip
         u_prev = u_to
@@ -274,7 +276,7 @@ def _time_side(  # noqa: PLR0915 - one lane after the other: IK pose, timing, ch
             spd_all.append(float(min(r[0].speed_m_per_s for r in runs)))
             surf_all.append(False)
         pts_all.extend(P)
-        spd_all.extend([v_lane] * (len(us) - 1))
+        spd_all.extend(seg_v)
         surf_all.extend(on)
     assert T_start is not None
     trajectory = _blend_side(strokes, yaw, float(T_start[2, 3]), checks.velocity_limit, checks.part_index)
