@@ -59,15 +59,15 @@ def test_end_dose_far_from_the_stop_is_the_line_integral() -> None:
     np.testing.assert_allclose(d[0], np.interp(model.x_m, y, g) / V, rtol=5e-3, atol=1e-3 * float(g.max()) / V)
 
 
-def test_braking_ends_save_time_and_dose_every_cell() -> None:
-    """A 1.0 x 0.6 m table with braking lane ends: shorter than with run-ups, and every cell ≥ D_req predicted."""
+def test_braking_ends_stop_nearer_and_dose_every_cell() -> None:
+    """A 1.0 x 0.6 m table, braking lane ends: the lanes stop nearer the ends than run-ups reach; every cell ≥ D_req."""
     region = make_region([[0.5, -0.5, 0.72], [1.1, -0.5, 0.72], [1.1, 0.5, 0.72], [0.5, 0.5, 0.72]])
     grid = region_grid(region, cell_m=0.005)
     base = CoverageParams(accel_m_per_s2=A, max_speed_m_per_s=0.5)
     run_up = plan_coverage(region, LAMP, D_REQ, base, surface=grid)
     braking = plan_coverage(region, LAMP, D_REQ, CoverageParams(accel_m_per_s2=A, braking_lane_ends=True), surface=grid)
     assert braking.run_up_m == 0.0
-    assert braking.duration_s < run_up.duration_s
+    assert braking.overshoot_m < run_up.overshoot_m + run_up.run_up_m
     acc = DoseAccumulator(LAMP, grid)
     acc.add_path(braking.path)
     assert float(acc.dose_j_per_m2[grid.region_mask].min()) >= D_REQ

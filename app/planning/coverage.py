@@ -66,9 +66,11 @@ class CoverageParams:
     least offset from the region's end (inside it when the braking lamp's dwell doses the end strip enough;
     ``app/planning/lane_ends.py``) and has no run-up. For drive-along sweeps, whose base brakes on the lane's
     line; arm-driven lanes, whose lagging controller cuts the turn-arounds, keep their run-ups."""
-    braking_end_uncredited_s: float = 0.25
+    braking_end_uncredited_s: float = 0.3
     """With braking lane ends: the last this many seconds before each stop are not credited to the lane's end
-    (the lane change sets off before the base stops, and a lagging controller stops short) [s]."""
+    (the lane change sets off before the base stops, and a lagging controller stops short) [s]. On the demo table
+    with the executor compensating τ = 0.3 s: 0.25 passed with the simulator's lag at 0.35 s but not at 0.4 s
+    (78.7 J/m² < D_req 79.7); 0.3 passes at 0.45 s (83.5), as the run-ups did (84.7), for 1.1 s more lamp-on."""
     per_lane_speeds: bool = True
     """Let the layout give each lane its own speed (a linear program; outer lanes typically slower); False
     keeps one speed for all lanes."""
