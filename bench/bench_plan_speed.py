@@ -118,36 +118,33 @@ def _guarded(fn, *args, **kwargs) -> dict[str, object]:
 def main() -> None:
     load0 = os.getloadavg()
     cache = Path(tempfile.mkdtemp(prefix="uvbot-bench-cache-"))
-    cli = {
-        "cold": _guarded(cli_run, cache, "--no-shadow-passes"),
-        "warm": _guarded(cli_run, cache, "--no-shadow-passes"),
-        "warm_with_shadow_passes": _guarded(cli_run, cache),
+    out: dict[str, object] = {
+        "name": "plan_speed_demo_table",
+        "numba_threads": os.environ.get("NUMBA_NUM_THREADS", "default"),
+        "targets": {"app_plan_wall_s": 1.0, "cli_planning_time_s": 0.8, "cli_whole_run_wall_s": 3.0},
     }
+
+    def section(name: str, figures: dict[str, object]) -> None:
+        out[name] = figures
+        print(json.dumps({name: figures}), file=sys.stderr, flush=True)  # each section as it ends
+
+    section("cli_cold", _guarded(cli_run, cache, "--no-shadow-passes"))
+    section("cli_warm", _guarded(cli_run, cache, "--no-shadow-passes"))
     scene = load_scene("demo")
     warm_up(scene)
     request = JobRequest(
         corners_world_m=auto_corners(scene.cloud), reduction_percent=99.9, pathogen="ebola", shadow_passes=False
     )
-    app = _guarded(app_plan, scene, request)
+    section("app_plan", _guarded(app_plan, scene, request))
     # Without the scan's depth frames the scene's shadows come from the voxel occluder (as before the mesh one).
     voxel_scene = dataclasses.replace(scene, depth_images_m=None)
     warm_up(voxel_scene)
-    app_voxel = _guarded(app_plan, voxel_scene, request)
-    app_shadows = _guarded(app_plan, scene, dataclasses.replace(request, shadow_passes=True), repeats=1)
-    print(
-        json.dumps(
-            {
-                "name": "plan_speed_demo_table",
-                "numba_threads": os.environ.get("NUMBA_NUM_THREADS", "default"),
-                "load_average_1min_before_after": [round(load0[0], 2), round(os.getloadavg()[0], 2)],
-                "cli": cli,
-                "app_plan": app,
-                "app_plan_voxel_occluder": app_voxel,
-                "app_plan_with_shadow_passes": app_shadows,
-                "targets": {"app_plan_wall_s": 1.0, "cli_planning_time_s": 0.8, "cli_whole_run_wall_s": 3.0},
-            }
-        )
-    )
+    section("app_plan_voxel_occluder", _guarded(app_plan, voxel_scene, request))
+    section("app_plan_with_shadow_passes",
+            _guarded(app_plan, scene, dataclasses.replace(request, shadow_passes=True), repeats=1))  # fmt: skip
+    section("cli_warm_with_shadow_passes", _guarded(cli_run, cache))
+    out["load_average_1min_before_after"] = [round(load0[0], 2), round(os.getloadavg()[0], 2)]
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":
