@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from app.dose.accumulator import DoseAccumulator
+from app.dose.irradiance import irradiance_square_to_plane_w_per_m2
 from app.dose.pathogens import dose_for_reduction
 from app.formats.lamp_files import load_lamp
-from app.planning.coverage import CoverageParams, _square_to_lamp, cross_track_profile, plan_coverage
+from app.planning.coverage import CoverageParams, cross_track_profile, plan_coverage
 from app.planning.lane_ends import EndModel, _time_to_stop_s
 from app.planning.region import make_region
 from app.planning.surface_grid import region_grid
@@ -27,7 +28,7 @@ def _time_stepped_dose(q_m: float, y_m: float, uncredited_s: float = 0.0, dt_s: 
         -(V**2) / (2 * A) - V * (t_cruise - t),
         -(V**2) / (2 * A) + V * (t - t_cruise) - 0.5 * A * (t - t_cruise) ** 2,
     )
-    e = _square_to_lamp(LAMP, H, x - q_m, np.full_like(x, y_m))
+    e = irradiance_square_to_plane_w_per_m2(LAMP, H, x - q_m, np.full_like(x, y_m))
     return float(np.sum(e) * dt_s)
 
 

@@ -73,3 +73,13 @@ def irradiance_w_per_m2(
     if occluder is not None:
         e = np.where(occluder.visible(p, x), e, 0.0)
     return e
+
+
+def irradiance_square_to_plane_w_per_m2(
+    lamp: Lamp, height_m: float, xx: npt.NDArray[np.floating], yy: npt.NDArray[np.floating]
+) -> FloatArray:
+    """Irradiance [W/m²] at plane points (xx, yy) [m] under a lamp height_m above the origin, square to it."""
+    pts = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)])
+    up = np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1))
+    e = irradiance_w_per_m2(lamp, np.array([[0.0, 0.0, height_m]]), np.array([[0.0, 0.0, -1.0]]), pts, up)
+    return e.reshape(xx.shape)

@@ -21,7 +21,7 @@ import numpy.typing as npt
 from shapely.geometry import box
 
 from app.dose.accumulator import DoseAccumulator
-from app.dose.irradiance import Occluder, irradiance_w_per_m2
+from app.dose.irradiance import Occluder, irradiance_square_to_plane_w_per_m2
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError
@@ -170,22 +170,12 @@ class CoveragePlan:
         return self.path.duration_s
 
 
-def _square_to_lamp(
-    lamp: Lamp, height_m: float, xx: npt.NDArray[np.floating], yy: npt.NDArray[np.floating]
-) -> FloatArray:
-    """Irradiance at plane points (xx, yy) under a lamp ``height_m`` above the origin, square to the plane."""
-    pts = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)])
-    up = np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1))
-    e = irradiance_w_per_m2(lamp, np.array([[0.0, 0.0, height_m]]), np.array([[0.0, 0.0, -1.0]]), pts, up)
-    return e.reshape(xx.shape)
-
-
 def _perpendicular_map(lamp: Lamp, height_m: float, step_m: float) -> tuple[FloatArray, FloatArray]:
     """(axis coordinates, E[x, y]) on a plane square to the lamp at ``height_m``, from the one irradiance function."""
     radius = lamp.footprint_radius_m(height_m)
     c = np.arange(-radius - step_m, radius + 2 * step_m, step_m)
     xx, yy = np.meshgrid(c, c, indexing="ij")
-    return c, _square_to_lamp(lamp, height_m, xx, yy)
+    return c, irradiance_square_to_plane_w_per_m2(lamp, height_m, xx, yy)
 
 
 def cross_track_profile(lamp: Lamp, height_m: float, *, step_m: float = 0.001) -> tuple[FloatArray, FloatArray]:
@@ -205,7 +195,7 @@ def paper_speed(lamp: Lamp, height_m: float, required_dose_j_per_m2: float, para
     idx = np.arange(n) - centre
     ii, jj = np.meshgrid(idx, idx, indexing="ij")
     radius_cells = np.hypot(ii, jj)
-    e = _square_to_lamp(lamp, height_m, ii * cell, jj * cell)
+    e = irradiance_square_to_plane_w_per_m2(lamp, height_m, ii * cell, jj * cell)
     kernel = np.where(radius_cells <= params.paper_radius_cells, e, 0.0)
     half = params.paper_row_cells // 2
     v_max = params.paper_max_speed_m_per_s

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from app.dose.irradiance import irradiance_square_to_plane_w_per_m2
 from app.dose.lamp import Lamp
 
 FloatArray = npt.NDArray[np.float64]
@@ -52,15 +53,13 @@ class EndModel:
                 stops, a lagging controller that stops short) [s].
             step_m: Grid step [m].
         """
-        from app.planning.coverage import _square_to_lamp
-
         self.uncredited_s = uncredited_s
         self.step_m = step_m
         self.radius_m = lamp.footprint_radius_m(height_m)
         self.k = int(np.ceil(self.radius_m / step_m)) + 1
         self.x_m = np.arange(-self.k, self.k + 1) * step_m
         xx, yy = np.meshgrid(self.x_m, self.x_m, indexing="ij")
-        self.e_w_per_m2 = _square_to_lamp(lamp, height_m, xx, yy)
+        self.e_w_per_m2 = irradiance_square_to_plane_w_per_m2(lamp, height_m, xx, yy)
         self._profiles: dict[tuple[float, float], tuple[FloatArray, FloatArray]] = {}
 
     def profile(self, speed_m_per_s: float, accel_m_per_s2: float) -> tuple[FloatArray, FloatArray]:
