@@ -12,7 +12,7 @@ from app.dose.surface import SurfaceSamples
 from app.dose.verdict import judge
 from app.formats.lamp_files import load_lamp
 from app.job.scene import Scene, load_scene
-from app.planning.shadow_passes import ShadowPassParams, plan_shadow_passes
+from app.planning.shadow_passes import plan_shadow_passes
 from tests.exact_demo import exact_raycasting_scene
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -37,9 +37,7 @@ def test_tilted_pass_at_box_foot_matches_exact_line_integral(demo: Scene) -> Non
     pts = np.array([[x_wall - d, y, z] for d in (0.01, 0.02) for y in ys])
     surf = _samples(pts)
     lamp = load_lamp("seed-flashlight")
-    # Tilted lines only (the planner may otherwise dose these points, 1–2 cm from the wall, from straight above).
-    tilted_only = ShadowPassParams(elevations_rad=tuple(np.deg2rad([30.0, 50.0, 70.0])))
-    plan = plan_shadow_passes(lamp, surf, np.zeros(len(pts)), 79.7, occluder=demo.occluder, up=UP, params=tilted_only)
+    plan = plan_shadow_passes(lamp, surf, np.zeros(len(pts)), 79.7, occluder=demo.occluder, up=UP)
     assert not np.any(plan.unreachable)
     tilted = [sp for sp in plan.passes if sp.waypoints.axes[0][2] > -0.95]
     assert tilted, "a tilted pass doses the foot"
