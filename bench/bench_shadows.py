@@ -27,15 +27,13 @@ def _lamp_on_s(plan) -> float:
 
 
 def _run(scene, request) -> dict[str, object]:
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0 = time.perf_counter()
     plan = plan_job(scene, request)
-    cpu_s = time.process_time() - c0
     v = plan.predicted.surface_verdict
     assert v is not None
     d = v.to_dict()
     return {
         "plan_s": round(time.perf_counter() - t0, 2),
-        "plan_cpu_s": round(cpu_s, 2),
         "lamp_on_s": round(_lamp_on_s(plan), 1),
         "job_s": round(plan.planned_duration_s, 1),
         "predicted_min_j_per_m2": round(v.min_dose_j_per_m2, 1),

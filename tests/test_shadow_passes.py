@@ -1,4 +1,4 @@
-"""Shadow passes (issue 13): a tilted pass's dose at the box's foot against exact geometry; unreachable reported."""
+"""Shadow passes (issue 13): a tilted pass's dose at the box's foot against exact geometry; unreachable points reported."""
 
 from __future__ import annotations
 
@@ -24,12 +24,14 @@ def demo() -> Scene:
     return load_scene("demo")
 
 
+
+
 def _samples(points: np.ndarray) -> SurfaceSamples:
     return SurfaceSamples(points_m=points, normals=np.tile(UP, (len(points), 1)), area_m2=np.full(len(points), 2.5e-5))
 
 
 def test_tilted_pass_at_box_foot_matches_exact_line_integral(demo: Scene) -> None:
-    """A planned tilted pass's accumulated dose at the box's front foot: within 5 % of Σ∫E ds / v, exact shadows."""
+    """The accumulator's dose of a planned tilted pass at the box's front foot is within 5 % of ∫E ds / v with exact shadows."""
     p = demo.demo.params  # type: ignore[attr-defined]
     z = demo.demo.table_top_z_m  # type: ignore[attr-defined]
     x_wall = p.box_xy_m[0] - p.box_size_m[0] / 2
@@ -38,29 +40,24 @@ def test_tilted_pass_at_box_foot_matches_exact_line_integral(demo: Scene) -> Non
     surf = _samples(pts)
     lamp = load_lamp("seed-flashlight")
     plan = plan_shadow_passes(lamp, surf, np.zeros(len(pts)), 79.7, occluder=demo.occluder, up=UP)
-    assert not np.any(plan.unreachable)
-    tilted = [sp for sp in plan.passes if sp.waypoints.axes[0][2] > -0.95]
-    assert tilted, "a tilted pass doses the foot"
-    first = tilted[0]
+    assert plan.passes and not np.any(plan.unreachable)
+    first = plan.passes[0]
+    assert first.waypoints.axes[0][2] > -0.95, "the pass is tilted"
     acc = DoseAccumulator(lamp, surf, occluder=demo.occluder)
     acc.add_path(first.lamp_path())
-    # Truth: 1 mm steps along each segment of the pass at its speed, exact mesh shadows, the irradiance
-    # function without any occluder.
+    # Truth: 1 mm steps along the pass, exact mesh shadows, the irradiance function without any occluder.
     rc = exact_raycasting_scene(demo)
     w = first.waypoints
-    truth = np.zeros(len(pts))
-    for k in range(w.positions_m.shape[0] - 1):
-        a, b = w.positions_m[k], w.positions_m[k + 1]
-        length = float(np.linalg.norm(b - a))
-        n = max(1, int(np.ceil(length / 0.001)))
-        lamps = a + ((np.arange(n) + 0.5) / n)[:, None] * (b - a)
-        e = irradiance_w_per_m2(lamp, lamps, np.tile(w.axes[0], (n, 1)), pts, surf.normals)
-        for j in range(len(pts)):
-            o = pts[j] + 1e-6 * UP
-            rays = np.hstack([np.tile(o, (n, 1)), lamps - o]).astype(np.float32)
-            lit = ~(rc.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy() < 1.0)  # pyright: ignore[reportCallIssue]
-            e[:, j] *= lit
-        truth += e.sum(axis=0) * (length / n) / w.speed_m_per_s[k]
+    length = float(np.linalg.norm(w.positions_m[1] - w.positions_m[0]))
+    n = int(np.ceil(length / 0.001))
+    lamps = w.positions_m[0] + ((np.arange(n) + 0.5) / n)[:, None] * (w.positions_m[1] - w.positions_m[0])
+    e = irradiance_w_per_m2(lamp, lamps, np.tile(w.axes[0], (n, 1)), pts, surf.normals)
+    for k in range(len(pts)):
+        o = pts[k] + 1e-6 * UP
+        rays = np.hstack([np.tile(o, (n, 1)), lamps - o]).astype(np.float32)
+        lit = ~(rc.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy() < 1.0)  # pyright: ignore[reportCallIssue]
+        e[:, k] *= lit
+    truth = e.sum(axis=0) * (length / n) / w.speed_m_per_s[0]
     served = np.isin(np.arange(len(pts)), first.served)
     assert np.all(truth[served] > 0)
     np.testing.assert_allclose(acc.dose_j_per_m2[served], truth[served], rtol=0.05)
@@ -81,8 +78,7 @@ def test_inside_of_mug_is_reported_unreachable_not_hidden(demo: Scene) -> None:
     for sp in plan.passes:
         served[sp.served] = True
     # Every inner sample is either given a pass (seen through the opening from high up) or reported.
-    assert np.all(plan.unreachable[:8] | served[:8])
-    assert not plan.unreachable[8]
+    assert np.all(plan.unreachable[:8] | served[:8]) and not plan.unreachable[8]
     lost = int(plan.unreachable[:8].sum())
     assert lost >= 2, "the inner bottom near the camera-side wall is seen by no lamp pose (the wall hides it)"
     import dataclasses
@@ -106,16 +102,14 @@ def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
     assert any("shadow passes" in n for n in plan.notes)
     result = execute_job(plan, time_scale=math.inf, scene=demo).wait()
     v = result.executed.surface_verdict
-    assert v is not None
-    assert v.passed, v.to_dict()
+    assert v is not None and v.passed, v.to_dict()
     assert v.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
     lost = result.executed.surface.unreachable  # type: ignore[union-attr]
-    assert lost is not None
-    assert 0 < v.unreachable_area_m2 < 0.02  # reported, a few percent of the table at most
+    assert lost is not None and 0 < v.unreachable_area_m2 < 0.02  # reported, a few percent of the table at most
 
 
 def test_shadow_passes_can_be_turned_off_and_the_shadows_then_fail(demo: Scene) -> None:
-    """shadow_passes=False (CLI --no-shadow-passes, the app's checkbox): lanes only, the feet stay below D_req."""
+    """shadow_passes=False (CLI --no-shadow-passes, the app's checkbox): lanes only, the object feet stay below D_req."""
     from app.job import JobRequest, plan_job
     from app.world.surface_helpers import auto_corners
 
