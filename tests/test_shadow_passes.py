@@ -105,7 +105,10 @@ def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
     assert v is not None and v.passed, v.to_dict()
     assert v.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
     lost = result.executed.surface.unreachable  # type: ignore[union-attr]
-    assert lost is not None and 0 < v.unreachable_area_m2 < 0.02  # reported, a few percent of the table at most
+    # Reported, not hidden: the mug's inside and the scan's blind space that no lamp pose is known to see into
+    # (the mesh occluder counts space no camera ray passed as solid: ~470 cm², 7 % of the table, docs/world.md).
+    assert lost is not None
+    assert 0 < v.unreachable_area_m2 < 0.06
 
 
 def test_shadow_passes_can_be_turned_off_and_the_shadows_then_fail(demo: Scene) -> None:
@@ -120,5 +123,7 @@ def test_shadow_passes_can_be_turned_off_and_the_shadows_then_fail(demo: Scene) 
     v = plan.predicted.surface_verdict
     assert v is not None
     assert not v.passed  # the feet of the mug and the box are in the lanes' shadow
-    assert 0.002 < v.failing_area_m2 < 0.05  # tens of cm² at the feet, not the table (0.65 m²)
+    # The objects' feet and the scan's blind space behind them, counted dark (docs/world.md: ~560 cm²), not the
+    # open table (0.65 m²).
+    assert 0.002 < v.failing_area_m2 < 0.08
     assert plan.predicted.grid_verdict.passed  # the plane grid (no shadows) is covered by the lanes alone
