@@ -57,6 +57,8 @@ def test_person_in_area_holds_the_run_then_resume_passes(ui: UvApp) -> None:  # 
         tab.set_value(ui.safety.gui_person, True)
         assert tab.wait_for(lambda: execution.interlocks.status.state == "held", timeout_s=2.0)
         assert not execution.interlocks.status.lamp_on
+        # The latency is recorded when the held segment has returned, a moment after the state turns "held".
+        assert tab.wait_for(lambda: len(execution.interlocks.lamp_off_latencies_s) > 0, timeout_s=5.0)
         assert execution.interlocks.lamp_off_latencies_s[0] < 0.1
         assert tab.wait_for(lambda: "HELD" in _banner(ui), timeout_s=2.0)
         assert ui.safety.gui_resume.disabled  # not while the person is there
