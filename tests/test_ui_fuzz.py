@@ -155,6 +155,12 @@ def test_random_input_keeps_the_server_up_and_errors_become_notifications(fuzz_a
 
 def test_find_pathogen_matches_as_the_cli_does(fuzz_app: UvApp) -> None:
     """'covid' sets the SARS-CoV-2 entry; 'virus' is refused in the tab with the candidates, the setting kept."""
+    # The fuzz test before may have left a plan running or an execution started by a late click: settings
+    # are refused while the robot executes, so stop it and let a running plan finish first.
+    for _ in range(3):
+        fuzz_app.session.stop()
+        assert fuzz_app.session.wait_idle(120.0)
+        time.sleep(1.0)
     tab = WsTab(fuzz_app.server.get_port())
     try:
         assert tab.wait_for(lambda: len(tab.of_type("GuiButtonMessage")) > 5)
