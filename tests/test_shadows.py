@@ -153,3 +153,19 @@ def test_horizon_shortcut_matches_casting_every_pair(demo: Scene) -> None:
     lamps = np.c_[rng.uniform(0.5, 1.0, 40), rng.uniform(-0.5, 0.5, 40), rng.uniform(0.8, 1.1, 40)]
     differ = occ.visible(lamps, pts) != occ.visible_exact(lamps, pts)
     assert differ.mean() <= 1e-3, differ.sum()
+
+
+def test_shortcut_does_not_depend_on_how_many_lamps_are_asked_at_once(demo: Scene) -> None:
+    """One lamp at a time, a few, or a whole chunk: the same answers (a lone lamp behind a point's own surface
+    was once called lit by the whole-chunk ball test, which skipped the surface's own side)."""
+    occ = demo.occluder
+    assert isinstance(occ, MeshOccluder)
+    rng = np.random.default_rng(1)
+    z = demo.cloud.points_m[:, 2]
+    near_objects = np.flatnonzero((z > 0.70) & (z < 0.86))
+    pts = demo.cloud.points_m[rng.choice(near_objects, 400, replace=False)]
+    lamps = np.c_[rng.uniform(0.45, 1.05, 48), rng.uniform(-0.6, 0.6, 48), np.full(48, 1.02)]
+    exact = occ.visible_exact(lamps, pts)
+    for group in (1, 3, 24, 48):
+        ours = np.vstack([occ.visible(lamps[i : i + group], pts) for i in range(0, len(lamps), group)])
+        assert np.sum(ours & ~exact) <= 1e-3 * exact.size, (group, int(np.sum(ours & ~exact)))

@@ -187,14 +187,22 @@ def _box_triangles(boxes_m: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int3
 
 
 @numba.njit(cache=True)
-def _ball_sees(sx, sy, sz, cx, cy, cz, radius, horizons_r, n_sectors, reach_m):  # pragma: no cover - compiled
+def _ball_sees(
+    sx, sy, sz, nx, ny, nz, cx, cy, cz, radius, horizons_r, n_sectors, reach_m
+):  # pragma: no cover - compiled
     """Whether every lamp within ``radius`` of (cx, cy, cz) is above the point's horizon (then it sees them all).
+
+    The whole ball must also lie in front of the point's own surface (normal (nx, ny, nz)): the horizons leave
+    that surface out, so a lamp behind it is shadowed by it whatever the horizon says.
 
     Tested against the highest horizon of the sectors the ball spans (all of them when it stands over the
     point): the lowest corner of the ball over its farthest horizontal distance.
     """
     width = 2.0 * math.pi / n_sectors
     bx, by = cx - sx, cy - sy
+    n_len = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if bx * nx + by * ny + (cz - sz) * nz <= radius * n_len:
+        return False
     dist = math.sqrt(bx * bx + by * by)
     bxy = dist + radius
     bz = cz - sz - radius
@@ -254,15 +262,15 @@ def _sky_pairs(lamps, starts, horizons, rows, n_sectors, reach_m):  # pragma: no
         r = rows[k]
         sx, sy, sz = starts[r, 0], starts[r, 1], starts[r, 2]
         hz = horizons[r]
-        if _ball_sees(sx, sy, sz, c_all[0], c_all[1], c_all[2], r_all, hz, n_sectors, reach_m):
+        nx, ny, nz = starts[r, 3], starts[r, 4], starts[r, 5]
+        if _ball_sees(sx, sy, sz, nx, ny, nz, c_all[0], c_all[1], c_all[2], r_all, hz, n_sectors, reach_m):
             for m in range(m_count):
                 out[m, k] = True
             continue
-        nx, ny, nz = starts[r, 3], starts[r, 4], starts[r, 5]
         for g in range(n_groups):
             m0, m1 = g * _GROUP, min(m_count, (g + 1) * _GROUP)
             if n_groups > 1 and _ball_sees(
-                sx, sy, sz, centres[g, 0], centres[g, 1], centres[g, 2], radii[g], hz, n_sectors, reach_m
+                sx, sy, sz, nx, ny, nz, centres[g, 0], centres[g, 1], centres[g, 2], radii[g], hz, n_sectors, reach_m
             ):
                 for m in range(m0, m1):
                     out[m, k] = True
