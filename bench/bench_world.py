@@ -58,6 +58,37 @@ def _lanes() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return times, pos, axes
 
 
+def _demo_mesh_rates(scene, K, run, cpu_rates: dict[str, float]) -> dict[str, dict[str, float]]:
+    """Rates of the mesh occluder of the demo's own scans: the start pose alone, and the survey round the table.
+
+    (app/job/scene.py; issue 13: less space left unseen, so fewer solid voxels.)
+    """
+    from app.job.scene import DEMO_SURVEY_POSES, demo_camera_poses
+    from app.robot.kinematics import FetchKinematics
+
+    demo_rates: dict[str, dict[str, float]] = {}
+    for name, survey in (("start_pose", DEMO_SURVEY_POSES[:1]), ("survey", DEMO_SURVEY_POSES)):
+        Ts_demo = demo_camera_poses(FetchKinematics(), survey)
+        frames_demo = scan_frames(scene, Ts_demo, seed=0)
+        depths_demo = [depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape)
+                       for f in frames_demo]  # fmt: skip
+        c0 = time.process_time()
+        occ_demo = occluder_from_depth(depths_demo, K, Ts_demo)
+        build_cpu = time.process_time() - c0
+        run(occ_demo)
+        rate = max(run(occ_demo, f"mesh_{name}") for _ in range(2))
+        demo_rates[name] = {
+            "views": len(Ts_demo),
+            "build_cpu_s": round(build_cpu, 2),
+            "solid_voxels": int(occ_demo._solid.sum()),  # pyright: ignore[reportPrivateUsage]
+            "solid_boxes": int(occ_demo.solid_boxes_m.shape[0]),
+            "samples_per_s": round(rate, 1),
+            "samples_per_cpu_s": round(cpu_rates[f"mesh_{name}"], 1),
+            "pairs_cast_fraction": round(occ_demo.pairs_cast / max(occ_demo.pairs_total, 1), 4),
+        }
+    return demo_rates
+
+
 def main() -> None:
     scene = build_demo_scene()
     frame = render_depth(scene, T_world_camera_from_pan_tilt(), seed=0)
@@ -110,6 +141,8 @@ def main() -> None:
     run(mesh)
     rate_mesh = max(run(mesh, "mesh") for _ in range(2))
 
+    demo_rates = _demo_mesh_rates(scene, K, run, cpu_rates)
+
     # The occluder alone: pairs per second over the candidates of one chunk of 24 sub-steps.
     lamps = pos[400:424]
     near = surf.points_m[np.linalg.norm(surf.points_m[:, :2] - lamps[12, :2], axis=1) < 0.2]
@@ -147,6 +180,8 @@ def main() -> None:
         "load_avg_1min_end": os.getloadavg()[0],
         "mesh_occluder_pairs_cast_fraction": round(mesh.pairs_cast / max(mesh.pairs_total, 1), 4),
         "accumulation_mesh_pass": rate_mesh >= 2000,
+        "mesh_occluder_demo_start_pose": demo_rates["start_pose"],
+        "mesh_occluder_demo_survey": demo_rates["survey"],
         "occluder_pairs_per_s": round(lamps.shape[0] * near.shape[0] / pair_s),
         "occluder_pairs_per_s_walk_all": round(lamps.shape[0] * near.shape[0] / exact_s),
     }

@@ -49,7 +49,7 @@ def scene_from_robot(backend: RosFetch, *, voxel_m: float = 0.005) -> Scene:
         name=f"ros {backend.name}",
         cloud=cloud,
         Ts_world_camera=scan.Ts_world_camera,
-        viewpoint_m=np.asarray(scan.Ts_world_camera[:, :3, 3].mean(axis=0)),
+        viewpoint_m=np.asarray(scan.Ts_world_camera[:, :3, 3]),  # every camera position (a scan may have several poses)
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -25,6 +26,23 @@ DEMO_HEAD_TILT_RAD = 0.75
 """Head tilt for the demo scan (down towards the table) [rad]."""
 DEMO_CLOUD_VOXEL_M = 0.005
 """The demo scan's cloud is thinned by a voxel filter of this edge [m]."""
+DEMO_SURVEY_TORSO_M = 0.38
+"""Torso lift of the survey poses other than the start [m]: a camera higher over the table sees the box's
+top and the far faces at less grazing incidence (a ray with no return frees no space)."""
+DEMO_SURVEY_POSES = (
+    (0.0, 0.0, 0.0, DEMO_HEAD_TILT_RAD, 0.0, DEMO_HEAD_PANS_RAD),
+    (1.5, 0.0, math.pi, DEMO_HEAD_TILT_RAD, DEMO_SURVEY_TORSO_M, DEMO_HEAD_PANS_RAD),
+    (0.75, 1.05, -math.pi / 2, DEMO_HEAD_TILT_RAD, DEMO_SURVEY_TORSO_M, (0.0,)),
+    (0.75, -1.05, math.pi / 2, DEMO_HEAD_TILT_RAD, DEMO_SURVEY_TORSO_M, (0.0,)),
+)
+"""Where the demo robot scans from: base x, y [m], yaw [rad] in the world (= the base at the start), head
+tilt [rad], torso lift [m] and head pans [rad].
+
+The start pose (facing +x, the table 0.45 m ahead), the pose across the table (base at x = 1.5 m facing −x:
+the job's U-turn passes there) and the two short ends (0.45 m off them, facing the table; one pan sees its
+0.6 m width). From the start alone the space behind the box and the mug (as the camera sees them) and in
+front of the box's −y side (77–79° incidence: no return) is unseen, and counted solid: table points there
+came out darker than the truth by 0.5–0.98 (docs/world.md, "Mesh occluder")."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -40,7 +58,8 @@ class Scene:
     Ts_world_camera: FloatArray | None = None
     """Camera poses of the scan (V, 4, 4), when known."""
     viewpoint_m: FloatArray | None = None
-    """Where the sensor stood (normals of the real surface are turned towards it), shape (3,) [m]."""
+    """Where the sensor stood: one position (3,), or every camera position of the scan (V, 3) [m]. Normals of
+    the real surface are turned towards it (with several: towards the nearest camera that saw the point)."""
     depth_images_m: tuple[npt.NDArray[np.float32], ...] | None = None
     """The scan's depth images, one per camera pose (H, W) [m], 0 where no return, when known."""
     camera_K: FloatArray | None = None
@@ -104,6 +123,24 @@ class Scene:
         return self.voxels.surface_offset_m(points_m, direction, max_range_m=0.3, start_above_m=0.05)
 
 
+def demo_camera_poses(kin, survey: tuple = DEMO_SURVEY_POSES) -> FloatArray:
+    """The head camera's optical-frame poses in the world for each survey pose and head pan, shape (V, 4, 4).
+
+    Args:
+        kin: The robot's kinematics (``FetchKinematics``: ``T_base_head_camera``).
+        survey: (base x [m], base y [m], yaw [rad], head tilt [rad], torso lift [m], head pans [rad]) per base
+            pose, world frame.
+    """
+    Ts = []
+    for x, y, yaw, tilt, torso, pans in survey:
+        T_world_base = np.eye(4)
+        c, s = math.cos(yaw), math.sin(yaw)
+        T_world_base[:2, :2] = ((c, -s), (s, c))
+        T_world_base[:2, 3] = (x, y)
+        Ts += [T_world_base @ kin.T_base_head_camera((pan, tilt), torso) for pan in pans]
+    return np.stack(Ts)
+
+
 def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: int = 0) -> Scene:
     """``demo`` (the simulated room, seen by the simulated head camera) or a cloud file.
 
@@ -125,7 +162,7 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
         from app.world.mesh_occluder import depth_image_from_points
 
         demo = build_demo_scene()
-        key = scene_cache.key_of("demo-scan", seed, DEMO_HEAD_PANS_RAD, DEMO_HEAD_TILT_RAD, DEMO_CLOUD_VOXEL_M)
+        key = scene_cache.key_of("demo-scan", seed, DEMO_SURVEY_POSES, DEMO_HEAD_TILT_RAD, DEMO_CLOUD_VOXEL_M)
         stored = scene_cache.load(key)
         if stored is not None and {"points_m", "frame", "source", "Ts", "K", "depths"} <= stored.keys():
             cloud = Cloud(
@@ -134,8 +171,7 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
             )  # fmt: skip
             Ts, K, depths = stored["Ts"], stored["K"], tuple(stored["depths"])
         else:
-            kin = FetchKinematics()
-            Ts = np.stack([kin.T_base_head_camera((pan, DEMO_HEAD_TILT_RAD)) for pan in DEMO_HEAD_PANS_RAD])
+            Ts = demo_camera_poses(FetchKinematics(), DEMO_SURVEY_POSES)
             frames = scan_frames(demo, Ts, seed=seed)
             cloud = voxel_downsample(Cloud.concatenate([f.cloud_world() for f in frames]), DEMO_CLOUD_VOXEL_M)
             K = DepthCameraParams().K
@@ -148,7 +184,7 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
                 arrays["colors_rgb"] = cloud.colors_rgb
             scene_cache.store(key, arrays)
         return Scene(
-            name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts, viewpoint_m=Ts[:, :3, 3].mean(axis=0),
+            name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts, viewpoint_m=Ts[:, :3, 3].copy(),
             depth_images_m=depths, camera_K=K,
         )  # fmt: skip
     path = Path(spec)

@@ -19,6 +19,7 @@ from app.dose.surface import SurfaceSamples
 from app.exceptions import CloudError, InputError
 from app.planning.region import Region
 from app.world.cloud import Cloud
+from app.world.viewpoints import normals_facing
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -47,9 +48,11 @@ def surface_samples_on_cloud(
         max_above_m: Highest point kept above the plane [m].
         normal_radius_m: Neighbourhood radius of the normal estimate (Open3D, PCA) and of the density
             that gives each sample's area [m].
-        viewpoint_m: The sensor's position, shape (3,): normals are turned towards it (a face the sensor
-            saw faces it). None turns them towards the plane's normal side, which leaves the sides of
-            objects ambiguous — pass the camera position when there is one.
+        viewpoint_m: The sensor's position, shape (3,), or the camera positions of a scan from several
+            poses (V, 3): normals are turned towards it (a face the sensor saw faces it; with several, the
+            nearest camera that saw the point, ``app.world.viewpoints``). None turns them towards the
+            plane's normal side, which leaves the sides of objects ambiguous — pass the camera position
+            when there is one.
 
     Returns:
         Samples with unit outward normals and the area each stands for [m²].
@@ -88,10 +91,9 @@ def surface_samples_on_cloud(
     area = np.pi * r * r / np.maximum(np.asarray(counts, dtype=np.float64), 1.0)
     pts, nrm = pts[inside], nrm[inside]
     if viewpoint_m is None:
-        toward = np.broadcast_to(region.plane.normal, pts.shape)
-    else:
-        toward = np.asarray(viewpoint_m, dtype=np.float64).reshape(1, 3) - pts
-    flip = np.einsum("nk,nk->n", nrm, toward) < 0
-    nrm[flip] *= -1.0
+        flip = nrm @ region.plane.normal < 0
+        nrm[flip] *= -1.0
+    else:  # towards the (nearest) camera position that saw the point
+        nrm = normals_facing(pts, nrm, viewpoint_m, p)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     return SurfaceSamples(points_m=pts, normals=nrm, area_m2=area)

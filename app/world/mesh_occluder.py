@@ -22,6 +22,7 @@ from app.compiled import numba
 from app.exceptions import CloudError, InputError
 from app.world.occluder import find_keys, point_keys
 from app.world.space_carving import solid_boxes
+from app.world.viewpoints import distinct_eyes
 from app.world.voxel_raycast import point_horizons
 
 FloatArray = npt.NDArray[np.float64]
@@ -123,9 +124,16 @@ def tsdf_mesh(
 
 
 def _facing_cameras(v: FloatArray, f: npt.NDArray[np.int32], eyes_m: FloatArray) -> npt.NDArray[np.int32]:
-    """The triangles wound so that their normals face the cameras (the side that was seen is free space)."""
+    """The triangles wound so that their normals face the cameras (the side that was seen is free space).
+
+    The TSDF's winding is consistent: one vote over all triangles, each towards its nearest camera (with
+    cameras round the objects a mean position stands inside them).
+    """
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    to_eye = eyes_m.mean(axis=0) - v[f].mean(axis=1)
+    centres = v[f].mean(axis=1)
+    eyes = np.asarray(eyes_m, dtype=np.float64).reshape(-1, 3)
+    nearest = np.argmin(np.stack([np.linalg.norm(centres - e, axis=1) for e in eyes]), axis=0)
+    to_eye = eyes[nearest] - centres
     if float(np.sum(np.einsum("ij,ij->i", n, to_eye) > 0)) < 0.5 * f.shape[0]:
         f = f[:, ::-1].copy()
     return np.ascontiguousarray(f)
@@ -335,8 +343,10 @@ class MeshOccluder:
             solid_voxels: Space that blocks rays but that points are not snapped to (the space no camera ray
                 passed, :func:`app.world.space_carving.occluded_voxels`): occupancy (nx, ny, nz), the grid's
                 origin (3,) [m] and voxel edge [m].
-            viewpoint_m: Where the sensor stood, shape (3,) [m]: a point's surface faces it (a noisy point
-                just under a surface snaps to the sheet's back; its normal is turned to the seen side).
+            viewpoint_m: Where the sensor stood, shape (3,), or every camera position of the scan (V, 3) [m]:
+                a point's surface faces the side it was seen from (a noisy point just under a surface snaps to
+                the sheet's back; its normal is turned to the seen side). With cameras on both sides of a
+                surface, the side from which a camera's line of sight to the point is free (on the mesh).
         """
         v = np.ascontiguousarray(vertices_m, dtype=np.float64).reshape(-1, 3)
         f = np.ascontiguousarray(triangles, dtype=np.int32).reshape(-1, 3)
@@ -351,7 +361,8 @@ class MeshOccluder:
         self.start_offset_m, self.snap_max_m = float(start_offset_m), float(snap_max_m)
         self.cell_m, self.reach_m, self.n_sectors = float(cell_m), float(reach_m), int(n_sectors)
         self.clearance_m = float(clearance_m)
-        self.viewpoint_m = None if viewpoint_m is None else np.asarray(viewpoint_m, dtype=np.float64).reshape(3)
+        self.viewpoint_m = None if viewpoint_m is None else np.asarray(viewpoint_m, dtype=np.float64)
+        self._eyes = None if viewpoint_m is None else distinct_eyes(self.viewpoint_m)
         self._surface = _ray_scene([(v, f)])
         fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 × area: area-weighted
         vn = np.zeros_like(v)
@@ -413,10 +424,8 @@ class MeshOccluder:
         w = np.column_stack([1.0 - uv.sum(axis=1), uv])
         n = np.einsum("kj,kji->ki", w, self._vertex_normals[tri])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        if self.viewpoint_m is not None:  # a fragment seen from behind (a noisy point under the sheet)
-            to_eye = self.viewpoint_m - near
-            to_eye /= np.linalg.norm(to_eye, axis=1, keepdims=True)
-            n *= np.where(np.einsum("ij,ij->i", n, to_eye) < 0.0, -1.0, 1.0)[:, None]
+        if self._eyes is not None:  # a fragment seen from behind (a noisy point under the sheet)
+            n *= np.where(self._seen_from_behind(near, n), -1.0, 1.0)[:, None]
         # Along the normal only: moving to the nearest point of a slightly rounded foot would pull a point
         # towards the wall by millimetres.
         out = p + np.einsum("ij,ij->i", near - p, n)[:, None] * n
@@ -424,6 +433,27 @@ class MeshOccluder:
         out[far] = p[far]
         n[far] = (0.0, 0.0, 1.0)
         return np.hstack([out, n])
+
+    def _seen_from_behind(self, near: FloatArray, n: FloatArray) -> npt.NDArray[np.bool_]:
+        """Whether each surface point (K, 3), normal n (K, 3), was seen from its back: turn its normal.
+
+        Every camera behind it (one camera: behind it); or, with cameras on both sides, none in front
+        with a free line of sight (the mesh, from 4 mm off the surface) and one behind with one.
+        """
+        assert self._eyes is not None
+        side = np.stack([np.einsum("ij,ij->i", e - near, n) > 0.0 for e in self._eyes], axis=1)  # (K, V)
+        out = ~np.any(side, axis=1)
+        both = np.flatnonzero(np.any(side, axis=1) & ~np.all(side, axis=1))
+        if both.size:
+            k, e = np.nonzero(np.ones((both.size, self._eyes.shape[0]), dtype=bool))
+            front = side[both[k], e]
+            o = near[both[k]] + np.where(front, 0.004, -0.004)[:, None] * n[both[k]]
+            rays = np.hstack([o, self._eyes[e] - o]).astype(np.float32)
+            hit = self._surface.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()  # pyright: ignore[reportCallIssue]
+            sees = (~(hit < 1.0)).reshape(both.size, -1)
+            front = front.reshape(both.size, -1)
+            out[both] = ~np.any(sees & front, axis=1) & np.any(sees & ~front, axis=1)
+        return out
 
     def _table(
         self, points_m: FloatArray
@@ -717,4 +747,4 @@ def occluder_from_depth(
     bottom = np.where(np.isfinite(lowest), lowest, -np.inf)
     z = origin[2] + (np.arange(solid.shape[2]) + 0.5) * res
     solid &= ~(z[None, None, :] < bottom[:, :, None] - res)
-    return MeshOccluder(v, f, solid_voxels=(solid, origin, res), viewpoint_m=Ts[:, :3, 3].mean(axis=0))
+    return MeshOccluder(v, f, solid_voxels=(solid, origin, res), viewpoint_m=Ts[:, :3, 3].copy())

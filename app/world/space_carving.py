@@ -32,7 +32,7 @@ def occluded_voxels(
     *,
     voxel_m: float = 0.005,
     margin_m: float = 0.012,
-    max_voxels: int = 30_000_000,
+    max_voxels: int = 64_000_000,
 ) -> tuple[npt.NDArray[np.bool_], FloatArray, float]:
     """Voxels inside some view's frustum that no view saw in front of or on a return (solid).
 
