@@ -80,7 +80,10 @@ def test_inside_of_mug_is_reported_unreachable_not_hidden(demo: Scene) -> None:
     # Every inner sample is either given a pass (seen through the opening from high up) or reported.
     assert np.all(plan.unreachable[:8] | served[:8]) and not plan.unreachable[8]
     lost = int(plan.unreachable[:8].sum())
-    assert lost >= 2, "the inner bottom near the camera-side wall is seen by no lamp pose (the wall hides it)"
+    # At least one inner sample is seen by no lamp pose (the mug's wall hides it). From the start pose alone
+    # ≥ 2 were (the inside behind the camera-side wall was unseen, counted solid); with the survey round the
+    # table (app/job/scene.py DEMO_SURVEY_POSES) the inside is seen from every side: measured 1 of 8.
+    assert lost >= 1, "the inner bottom near the wall is seen by no lamp pose (the wall hides it)"
     import dataclasses
 
     v = judge(dataclasses.replace(surf, unreachable=plan.unreachable), np.where(served, 100.0, dose), 79.7)
