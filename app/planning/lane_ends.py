@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+from numpy.lib.stride_tricks import sliding_window_view
 
 from app.dose.irradiance import irradiance_square_to_plane_w_per_m2
 from app.dose.lamp import Lamp
@@ -60,6 +61,8 @@ class EndModel:
         self.x_m = np.arange(-self.k, self.k + 1) * step_m
         xx, yy = np.meshgrid(self.x_m, self.x_m, indexing="ij")
         self.e_w_per_m2 = irradiance_square_to_plane_w_per_m2(lamp, height_m, xx, yy)
+        self._mirrored = bool(np.array_equal(self.e_w_per_m2, self.e_w_per_m2[:, ::-1]))
+        """The footprint is the same on both sides of the lane (a round lamp): half its columns give the rest."""
         self._profiles: dict[tuple[float, float], tuple[FloatArray, FloatArray]] = {}
 
     def profile(self, speed_m_per_s: float, accel_m_per_s2: float) -> tuple[FloatArray, FloatArray]:
@@ -79,8 +82,12 @@ class EndModel:
         lo, hi = np.minimum(p + step / 2, 0.0), p - step / 2
         t_hi = np.maximum(_time_to_stop_s(hi, speed_m_per_s, accel_m_per_s2), self.uncredited_s)
         dt = t_hi - np.maximum(_time_to_stop_s(lo, speed_m_per_s, accel_m_per_s2), self.uncredited_s)
-        # out[j] at q = p[0] + x[0] + j·step (scipy.signal's FFT convolution costs a second to import)
-        full = np.column_stack([np.convolve(dt, col) for col in self.e_w_per_m2.T])
+        # out[j] at q = p[0] + x[0] + j·step (scipy.signal's FFT convolution costs a second to import); a mirrored
+        # footprint's columns past the lane's line are those before it, so are their convolutions, bit for bit
+        columns = self.e_w_per_m2.T[: k + 1] if self._mirrored else self.e_w_per_m2.T
+        full = np.column_stack([np.convolve(dt, col) for col in columns])
+        if self._mirrored:
+            full = np.hstack([full, full[:, -2::-1]])
         q = p[0] + self.x_m[0] + np.arange(full.shape[0]) * step
         valid = slice(2 * k, m + 2 * k + 1)  # every lamp position within the footprint of q is in p
         out = (q[valid], np.maximum(full[valid], 0.0))
@@ -118,14 +125,16 @@ class EndModel:
             f = (y - off - self.x_m[0]) / self.step_m  # D(q, y − offset): linear in y between grid columns
             i0 = np.floor(f).astype(np.intp)
             w = f - i0
-            inside = (i0 >= 0) & (i0 < self.x_m.size - 1)
-            i0 = np.clip(i0, 0, self.x_m.size - 2)
-            lane = np.where(inside[None, :], d[:, i0] * (1 - w) + d[:, i0 + 1] * w, 0.0)
+            inside = np.flatnonzero((i0 >= 0) & (i0 < self.x_m.size - 1))  # the points in this lane's footprint
+            i0, w = i0[inside], w[inside]
+            lit = d[:, i0] * (1 - w) + d[:, i0 + 1] * w  # the lane's dose on those points (0 on the others)
             if total is None or q_ref is None:
-                q_ref, total = q, lane
+                q_ref, total = q, np.zeros((q.size, y.size))
+                total[:, inside] = lit
             else:  # every speed's q grid ends at the same q: keep the q both reach
                 n = min(q_ref.size, q.size)
-                q_ref, total = q_ref[-n:], total[-n:] + lane[-n:]
+                q_ref, total = q_ref[-n:], total[-n:]  # (adding the lane's 0 elsewhere would change nothing)
+                total[:, inside] += lit[-n:]
         if total is None or q_ref is None:
             return None
         low = total.min(axis=1)
@@ -133,7 +142,8 @@ class EndModel:
         # the footprint's faint tail beyond the stop, may fall TAIL_TOLERANCE short (the plan's dose check on
         # the whole region has the last word).
         w = max(1, round(EDGE_STRIP_M / self.step_m))
-        strip = np.array([low[max(0, i - w) : i + 1].min() for i in range(low.size)])
+        # strip[i] = min(low[max(0, i − w) : i + 1]): the least over a window of w + 1 ending at i
+        strip = sliding_window_view(np.concatenate([np.full(w, np.inf), low]), w + 1).min(axis=1)
         deep = np.minimum.accumulate(low) >= (1 - TAIL_TOLERANCE) * target_dose_j_per_m2
         ok = np.flatnonzero((strip >= target_dose_j_per_m2) & deep)
         if ok.size == 0:
