@@ -15,6 +15,7 @@ import numpy.typing as npt
 from app.dose.irradiance import Occluder, irradiance_w_per_m2
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
+from app.exceptions import InputError
 from app.lamp_path import LampPath, LampWaypoints
 from app.world.obstacles import ObstacleBox
 
@@ -133,6 +134,7 @@ def plan_shadow_passes(
     margin: float = 1.15,
     params: ShadowPassParams | None = None,
     finish: bool = False,
+    short_margin: float = 1.0,
 ) -> ShadowPlan:
     """Tilted passes bringing every region sample below D_req to ≥ D_req × margin, where any pose can.
 
@@ -156,12 +158,15 @@ def plan_shadow_passes(
         params: Search settings.
         finish: Samples that need a pass slower than the slowest get repeated slowest passes (the last round);
             without it they are left for a later round.
+        short_margin: Samples below D_req × this get passes (≥ 1: room for the executed motion's lag).
     """
     prm = params or ShadowPassParams()
     up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     dose = np.asarray(dose_j_per_m2, dtype=np.float64).copy()
     known = np.zeros(surface.count, dtype=bool) if surface.unreachable is None else surface.unreachable
-    under = np.flatnonzero(surface.region_mask & (dose < required_dose_j_per_m2) & ~known)
+    if short_margin < 1.0:
+        raise InputError(f"the shadow passes' short margin must be ≥ 1; got {short_margin}")
+    under = np.flatnonzero(surface.region_mask & (dose < required_dose_j_per_m2 * short_margin) & ~known)
     unreachable = known.copy()
     if under.size == 0:
         return ShadowPlan(passes=(), unreachable=unreachable)
