@@ -11,6 +11,7 @@ from app.dose.irradiance import irradiance_w_per_m2
 from app.dose.surface import SurfaceSamples
 from app.dose.verdict import judge
 from app.formats.lamp_files import load_lamp
+from app.job.plan import JobPlan
 from app.job.scene import Scene, load_scene
 from app.planning.shadow_passes import plan_shadow_passes
 from tests.exact_demo import exact_raycasting_scene
@@ -93,6 +94,29 @@ def test_inside_of_mug_is_reported_unreachable_not_hidden(demo: Scene) -> None:
     assert not judge(surf, np.where(served, 100.0, dose), 79.7).passed  # without the split they fail
 
 
+def _arm_clear_of_objects_m(plan: JobPlan, demo: Scene) -> float:
+    """Least distance [m] from the arm's link origins (elbow outwards) and the lamp to the demo's true objects.
+
+    The objects are the scene's own meshes' boxes (the mug, the box and the table top); the motion is the whole
+    job's, lamp off and on.
+    """
+    from app.robot.fetch import kinematics
+
+    kin = kinematics()
+    tr = plan.robot.trajectory
+    idx = np.arange(0, tr.times_s.size, 5)
+    truth = [demo.demo.object(n).bounds_m for n in ("mug", "box", "table_top")]  # type: ignore[attr-defined]
+    least = np.inf
+    for frame in ("elbow_flex_link", "forearm_roll_link", "wrist_flex_link", "wrist_roll_link", "gripper_link",
+                  "uv_lamp_link"):  # fmt: skip
+        T = np.einsum("tij,tjk->tik", tr.Ts_world_base[idx], kin.fk_batch(tr.q[idx], frame))
+        p = T[:, :3, 3]
+        for lo, hi in truth:
+            gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+            least = min(least, float(np.linalg.norm(gap, axis=1).min()))
+    return least
+
+
 def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
     """The demo table with its mug and box: PASS on its real surface, executed (shadow passes flown by the arm)."""
     import math
@@ -103,6 +127,9 @@ def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
     request = JobRequest(corners_world_m=auto_corners(demo.cloud), pathogen="ebola", reduction_percent=99.9)
     plan = plan_job(demo, request)
     assert any("shadow passes" in n for n in plan.notes)
+    # The arm never enters the true objects (the scene's meshes, not the cloud's boxes the planner used): the
+    # lamp-off moves between passes are checked too (unchecked they passed through the table: 0.0 m).
+    assert _arm_clear_of_objects_m(plan, demo) > 0.03
     result = execute_job(plan, time_scale=math.inf, scene=demo).wait()
     v = result.executed.surface_verdict
     assert v is not None and v.passed, v.to_dict()

@@ -9,6 +9,7 @@ collision free), moves over, and comes down.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -34,7 +35,7 @@ def _free(traj: JointTrajectory, in_collision: Callable[[FloatArray], bool]) -> 
 
 
 def _lifted(ik: LampIk, q: FloatArray, lift_m: float) -> FloatArray | None:
-    """q with its lamp raised by lift_m along the base's z (same axis), or None if the IK has no free solution."""
+    """The joint positions with q's lamp raised by lift_m along the base's z (same axis); None: no free IK."""
     p, a = ik.lamp_pose(q)
     q_up, reason, _, _ = ik.solve_one(p + np.array([0.0, 0.0, lift_m]), a, q_warm=q)
     return q_up if reason == "ok" else None
@@ -56,7 +57,8 @@ def checked_transfer(
     """A lamp-off move from q_from to q_to that no checked sample of is in collision.
 
     Args:
-        q_from, q_to: Joint positions (8,).
+        q_from: Joint positions at the start (8,).
+        q_to: Joint positions at the end (8,).
         T_world_base: The base pose (standing still).
         velocity_limit: Joint velocity limits (8,).
         ik: Lamp IK at this base pose (with its collision check), for the lifted poses.
@@ -84,7 +86,7 @@ def checked_transfer(
 
     for stops in routes():
         legs = []
-        for s, e in zip(stops[:-1], stops[1:], strict=True):
+        for s, e in itertools.pairwise(stops):
             leg = transfer(s, e, T_world_base, velocity_limit=velocity_limit, part_index=part_index)
             if not _free(leg, in_collision):
                 break
