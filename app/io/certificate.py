@@ -211,11 +211,17 @@ def write_certificate(folder: Path) -> dict[str, str]:
     """
     import matplotlib
 
+    from app.io.font_cache import cached_font_subsets, font_cache_dir
+
     folder = Path(folder)
     report = json.loads((folder / "report.json").read_text())
     name = "dose_executed.npz" if (folder / "dose_executed.npz").is_file() else "dose_predicted.npz"
     hashes = data_sha256(folder)
-    with np.load(folder / name) as npz, matplotlib.rc_context({"pdf.fonttype": 42, "font.family": "DejaVu Sans"}):
+    with (
+        np.load(folder / name) as npz,
+        matplotlib.rc_context({"pdf.fonttype": 42, "font.family": "DejaVu Sans"}),
+        cached_font_subsets(font_cache_dir()),  # the PDF's font subsets, cut once (app/io/font_cache.py)
+    ):
         for fmt, fname in (("pdf", CERTIFICATE), ("png", PICTURE)):
             _replace_bytes(folder / fname, render_certificate(report, npz, hashes, fmt=fmt))
     return write_manifest(folder)
