@@ -301,6 +301,11 @@ def _sky_pairs(lamps, starts, horizons, rows, n_sectors, reach_m):  # pragma: no
     return out, back
 
 
+FACING_AWAY_COS = 0.3
+"""A camera is behind a surface point when the cosine between the point's normal and the direction to it is
+below minus this."""
+
+
 class MeshOccluder:
     """Shadow test against a triangle mesh (the ``Occluder`` protocol of ``app.dose.irradiance``).
 
@@ -441,7 +446,12 @@ class MeshOccluder:
         with a free line of sight (the mesh, from 4 mm off the surface) and one behind with one.
         """
         assert self._eyes is not None
-        side = np.stack([np.einsum("ij,ij->i", e - near, n) > 0.0 for e in self._eyes], axis=1)  # (K, V)
+        # A camera is behind only when the normal faces clearly away from it: a face the camera returned faces
+        # it within the largest incidence (cos 75° = 0.26), and a grazing face's normal, leaning ±30° on the
+        # TSDF's staircase, crosses 0 (with one camera, the rule at 0 turned 393 of the demo table's 21 541
+        # samples face down: every lamp above them was "behind their own surface").
+        side = np.stack([np.einsum("ij,ij->i", e - near, n) > -FACING_AWAY_COS * np.linalg.norm(e - near, axis=1)
+                         for e in self._eyes], axis=1)  # fmt: skip  # (K, V)
         out = ~np.any(side, axis=1)
         both = np.flatnonzero(np.any(side, axis=1) & ~np.all(side, axis=1))
         if both.size:
