@@ -77,7 +77,7 @@ def test_never_brighter_than_exact_meshes_on_any_side(demo: Scene, d: float) -> 
 
     The survey round the table (app/job/scene.py DEMO_SURVEY_POSES) sees the table on every side of both: all
     5 × 4 + 12 points are checked (from the start pose alone 11–16 of them were hidden behind the objects).
-    Measured: worst +0.005.
+    Measured: worst +0.015 (the mug's −y side, beside its handle).
     """
     exact = _exact(exact_raycasting_scene(demo))
     checked = 0
@@ -95,18 +95,18 @@ def test_lit_fraction_on_every_side_matches_exact_meshes(demo: Scene, d: float, 
     """Beam-weighted lit fraction on every side of the box and round the mug, against the exact meshes.
 
     With the survey from around the table the space no camera ray passed is only inside the objects, so the
-    far sides hold too. Measured (mesh − exact): at 4 cm −0.016 … +0.002 (the issue's ±0.02 band), at 2 cm
-    −0.051 … −0.002 (±0.05 here; the issue's ±0.02 is not met). From the start pose alone the far sides were
-    −0.98 … −0.01 at 4 cm. Nearer the walls (2 mm – 1 cm) the TSDF's faces, fused from views at grazing
-    incidence, stand 1–2 mm out and a lip at the box's top edge: −0.38 … +0.004 (docs/world.md).
+    far sides hold too. Measured (mesh − exact, TSDF truncation 10 mm): at 4 cm −0.009 … +0.005 (the issue's
+    ±0.02 band), at 2 cm −0.030 … +0.015 (±0.05 here; the issue's ±0.02 is missed by −0.021 … −0.030 on the
+    box's +x and ±y sides). From the start pose alone the far sides were −0.98 … −0.01 at 4 cm. Nearer the walls the
+    TSDF's faces fused from views at grazing incidence still stand out: 1 cm −0.121 … +0.012, 5 mm −0.230 …
+    +0.002 (docs/world.md).
     """
     exact = _exact(exact_raycasting_scene(demo))
     for name, points in _around(demo, d).items():
-        tol = band if not (name == "mug" and d == 0.02) else 0.06  # measured −0.051 at 180° (the mug's −x side)
         for point in points:
             truth = _lit_fraction(point, exact)
             ours = _lit_fraction(point, demo.occluder.visible)
-            assert ours == pytest.approx(truth, abs=tol), (name, d, point, ours, truth)
+            assert ours == pytest.approx(truth, abs=band), (name, d, point, ours, truth)
 
 
 def test_unseen_side_of_the_box_is_not_brighter_than_truth(demo: Scene) -> None:

@@ -80,7 +80,7 @@ def tsdf_mesh(
     Ts_world_camera: FloatArray,
     *,
     voxel_m: float = 0.004,
-    trunc_m: float = 0.015,
+    trunc_m: float = 0.010,
     max_depth_m: float = 2.5,
 ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
     """Fuse depth frames with known camera poses into a TSDF (Open3D) and extract its triangle mesh.
@@ -90,7 +90,12 @@ def tsdf_mesh(
         K: Intrinsics shared by the views, shape (3, 3) [px].
         Ts_world_camera: Optical-frame poses, shape (V, 4, 4).
         voxel_m: TSDF voxel edge [m].
-        trunc_m: Truncation distance of the signed distance [m].
+        trunc_m: Truncation distance of the signed distance [m]. With views from around an object (the demo's
+            survey) a face seen by one view at grazing incidence is behind another's within the truncation:
+            at 15 mm the faces stood 1–2 mm out and the box's top edge had a lip (table points 5 mm from the
+            walls up to 0.38 darker than the exact meshes, 1 cm: 0.28); at 10 mm 0.23 and 0.12. At 6 mm the
+            mug's 12 mm handle got holes (a foot beside it 0.19 brighter than the exact meshes); 8 mm measured
+            +0.028 there, 10 mm +0.015.
         max_depth_m: Returns farther than this are ignored [m].
 
     Returns:
