@@ -92,3 +92,32 @@ def test_cached_demo_scan_equals_the_built_one(cache: Path) -> None:
     assert np.array_equal(cached.Ts_world_camera, built.Ts_world_camera)  # pyright: ignore[reportArgumentType]
     assert np.array_equal(cached.camera_K, built.camera_K)  # pyright: ignore[reportArgumentType]
     assert np.array_equal(cached.viewpoint_m, built.viewpoint_m)  # pyright: ignore[reportArgumentType]
+
+
+def test_mesh_occluder_with_solid_voxels_round_trips(cache: Path) -> None:
+    """An occluder built with a solid grid is described (the grid from its cropped parts) and rebuilt equal."""
+    from app.world.mesh_occluder import MeshOccluder
+
+    xy = np.array([[0.0, 0.0], [0.4, 0.0], [0.4, 0.4], [0.0, 0.4]])
+    v = np.column_stack([xy, np.full(4, 0.7)])
+    f = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)
+    solid = np.zeros((20, 20, 10), dtype=bool)
+    solid[8:12, 8:12, 2:6] = True  # a block standing on the plane, inside a larger grid (cropped on build)
+    occ = MeshOccluder(
+        v, f, solid_voxels=(solid, np.array([0.0, 0.0, 0.7]), 0.02), viewpoint_m=np.array([0.2, 0.2, 1.5])
+    )
+    arrays = occluder_arrays_or_fail(occ)
+    scene_cache.store("occ", arrays)
+    loaded = scene_cache.load("occ")
+    assert loaded is not None
+    again = scene_cache.occluder_from_arrays(loaded)
+    assert again is not None
+    for name in ("_solid", "_solid_origin_m", "_solid_voxel_m", "solid_boxes_m", "vertices_m", "viewpoint_m"):
+        assert np.array_equal(getattr(again, name), getattr(occ, name)), name
+    assert np.array_equal(scene_cache._fingerprint(again), scene_cache._fingerprint(occ))
+
+
+def occluder_arrays_or_fail(occ: object) -> dict:
+    arrays = scene_cache.occluder_arrays(occ)  # type: ignore[arg-type]
+    assert arrays is not None
+    return arrays

@@ -112,12 +112,18 @@ def store(key: str, arrays: dict[str, npt.ArrayLike]) -> None:
             os.unlink(tmp)  # pyright: ignore[reportPossiblyUnboundVariable]
 
 
+_PARTS = {"solid_voxels": ("_solid", "_solid_origin_m", "_solid_voxel_m")}
+"""Constructor arguments a mesh occluder keeps in parts under other names: the solid grid, its origin [m] and
+voxel size [m], kept cut to the solid voxels' bounding box (cutting it again changes nothing, bit for bit)."""
+
+
 def occluder_arrays(occ: MeshOccluder) -> dict[str, npt.ArrayLike] | None:
     """What rebuilds a mesh occluder: every argument of its constructor, read from its attribute of that name.
 
-    None when an argument has no such attribute (the occluder cannot be described this way; it is not cached).
-    With the arguments, a fingerprint: the exact shadow test (``visible_exact``, which keeps no state) of a fixed
-    set of pairs, which the rebuilt occluder must reproduce.
+    An argument in ``_PARTS`` is read from its parts' attributes (a tuple: ``arg_<name>__<i>``). None when an
+    argument has no such attribute (the occluder cannot be described this way; it is not cached). With the
+    arguments, a fingerprint: the exact shadow test (``visible_exact``, which keeps no state) of a fixed set of
+    pairs, which the rebuilt occluder must reproduce.
     """
     import inspect
 
@@ -125,6 +131,14 @@ def occluder_arrays(occ: MeshOccluder) -> dict[str, npt.ArrayLike] | None:
     for name, param in list(inspect.signature(type(occ).__init__).parameters.items())[1:]:
         if param.kind in (param.VAR_POSITIONAL, param.VAR_KEYWORD):
             return None
+        parts = _PARTS.get(name, ())
+        if not hasattr(occ, name) and parts and all(hasattr(occ, part) for part in parts):
+            for i, part in enumerate(parts):
+                a = np.asarray(getattr(occ, part))
+                if a.dtype == object:
+                    return None
+                out[f"arg_{name}__{i}"] = a
+            continue
         if not hasattr(occ, name):
             return None
         value = getattr(occ, name)
@@ -143,9 +157,17 @@ def occluder_from_arrays(a: dict[str, npt.NDArray[Any]]) -> MeshOccluder | None:
     from app.world.mesh_occluder import MeshOccluder
 
     args: dict[str, Any] = {}
+    parts: dict[str, dict[int, Any]] = {}
     for key, value in a.items():
         if key.startswith("arg_"):
-            args[key[4:]] = value.item() if value.ndim == 0 else value
+            name, _, i = key[4:].partition("__")
+            v = value.item() if value.ndim == 0 else value
+            if i:
+                parts.setdefault(name, {})[int(i)] = v
+            else:
+                args[name] = v
+    for name, by_index in parts.items():
+        args[name] = tuple(by_index[i] for i in range(len(by_index)))
     occ = MeshOccluder(**args)
     return occ if np.array_equal(_fingerprint(occ), a["fingerprint"]) else None
 
