@@ -289,6 +289,23 @@ def _across_rim(
 
 
 @numba.njit(cache=True, inline="always")
+def _rim_rhos(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray) -> FloatArray:
+    """ρ = r/h where each profile ends (its last radius over its height)."""
+    edges = np.empty(h0.shape[0])
+    for i in range(h0.shape[0]):
+        edges[i] = _last_index(luts) / (inv_dr[i] * h0[i])
+    return edges
+
+
+@numba.njit(cache=True, inline="always")
+def _step_reach(rho: float, inv_h: float, move_m: float, turn_rad: float) -> float:
+    """How far ρ can move in half a sub-step: |Δρ| ≤ (e/h)(1 + ρ) + (1 + ρ²)θ for a move e and a turn θ of
+    the axis, with a factor 1.2 to spare (second-order terms). The kernel's skips and :func:`lit_candidates`
+    both use it, so the candidate filter drops only what the kernel would skip."""
+    return 1.2 * (move_m * (1.0 + rho) * inv_h + (1.0 + rho * rho) * turn_rad)
+
+
+@numba.njit(cache=True, inline="always")
 def _near_rim(rho: float, reach: float, edges: FloatArray, single: bool) -> bool:
     """Whether ρ is within ``reach`` of a profile's rim (for one profile: known already)."""
     if single:
@@ -320,9 +337,7 @@ def _accumulate_range(
 ) -> None:
     use_vis = visible.shape[0] > 0
     n_prof = h0.shape[0]
-    edges = np.empty(n_prof)  # ρ = r/h where each profile ends (its last radius over its height)
-    for i in range(n_prof):
-        edges[i] = _last_index(luts) / (inv_dr[i] * h0[i])
+    edges = _rim_rhos(luts, inv_dr, h0)
     edge_min, edge_max = edges.min(), edges.max()
     cuts = np.empty(2 * n_prof + 2)
     single, inv_dr_0, h0_0, last = n_prof == 1, inv_dr[0], h0[0], _last_index(luts)
@@ -343,9 +358,7 @@ def _accumulate_range(
             inv_h = 1.0 / h
             r = math.sqrt(max(dx * dx + dy * dy + dz * dz - h * h, 0.0))
             rho = r * inv_h
-            # How far ρ can move in half the sub-step: |Δρ| ≤ (e/h)(1 + ρ) + (1 + ρ²)θ for a move e and a
-            # turn θ of the axis, with a factor 1.2 to spare (second-order terms).
-            reach = 1.2 * (step_bounds[m, 0] * (1.0 + rho) * inv_h + (1.0 + rho * rho) * step_bounds[m, 1])
+            reach = _step_reach(rho, inv_h, step_bounds[m, 0], step_bounds[m, 1])
             if rho > edge_max + reach:
                 continue  # outside every footprint over the whole sub-step
             if not (rho >= edge_min - reach and _near_rim(rho, reach, edges, single)):
@@ -428,10 +441,7 @@ def lit_candidates(
     rim by more than the sub-step's reach — the kernel's own skips, with a margin — so its dose is the
     same. For the shadow test: a chunk's cone candidates are a quarter more than the points it lights.
     """
-    n_prof = h0.shape[0]
-    edge_max = 0.0
-    for i in range(n_prof):
-        edge_max = max(edge_max, _last_index(luts) / (inv_dr[i] * h0[i]))
+    edge_max = _rim_rhos(luts, inv_dr, h0).max()
     out = np.empty(candidates.shape[0], dtype=np.intp)
     count = 0
     for kk in range(candidates.shape[0]):
@@ -446,7 +456,7 @@ def lit_candidates(
                 continue
             inv_h = 1.0 / h
             rho = math.sqrt(max(dx * dx + dy * dy + dz * dz - h * h, 0.0)) * inv_h
-            reach = 1.2 * (step_bounds[m, 0] * (1.0 + rho) * inv_h + (1.0 + rho * rho) * step_bounds[m, 1])
+            reach = _step_reach(rho, inv_h, step_bounds[m, 0], step_bounds[m, 1])
             if rho <= (edge_max + reach) * (1.0 + 1e-6) + 1e-9:
                 out[count] = k
                 count += 1
