@@ -18,6 +18,8 @@ from app.planning.shadow_passes import ShadowPass, plan_shadow_passes
 from app.world.obstacles import ObstacleBox, obstacle_boxes
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from app.job.maps import DoseMaps
     from app.job.robot_plan import RobotPlan
     from app.job.scene import Scene
@@ -121,6 +123,7 @@ def add_shadow_passes(
     sp = plan_shadow_passes(
         lamp, surface, dose_j_per_m2, required_dose_j_per_m2, occluder=scene.occluder, up=region.plane.normal,
         boxes=boxes, finish=finish, short_margin=short_margin,
+        reachable=None if robot is None else _within_reach(robot),
     )  # fmt: skip
     unreachable = sp.unreachable.copy()
     notes = list(sp.notes)
@@ -161,6 +164,49 @@ def add_shadow_passes(
     )  # fmt: skip
 
 
+def _job_stands(robot: RobotPlan) -> list[FloatArray]:
+    """The job's base poses (each part's, and where the job ends)."""
+    return [p.T_world_base for p in robot.parts] + [robot.trajectory.Ts_world_base[-1]]
+
+
+def _stand_candidates(stands: list[FloatArray], mid_m: FloatArray) -> list[tuple[tuple[int, int], FloatArray]]:
+    """Base poses for a pass around mid_m: the job's, each also slid along its heading to beside the pass.
+
+    A sweep's base drives along the table: the same line of floor, free of the table; slid in SLIDE_STEP_M
+    steps so that neighbouring passes share a stand. Nearest first, keyed (stand, step).
+    """
+    cands = []
+    for i, T in enumerate(stands):
+        heading = T[:3, 0] / np.linalg.norm(T[:3, 0])
+        for step in {0, round(float((mid_m - T[:3, 3]) @ heading) / SLIDE_STEP_M)}:
+            slid = T.copy()
+            slid[:3, 3] += heading * step * SLIDE_STEP_M
+            cands.append(((i, step), slid))
+    cands.sort(key=lambda c: float(np.linalg.norm(c[1][:2, 3] - mid_m[:2])))
+    return cands
+
+
+def _within_reach(robot: RobotPlan) -> Callable[[FloatArray, FloatArray], bool]:
+    """Whether some stand of the job holds the lamp at both ends of a line with an axis within the arm's length.
+
+    The IK's own quick test (the wrist centre within the stretched arm of some shoulder position), so that
+    the planner picks among lines the arm can fly (the demo's first plan drew 6 of 14 passes out of reach).
+    """
+    from app.robot.fetch import lamp_ik
+
+    ik, stands = lamp_ik(), _job_stands(robot)
+
+    def reachable(line_m: FloatArray, axis: FloatArray) -> bool:
+        for _, T in _stand_candidates(stands, line_m.mean(axis=0)):
+            R, t = T[:3, :3], T[:3, 3]
+            a_b = R.T @ axis
+            if not any(ik.beyond_reach(R.T @ (p - t), a_b) for p in line_m):
+                return True
+        return False
+
+    return reachable
+
+
 class _Stand:
     """A base pose's lamp IK with the box check, and the check itself (built once per pose)."""
 
@@ -180,23 +226,11 @@ def _fly(
     """Each pass's timed arm motion from the nearest base pose of the job that can fly it (swept-sphere checked)."""
     from app.robot.lamp_timing import time_lamp_path
 
-    stands = [p.T_world_base for p in robot.parts] + [robot.trajectory.Ts_world_base[-1]]
+    stands = _job_stands(robot)
     built: dict[tuple[int, int], _Stand] = {}
     flown, dropped = [], []
     for p in passes:
-        mid = p.waypoints.positions_m.mean(axis=0)
-        # The job's base poses, each also slid along its heading to beside the pass (a sweep's base drives
-        # along the table: the same line of floor, free of the table) in SLIDE_STEP_M steps, so that
-        # neighbouring passes share a stand; nearest first.
-        cands = []
-        for i, T in enumerate(stands):
-            heading = T[:3, 0] / np.linalg.norm(T[:3, 0])
-            for step in {0, int(round(float((mid - T[:3, 3]) @ heading) / SLIDE_STEP_M))}:
-                slid = T.copy()
-                slid[:3, 3] += heading * step * SLIDE_STEP_M
-                cands.append(((i, step), slid))
-        cands.sort(key=lambda c: float(np.linalg.norm(c[1][:2, 3] - mid[:2])))
-        for key, T in cands:
+        for key, T in _stand_candidates(stands, p.waypoints.positions_m.mean(axis=0)):
             if key not in built:
                 built[key] = _Stand(T, boxes)
             try:
@@ -207,8 +241,69 @@ def _fly(
             break
         else:
             dropped.append(p)
-    flown.sort(key=lambda f: f[0])  # stand by stand, along each: one drive per stand
+    # One drive along each line of floor, starting with the line the base stands on, from where it stands.
+    here_line, here_s = _floor_order(robot.trajectory.Ts_world_base[-1], stands)
+
+    def order(f: tuple) -> tuple[int, int, float]:
+        line, s = _floor_order(f[2].T_world_base, stands)
+        return (0, line, abs(s - here_s)) if line == here_line else (1, line, s)
+
+    flown.sort(key=order)
     return [(m, st, p) for _, m, st, p in flown], dropped
+
+
+def _floor_order(T_world_base: FloatArray, stands: list[FloatArray]) -> tuple[int, float]:
+    """(line of floor, place along it) of a base pose: the first job stand whose heading and line it shares.
+
+    Stands slid from different job poses onto the same line (the sweep's start and end on one side) sort
+    together, in one direction along it, so the base drives each side once instead of back and forth.
+    """
+    h = T_world_base[:2, 0] / np.linalg.norm(T_world_base[:2, 0])
+    for i, S in enumerate(stands):
+        hs = S[:2, 0] / np.linalg.norm(S[:2, 0])
+        off = T_world_base[:2, 3] - S[:2, 3]
+        if abs(float(hs @ h)) > np.cos(np.deg2rad(1.0)) and abs(float(off @ np.array([-hs[1], hs[0]]))) < 0.05:
+            return i, float(T_world_base[:2, 3] @ hs)
+    return len(stands), 0.0
+
+
+SLIDE_MAX_M = 0.8
+"""Base moves along the same line of floor up to this long are driven with the arm in its initial pose [m]."""
+
+
+def _slide(
+    q_from: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[ObstacleBox], stand: _Stand | None
+) -> list[JointTrajectory] | None:
+    """A short drive along the base's own heading with the arm raised in its initial pose (no tuck), or None.
+
+    The arm's move to the initial pose is checked like every lamp-off move, and the raised arm at every 5 cm
+    of the drive; None when the move is not such a slide or anything hits.
+    """
+    from app.robot.base_placement import make_box_collision_checker
+    from app.robot.checked_transfer import checked_transfer
+    from app.robot.fetch import kinematics, lamp_ik
+    from app.robot.kinematics import INITIAL_POSE
+    from app.robot.transfers import base_drive
+
+    h = T_from[:2, 0] / np.linalg.norm(T_from[:2, 0])
+    d = T_to[:2, 3] - T_from[:2, 3]
+    same_heading = float(h @ T_to[:2, 0]) / np.linalg.norm(T_to[:2, 0]) > np.cos(np.deg2rad(1.0))
+    if not same_heading or abs(float(d @ np.array([-h[1], h[0]]))) > 0.01 or np.linalg.norm(d) > SLIDE_MAX_M:
+        return None
+    up = np.asarray(INITIAL_POSE, dtype=np.float64)
+    ik = lamp_ik()
+    for t in np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(d) / 0.05)) + 1)):
+        T = T_from.copy()
+        T[:2, 3] += t * d
+        if boxes and make_box_collision_checker(ik, boxes, T)(up):
+            return None
+    prev = stand if stand is not None else _Stand(T_from, boxes)
+    try:
+        raise_arm = checked_transfer(q_from, up, T_from, velocity_limit=kinematics().velocity_limit, ik=prev.ik,
+                                     in_collision=prev.in_collision, part_index=-1, lift_to=False)  # fmt: skip
+    except UnreachableError:
+        return None
+    return [raise_arm, base_drive(up, T_from, T_to)]
 
 
 def _append(
@@ -241,7 +336,11 @@ def _append(
         legs = []
         try:
             q_at = q_prev
-            if not np.allclose(T0, T_prev, atol=1e-6):
+            slide = None if np.allclose(T0, T_prev, atol=1e-6) else _slide(q_prev, T_prev, T0, boxes, stand_prev)
+            if slide is not None:
+                legs += slide
+                q_at = np.asarray(INITIAL_POSE, dtype=np.float64)
+            elif not np.allclose(T0, T_prev, atol=1e-6):
                 prev = stand_prev if stand_prev is not None else _Stand(T_prev, boxes)
                 legs.append(checked_transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, ik=prev.ik,
                                              in_collision=prev.in_collision, part_index=-1, lift_to=False,

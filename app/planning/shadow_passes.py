@@ -8,6 +8,7 @@ irradiance function with the occluder's shadows; speeds follow from dose = ∫E 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -135,6 +136,7 @@ def plan_shadow_passes(
     params: ShadowPassParams | None = None,
     finish: bool = False,
     short_margin: float = 1.0,
+    reachable: Callable[[FloatArray, FloatArray], bool] | None = None,
 ) -> ShadowPlan:
     """Tilted passes bringing every region sample below D_req to ≥ D_req × margin, where any pose can.
 
@@ -159,6 +161,8 @@ def plan_shadow_passes(
         finish: Samples that need a pass slower than the slowest get repeated slowest passes (the last round);
             without it they are left for a later round.
         short_margin: Samples below D_req × this get passes (≥ 1: room for the executed motion's lag).
+        reachable: Whether the robot can hold the lamp along a candidate line (two end points, world frame)
+            with an axis: the others are not tried (None: every line is).
     """
     prm = params or ShadowPassParams()
     up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
@@ -194,6 +198,8 @@ def plan_shadow_passes(
                     line = np.array([mid - half * across, mid + half * across])
                     samples = line[0] + np.linspace(0, 1, 9)[:, None] * (line[1] - line[0])
                     if np.min((samples - centre) @ up) < prm.min_height_m or not _clear(samples, boxes, prm.clearance_m):
+                        continue
+                    if reachable is not None and not reachable(line, axis):
                         continue
                     cands.append((line, axis, across, _line_integral(lamp, line, axis, pts, nrm, occluder, prm.step_m)))
         lit_by_any = np.zeros(idx.size, dtype=bool)

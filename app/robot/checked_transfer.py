@@ -3,8 +3,9 @@
 A joint-space transfer between two lamp poses near an object (a tilted pass at a box's foot, the next at its
 other side) or from such a pose to the tuck can sweep the arm through the object or the table edge. Every
 sample of the move is tested with the same swept-sphere check as the lamp paths; when the direct move
-hits, the arm first lifts the lamp straight up (the IK of the lamp pose raised by a few heights, itself
-collision free), moves over, and comes down.
+hits, the arm goes through a via pose (e.g. its initial pose, high and clear of the table), or first lifts the
+lamp straight up (the IK of the lamp pose raised by a few heights, itself collision free) and moves over, or
+through the via pose, and comes down.
 """
 
 from __future__ import annotations
@@ -83,6 +84,9 @@ def checked_transfer(
             b_up = _lifted(ik, b, lift) if lift_to else b
             if a_up is not None and b_up is not None:
                 yield [a, a_up, b_up, b] if lift_to else [a, a_up, b]
+                for via in vias:  # lifted clear of the objects first, then through the via pose
+                    v = np.asarray(via, dtype=np.float64)
+                    yield [a, a_up, v, b_up, b] if lift_to else [a, a_up, v, b]
 
     for stops in routes():
         legs = []
