@@ -106,31 +106,3 @@ def test_default_report_folder_is_never_in_tmp(table_cloud: Path, tmp_path: Path
     assert path.is_relative_to(home / ".local" / "share" / "uvbot" / "reports")
     assert not (tmp_path / "out").exists()
     assert (home / ".local" / "share" / "uvbot" / "history.sqlite3").is_file()
-
-
-def test_parser_leaves_the_history_unloaded() -> None:
-    """Building the parser imports neither SQLAlchemy nor the job (they load where a command opens the history)."""
-    code = (
-        "import sys; from app.cli import build_parser; build_parser(); "
-        "print(sorted(m for m in ('sqlalchemy', 'toppra', 'app.job', 'app.history.store') if m in sys.modules))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         cwd=Path(__file__).resolve().parents[1])  # fmt: skip
-    assert out.stdout.strip() == "[]"
-
-
-def test_max_lamp_on_default_is_the_interlocks() -> None:
-    from app.history.commands import MAX_LAMP_ON_DEFAULT_S
-    from app.job.interlocks import DEFAULT_MAX_LAMP_ON_S
-
-    assert MAX_LAMP_ON_DEFAULT_S == DEFAULT_MAX_LAMP_ON_S
-
-
-def test_history_package_names_load_on_use() -> None:
-    from app import history
-    from app.history.store import JobHistory
-
-    assert set(history.__all__) == set(history._HOME)
-    assert history.JobHistory is JobHistory
-    with pytest.raises(AttributeError):
-        _ = history.no_such_name

@@ -11,16 +11,14 @@ from typing import TYPE_CHECKING, Any
 
 from app.exceptions import InputError
 from app.history.paths import reports_dir
+from app.history.record import job_block, record_run
+from app.history.store import JobHistory
+from app.io.manifest import check_folder, read_manifest
+from app.job.interlocks import DEFAULT_MAX_LAMP_ON_S, InterlockGuard, InterlockParams, SimulatedIntrusion
+from app.job.ros_scene import watch_area
 
-# The parsers below are built on every start of the CLI: the history (SQLAlchemy), the interlocks and the job
-# (TOPP-RA, matplotlib) load where a command first needs them.
 if TYPE_CHECKING:
-    from app.history.store import JobHistory
-    from app.job.interlocks import InterlockGuard
     from app.ros.backend import RosFetch
-
-MAX_LAMP_ON_DEFAULT_S = 1800.0
-"""``--max-lamp-on``'s default [s]: ``app.job.interlocks.DEFAULT_MAX_LAMP_ON_S`` (a test holds them equal)."""
 
 
 def _seconds(text: str) -> float:
@@ -47,7 +45,7 @@ def add_plan_args(p: argparse.ArgumentParser) -> None:
     add_db_arg(p)
     p.add_argument("--arming-delay", type=_seconds, default=None,
                    help="countdown before the lamp comes on [s] (default 10, or $UVBOT_ARMING_DELAY)")  # fmt: skip
-    p.add_argument("--max-lamp-on", type=_seconds, default=MAX_LAMP_ON_DEFAULT_S,
+    p.add_argument("--max-lamp-on", type=_seconds, default=DEFAULT_MAX_LAMP_ON_S,
                    help="most lamp-on time of the job [s] (default 1800)")  # fmt: skip
     p.add_argument("--intrusion-at", type=_seconds, default=None,
                    help="with --execute on the simulator: a person walks in at this robot time [s]")  # fmt: skip
@@ -60,9 +58,6 @@ def guard_for(args: argparse.Namespace, backend: RosFetch | None = None) -> Inte
 
     On a robot on ROS (``backend``), its presence topic and base laser report to the guard's area monitor.
     """
-    from app.job.interlocks import InterlockGuard, InterlockParams, SimulatedIntrusion
-    from app.job.ros_scene import watch_area
-
     kw: dict[str, Any] = {"max_lamp_on_s": args.max_lamp_on, "auto_resume": True}
     if args.arming_delay is not None:
         kw["arming_delay_s"] = args.arming_delay
@@ -86,8 +81,6 @@ def report_dir_for(args: argparse.Namespace) -> Path:
 
 def annotate(report: dict[str, Any], args: argparse.Namespace, execution: Any, history: JobHistory) -> dict[str, Any]:
     """The report with its ``job`` block (surface, robot, events, lamp hours) for a CLI run."""
-    from app.history.record import job_block
-
     guard = execution.interlocks if execution is not None else None
     lamp = report["lamp"]["name"]
     return {
@@ -105,8 +98,6 @@ def annotate(report: dict[str, Any], args: argparse.Namespace, execution: Any, h
 
 def record(history: JobHistory, report: dict[str, Any], out: Path) -> int:
     """Record an executed CLI run (not yet approved) with its report folder's hashes."""
-    from app.history.record import record_run
-
     return record_run(history, report, out)
 
 
@@ -137,8 +128,6 @@ def _since(text: str | None) -> str | None:
 
 def run_history(args: argparse.Namespace) -> int:
     """Print the history (newest first)."""
-    from app.history.store import JobHistory
-
     history = JobHistory(args.db)
     try:
         if args.job is not None:
@@ -166,9 +155,6 @@ def run_verify(args: argparse.Namespace) -> int:
     folder = Path(args.report_dir)
     if not (folder / "report.json").is_file():
         raise InputError(f"{folder} is not a report folder (no report.json)")
-    from app.history.store import JobHistory
-    from app.io.manifest import check_folder, read_manifest
-
     history = JobHistory(args.db)
     try:
         job = history.job_for_report(folder)
@@ -209,7 +195,6 @@ def write_and_record(
     Returns:
         (the report as written, its folder, a line saying where it was recorded or None if not executed).
     """
-    from app.history.store import JobHistory
     from app.io.report import write_report
 
     history, out = JobHistory(args.db), report_dir_for(args)
