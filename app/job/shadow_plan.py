@@ -80,12 +80,34 @@ def shadow_rounds(
                                    finish=rnd == SHADOW_ROUNDS - 1, short_margin=SHORT_MARGIN)  # fmt: skip
         notes += shadow.notes
         shadow_s += shadow.lamp_on_s
+        added = None if apply_decay else _added_paths(robot, paths, shadow)
         robot, paths = shadow.robot, shadow.paths
+        # The passes' dose on top of the plan's so far (the same lamp path's samples, each interval once); with
+        # the lamp's decay the whole job again (its output depends on the lamp-on time before).
         predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=scene.occluder,
-                                    apply_decay=apply_decay, paths=paths)  # fmt: skip
+                                    apply_decay=apply_decay, paths=paths if added is None else added,
+                                    prior=None if added is None else predicted)  # fmt: skip
     if shadow_s > 0:
         notes.append(f"shadow passes: {shadow_s:.1f} s lamp-on in all")
     return ShadowRounds(predicted, robot, paths, notes, shadow_s)
+
+
+def _added_paths(robot: RobotPlan | None, paths: list[LampPath], shadow: ShadowAddition) -> list[LampPath] | None:
+    """The lamp path the shadow passes added to the job (from the old path's last sample on), or None."""
+    if robot is None:
+        same = len(shadow.paths) >= len(paths) and all(a is b for a, b in zip(shadow.paths, paths, strict=False))
+        return shadow.paths[len(paths) :] if same else None
+    if shadow.robot is None or len(paths) != 1 or len(shadow.paths) != 1:
+        return None
+    old, new = paths[0], shadow.paths[0]
+    n = old.times_s.size
+    if new.times_s.size < n or not np.array_equal(new.times_s[:n], old.times_s):
+        return None
+    if new.times_s.size == n:
+        return []
+    cut = slice(n - 1, None)
+    return [LampPath(times_s=new.times_s[cut], positions_m=new.positions_m[cut], axes=new.axes[cut],
+                     lamp_on=None if new.lamp_on is None else new.lamp_on[cut])]  # fmt: skip
 
 
 class ShadowAddition(NamedTuple):
@@ -224,13 +246,19 @@ def _fly(
     passes: tuple[ShadowPass, ...], robot: RobotPlan, boxes: list[ObstacleBox]
 ) -> tuple[list[tuple[JointTrajectory, _Stand, ShadowPass]], list[ShadowPass]]:
     """Each pass's timed arm motion from the nearest base pose of the job that can fly it (swept-sphere checked)."""
+    from app.robot.fetch import lamp_ik
     from app.robot.lamp_timing import time_lamp_path
 
     stands = _job_stands(robot)
     built: dict[tuple[int, int], _Stand] = {}
     flown, dropped = [], []
+    quick = lamp_ik()
     for p in passes:
         for key, T in _stand_candidates(stands, p.waypoints.positions_m.mean(axis=0)):
+            R, t = T[:3, :3], T[:3, 3]
+            a_b = R.T @ p.waypoints.axes[0]
+            if any(quick.beyond_reach(R.T @ (x - t), a_b) for x in p.waypoints.positions_m):
+                continue  # the IK's own quick test: this stand cannot hold the lamp there (a full solve fails slowly)
             if key not in built:
                 built[key] = _Stand(T, boxes)
             try:
