@@ -217,6 +217,9 @@ def test_preview_is_computed_before_the_click(ui: UvApp, tab: WsTab, monkeypatch
     monkeypatch.setattr(job, "preview_path", preview_path)
     _place_region(ui, tab)
     assert tab.wait_for(lambda: "uvbot-preview" in calls)
+    # The background thread may still be on the three-corner preview when the fourth corner lands (the
+    # survey's 940 000-point cloud makes each ~0.5–2 s): the click comes once the current one is ready.
+    assert tab.wait_for(ui.session.preview_ready, timeout_s=30.0)
     shown: list = []
     ui.session.subscribe(lambda topic: shown.append(ui.session.preview) if topic.value == "preview" else None)
     tab.click_button(ui.panel.gui_plan)

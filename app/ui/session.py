@@ -70,8 +70,13 @@ class PreviewAhead:
             self._wanted = (key, request)
             self._cond.notify_all()
 
-    def take(self, request: job.JobRequest, timeout_s: float = 5.0) -> LampPath | None:
-        """The preview of this request if it is ready, queued or in flight (waited for), else None."""
+    def take(self, request: job.JobRequest, timeout_s: float = 30.0) -> LampPath | None:
+        """The preview of this request if it is ready, queued or in flight (waited for), else None.
+
+        The wait is never longer than computing it afresh would be (the one in flight finishes first), so
+        it is generous: the survey's 940 000-point demo cloud takes ~1.8 s for its first preview, more when
+        the machine is busy drawing it.
+        """
         key = _request_key(request)
 
         def pending() -> bool:
@@ -80,6 +85,11 @@ class PreviewAhead:
         with self._cond:
             self._cond.wait_for(lambda: not pending(), timeout=timeout_s)
             return self._done[1] if self._done is not None and self._done[0] == key else None
+
+    def ready(self, request: job.JobRequest) -> bool:
+        """Whether the preview of this request is computed (a click now only shows it)."""
+        with self._cond:
+            return self._done is not None and self._done[0] == _request_key(request)
 
     def close(self) -> None:
         """Stop the worker."""
@@ -342,6 +352,15 @@ class Session:
     def _require_editable(self) -> None:
         if self.phase == Phase.EXECUTING:
             raise InputError("the robot is executing: stop it before changing the job")
+
+    def preview_ready(self) -> bool:
+        """Whether the lanes' preview of the current corners and settings is already computed."""
+        with self._lock:
+            try:
+                request = self.request()
+            except Exception:  # no valid request: nothing can be ready
+                return False
+        return self._previews.ready(request)
 
     def _look_ahead(self) -> None:
         """Have the preview of the current corners and settings computed before the click."""
