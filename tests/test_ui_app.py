@@ -178,26 +178,34 @@ def test_plan_sends_the_lanes_then_the_plan_as_one_colour_lines(ui: UvApp, tab: 
     new = lambda: tab.of_type("LineSegmentsMessage")[n0:]  # noqa: E731
     assert tab.wait_for(lambda: any(m["name"] == TRANSFER_NODE for m in new()), timeout_s=60.0)
     lanes = [m for m in new() if m["name"] == PATH_NODE]
-    assert len(lanes) == 2  # the preview, then the plan's
     t = ui.plan_timing
     assert t is not None
     assert t.preview_sent_at_s is not None
     assert t.plan_sent_at_s is not None
     assert t.received_at_s <= t.preview_sent_at_s <= t.plan_sent_at_s
+    # The preview, then the plan's. viser drops a node's message that a newer one for the same node replaces
+    # before it is sent (its buffer's redundancy key): on a loaded machine the preview's can be (the app flushes
+    # it at once; seen once in a full CI run). The app sent it all the same (the timing above).
+    assert len(lanes) in (1, 2)
+    if len(lanes) == 1:
+        lanes = [None, *lanes]
     working_z_m = TABLE.table_height_m + ui.session.settings.height_m
-    at_height = []
-    for m, segments in zip(lanes, (t.preview_segments, t.plan_segments), strict=True):
+    at_height: dict[str, int] = {}
+    for m, segments, which in zip(lanes, (t.preview_segments, t.plan_segments), ("preview", "plan"), strict=True):
+        if m is None:
+            continue
         pts = m["props"]["points"].reshape(-1, 2, 3)
         assert len(pts) == segments > 10
         assert tuple(m["props"]["colors"]) == PATH_RGB
         on_lane = np.all(np.abs(pts[..., 2] - working_z_m) < 0.01, axis=1)
-        at_height.append(int(on_lane.sum()))
+        at_height[which] = int(on_lane.sum())
         # Off the working height only the plan's shadow passes, which tilt the lamp closer to the table.
         assert np.all(pts[~on_lane][..., 2] < working_z_m)
-    assert at_height[0] == t.preview_segments  # the preview is the lanes alone
-    assert at_height[1] > 10  # the plan flies its lanes at the working height too
+    if "preview" in at_height:
+        assert at_height["preview"] == t.preview_segments  # the preview is the lanes alone
+    assert at_height["plan"] > 10  # the plan flies its lanes at the working height too
     if ui.session.plan is not None and not any("shadow pass" in n for n in ui.session.plan.notes):
-        assert at_height[1] == t.plan_segments
+        assert at_height["plan"] == t.plan_segments
     moves = [m for m in new() if m["name"] == TRANSFER_NODE][-1]
     assert tuple(moves["props"]["colors"]) == TRANSFER_RGB
 
@@ -358,8 +366,9 @@ def test_pathogen_choice_shows_its_constant_and_dose(ui: UvApp, tab: WsTab) -> N
     assert ui.session.settings.k_m2_per_j == entry.k_m2_per_j
     s = 1.0 - ui.session.settings.reduction_percent / 100.0
     assert ui.session.settings.required_dose_j_per_m2 == pytest.approx(-math.log(s) / entry.k_m2_per_j, rel=1e-12)
+    # The panel is drawn by the callback's thread just after the session takes the choice: wait for it.
+    assert tab.wait_for(lambda: f"{entry.k_m2_per_j:.4g} m²/J" in ui.panel.gui_pathogen_info.content)
     assert entry.medium in ui.panel.gui_pathogen_info.content
-    assert f"{entry.k_m2_per_j:.4g} m²/J" in ui.panel.gui_pathogen_info.content
 
 
 def test_voxel_toggle_swaps_points_for_voxels(ui: UvApp, tab: WsTab) -> None:

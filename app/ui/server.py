@@ -295,6 +295,9 @@ class UvApp:
             self._clear_plan()
             self._path_nodes.extend(self._path_lines(path))
             self.panel.show_plan_text("Lanes shown; placing the base and solving the arm's motion …")
+        # Sent now, not at the next message window: viser drops a node's unsent message when a newer one for
+        # the same node (the plan's path) replaces it.
+        self.server.flush()
         if self.plan_timing is not None:
             self.plan_timing.preview_sent_at_s, self.plan_timing.preview_segments = time.time(), self._lanes_drawn
 
