@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from app.job.maps import DoseMaps
     from app.job.robot_plan import RobotPlan
     from app.job.scene import Scene
+    from app.robot.ik import LampIk
     from app.robot.trajectory import JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
@@ -208,6 +209,21 @@ def _stand_candidates(stands: list[FloatArray], mid_m: FloatArray) -> list[tuple
     return cands
 
 
+def _holds(ik: LampIk, T_world_base: FloatArray, positions_m: FloatArray, axis: FloatArray) -> bool:
+    """The IK's quick test: whether a base pose could hold the lamp at each position along ``axis`` (world)."""
+    R, t = T_world_base[:3, :3], T_world_base[:3, 3]
+    a_b = R.T @ axis
+    return not any(ik.beyond_reach(R.T @ (p - t), a_b) for p in positions_m)
+
+
+def _same_line(T_a: FloatArray, T_b: FloatArray, lateral_m: float) -> bool:
+    """Whether two base poses share a heading (within 1°, either way) and a line of floor within lateral_m."""
+    h = T_a[:2, 0] / np.linalg.norm(T_a[:2, 0])
+    hb = T_b[:2, 0] / np.linalg.norm(T_b[:2, 0])
+    off = T_b[:2, 3] - T_a[:2, 3]
+    return abs(float(h @ hb)) > np.cos(np.deg2rad(1.0)) and abs(float(off @ np.array([-h[1], h[0]]))) < lateral_m
+
+
 def _within_reach(robot: RobotPlan) -> Callable[[FloatArray, FloatArray], bool]:
     """Whether some stand of the job holds the lamp at both ends of a line with an axis within the arm's length.
 
@@ -219,12 +235,7 @@ def _within_reach(robot: RobotPlan) -> Callable[[FloatArray, FloatArray], bool]:
     ik, stands = lamp_ik(), _job_stands(robot)
 
     def reachable(line_m: FloatArray, axis: FloatArray) -> bool:
-        for _, T in _stand_candidates(stands, line_m.mean(axis=0)):
-            R, t = T[:3, :3], T[:3, 3]
-            a_b = R.T @ axis
-            if not any(ik.beyond_reach(R.T @ (p - t), a_b) for p in line_m):
-                return True
-        return False
+        return any(_holds(ik, T, line_m, axis) for _, T in _stand_candidates(stands, line_m.mean(axis=0)))
 
     return reachable
 
@@ -255,10 +266,8 @@ def _fly(
     quick = lamp_ik()
     for p in passes:
         for key, T in _stand_candidates(stands, p.waypoints.positions_m.mean(axis=0)):
-            R, t = T[:3, :3], T[:3, 3]
-            a_b = R.T @ p.waypoints.axes[0]
-            if any(quick.beyond_reach(R.T @ (x - t), a_b) for x in p.waypoints.positions_m):
-                continue  # the IK's own quick test: this stand cannot hold the lamp there (a full solve fails slowly)
+            if not _holds(quick, T, p.waypoints.positions_m, p.waypoints.axes[0]):
+                continue  # this stand cannot hold the lamp there (a full solve would fail, slowly)
             if key not in built:
                 built[key] = _Stand(T, boxes)
             try:
@@ -286,12 +295,9 @@ def _floor_order(T_world_base: FloatArray, stands: list[FloatArray]) -> tuple[in
     Stands slid from different job poses onto the same line (the sweep's start and end on one side) sort
     together, in one direction along it, so the base drives each side once instead of back and forth.
     """
-    h = T_world_base[:2, 0] / np.linalg.norm(T_world_base[:2, 0])
     for i, S in enumerate(stands):
-        hs = S[:2, 0] / np.linalg.norm(S[:2, 0])
-        off = T_world_base[:2, 3] - S[:2, 3]
-        if abs(float(hs @ h)) > np.cos(np.deg2rad(1.0)) and abs(float(off @ np.array([-hs[1], hs[0]]))) < 0.05:
-            return i, float(T_world_base[:2, 3] @ hs)
+        if _same_line(S, T_world_base, 0.05):
+            return i, float(T_world_base[:2, 3] @ (S[:2, 0] / np.linalg.norm(S[:2, 0])))
     return len(stands), 0.0
 
 
@@ -313,10 +319,9 @@ def _slide(
     from app.robot.kinematics import INITIAL_POSE
     from app.robot.transfers import base_drive
 
-    h = T_from[:2, 0] / np.linalg.norm(T_from[:2, 0])
     d = T_to[:2, 3] - T_from[:2, 3]
-    same_heading = float(h @ T_to[:2, 0]) / np.linalg.norm(T_to[:2, 0]) > np.cos(np.deg2rad(1.0))
-    if not same_heading or abs(float(d @ np.array([-h[1], h[0]]))) > 0.01 or np.linalg.norm(d) > SLIDE_MAX_M:
+    same_heading = float(T_from[:2, 0] @ T_to[:2, 0]) > 0.0  # a slide keeps the heading (not a U-turn's)
+    if not (same_heading and _same_line(T_from, T_to, 0.01)) or np.linalg.norm(d) > SLIDE_MAX_M:
         return None
     up = np.asarray(INITIAL_POSE, dtype=np.float64)
     ik = lamp_ik()
@@ -364,11 +369,12 @@ def _append(
         legs = []
         try:
             q_at = q_prev
-            slide = None if np.allclose(T0, T_prev, atol=1e-6) else _slide(q_prev, T_prev, T0, boxes, stand_prev)
+            moves = not np.allclose(T0, T_prev, atol=1e-6)
+            slide = _slide(q_prev, T_prev, T0, boxes, stand_prev) if moves else None
             if slide is not None:
                 legs += slide
                 q_at = np.asarray(INITIAL_POSE, dtype=np.float64)
-            elif not np.allclose(T0, T_prev, atol=1e-6):
+            elif moves:
                 prev = stand_prev if stand_prev is not None else _Stand(T_prev, boxes)
                 legs.append(checked_transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, ik=prev.ik,
                                              in_collision=prev.in_collision, part_index=-1, lift_to=False,
