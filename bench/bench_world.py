@@ -80,7 +80,7 @@ def _demo_mesh_rates(scene, K, run, cpu_rates: dict[str, float]) -> dict[str, di
         demo_rates[name] = {
             "views": len(Ts_demo),
             "build_cpu_s": round(build_cpu, 2),
-            "solid_voxels": int(occ_demo._solid.sum()),  # pyright: ignore[reportPrivateUsage]
+            "solid_voxels": int(occ_demo.solid_voxels[0].sum()),
             "solid_boxes": int(occ_demo.solid_boxes_m.shape[0]),
             "samples_per_s": round(rate, 1),
             "samples_per_cpu_s": round(cpu_rates[f"mesh_{name}"], 1),

@@ -112,16 +112,11 @@ def store(key: str, arrays: dict[str, npt.ArrayLike]) -> None:
             os.unlink(tmp)  # pyright: ignore[reportPossiblyUnboundVariable]
 
 
-_PARTS = {"solid_voxels": ("_solid", "_solid_origin_m", "_solid_voxel_m")}
-"""Constructor arguments a mesh occluder keeps in parts under other names: the solid grid, its origin [m] and
-voxel size [m], kept cut to the solid voxels' bounding box (cutting it again changes nothing, bit for bit)."""
-
-
 def occluder_arrays(occ: MeshOccluder) -> dict[str, npt.ArrayLike] | None:
     """What rebuilds a mesh occluder: every argument of its constructor, read from its attribute of that name.
 
-    An argument in ``_PARTS`` is read from its parts' attributes (a tuple: ``arg_<name>__<i>``). None when an
-    argument has no such attribute (the occluder cannot be described this way; it is not cached). With the
+    A tuple-valued argument is stored part by part (``arg_<name>__<i>``). None when an argument has no such
+    attribute (the occluder cannot be described this way; it is not cached). With the
     arguments, a fingerprint: the exact shadow test (``visible_exact``, which keeps no state) of a fixed set of
     pairs, which the rebuilt occluder must reproduce.
     """
@@ -131,23 +126,18 @@ def occluder_arrays(occ: MeshOccluder) -> dict[str, npt.ArrayLike] | None:
     for name, param in list(inspect.signature(type(occ).__init__).parameters.items())[1:]:
         if param.kind in (param.VAR_POSITIONAL, param.VAR_KEYWORD):
             return None
-        parts = _PARTS.get(name, ())
-        if not hasattr(occ, name) and parts and all(hasattr(occ, part) for part in parts):
-            for i, part in enumerate(parts):
-                a = np.asarray(getattr(occ, part))
-                if a.dtype == object:
-                    return None
-                out[f"arg_{name}__{i}"] = a
-            continue
         if not hasattr(occ, name):
             return None
         value = getattr(occ, name)
         if value is None:
             continue
-        a = np.asarray(value)
-        if a.dtype == object:
-            return None
-        out[f"arg_{name}"] = a
+        parts = enumerate(value) if isinstance(value, tuple) else ()
+        named = {f"arg_{name}__{i}": v for i, v in parts} or {f"arg_{name}": value}
+        for key, v in named.items():
+            a = np.asarray(v)
+            if a.dtype == object:
+                return None
+            out[key] = a
     out["fingerprint"] = _fingerprint(occ)
     return out
 

@@ -394,6 +394,14 @@ class MeshOccluder:
         self.pairs_total = 0
 
     @property
+    def solid_voxels(self) -> tuple[npt.NDArray[np.bool_], FloatArray, float]:
+        """The solid as the constructor takes it: occupancy, the grid's origin (3,) [m] and voxel edge [m].
+
+        Cut to its solid voxels' bounding box; cutting it again changes nothing, bit for bit.
+        """
+        return self._solid, self._solid_origin_m, self._solid_voxel_m
+
+    @property
     def triangle_count(self) -> int:
         """Triangles of the mesh."""
         return int(self.triangles.shape[0])
