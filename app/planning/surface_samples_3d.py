@@ -10,6 +10,9 @@ two faces meet (box on table) both weigh up to ~1/1.5. Unseen faces (an object's
 
 from __future__ import annotations
 
+import functools
+import inspect
+
 import numpy as np
 import numpy.typing as npt
 import open3d as o3d
@@ -19,7 +22,7 @@ from app.dose.surface import SurfaceSamples
 from app.exceptions import CloudError, InputError
 from app.planning.region import Region
 from app.world.cloud import Cloud
-from app.world.viewpoints import normals_facing
+from app.world.viewpoints import eyes_of, normals_facing, seen_from
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -94,6 +97,51 @@ def surface_samples_on_cloud(
         flip = nrm @ region.plane.normal < 0
         nrm[flip] *= -1.0
     else:  # towards the (nearest) camera position that saw the point
-        nrm = normals_facing(pts, nrm, viewpoint_m, p)
+        nrm = normals_facing(pts, nrm, viewpoint_m, p[in_sight_of(pts, viewpoint_m, p)])
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     return SurfaceSamples(points_m=pts, normals=nrm, area_m2=area)
+
+
+@functools.cache
+def _bin_diagonal_rad() -> float:
+    """The widest angle between two lines of sight in one bin of :func:`seen_from`'s z-buffer [rad].
+
+    Its default bin spans ``bin_rad`` in azimuth and in elevation: two lines in it are at most √2·bin_rad apart.
+    """
+    return float(np.sqrt(2.0) * inspect.signature(seen_from).parameters["bin_rad"].default)
+
+
+def in_sight_of(points_m: FloatArray, viewpoint_m: npt.ArrayLike, scan_points_m: FloatArray) -> npt.NDArray[np.bool_]:
+    """Which scan points may stand in front of one of the points as a sensor position sees it, shape (N,).
+
+    :func:`seen_from` asks of each point and eye whether no scan point in the point's bin of its z-buffer is
+    nearer (by more than a tolerance): the answer is an "and" over those scan points, each on its own, so a
+    scan point that is never in a point's bin nearer than the point changes nothing (bit for bit: rounding is
+    monotonic, so the bin's minimum is the minimum of the comparisons). Such a scan point lies within the
+    bin's angle of the line of sight to the point, short of it: within ``r·angle`` of the segment from the eye
+    to a point at distance r, so in the box around the eye and all the points grown by that (twice the angle,
+    to spare). The rest of the scan (the floor, the walls, most of a room) is dropped before the z-buffer.
+    """
+    p = np.asarray(scan_points_m, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    keep = np.zeros(p.shape[0], dtype=bool)
+    if q.shape[0] == 0:
+        return keep
+    q_lo, q_hi = q.min(axis=0), q.max(axis=0)
+    boxes = []
+    for eye in eyes_of(viewpoint_m):
+        reach_m = float(np.sqrt(np.max(np.sum((q - eye) ** 2, axis=1))))
+        pad_m = 2.0 * _bin_diagonal_rad() * reach_m + 1e-6
+        boxes.append((np.minimum(q_lo, eye) - pad_m, np.maximum(q_hi, eye) + pad_m))
+    lo_all = np.min([lo for lo, _ in boxes], axis=0)
+    hi_all = np.max([hi for _, hi in boxes], axis=0)
+    z = p[:, 2]
+    idx = np.flatnonzero((z >= lo_all[2]) & (z <= hi_all[2]))  # most of a room's scan is floor: out at once
+    sub = p[idx]
+    idx = idx[np.all((sub >= lo_all) & (sub <= hi_all), axis=1)]
+    sub = p[idx]
+    near = np.zeros(idx.size, dtype=bool)
+    for lo, hi in boxes:
+        near |= np.all((sub >= lo) & (sub <= hi), axis=1)
+    keep[idx[near]] = True
+    return keep
