@@ -299,9 +299,12 @@ def _rim_rhos(luts: FloatArray, inv_dr: FloatArray, h0: FloatArray) -> FloatArra
 
 @numba.njit(cache=True, inline="always")
 def _step_reach(rho: float, inv_h: float, move_m: float, turn_rad: float) -> float:
-    """How far ρ can move in half a sub-step: |Δρ| ≤ (e/h)(1 + ρ) + (1 + ρ²)θ for a move e and a turn θ of
-    the axis, with a factor 1.2 to spare (second-order terms). The kernel's skips and :func:`lit_candidates`
-    both use it, so the candidate filter drops only what the kernel would skip."""
+    """How far ρ can move in half a sub-step.
+
+    |Δρ| ≤ (e/h)(1 + ρ) + (1 + ρ²)θ for a move e and a turn θ of the axis, with a factor 1.2 to spare
+    (second-order terms). The kernel's skips and :func:`lit_candidates` both use it, so the candidate filter
+    drops only what the kernel would skip.
+    """
     return 1.2 * (move_m * (1.0 + rho) * inv_h + (1.0 + rho * rho) * turn_rad)
 
 
@@ -316,7 +319,7 @@ def _near_rim(rho: float, reach: float, edges: FloatArray, single: bool) -> bool
     return False
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _accumulate_range(
     luts: FloatArray,
     inv_dr: FloatArray,
@@ -377,7 +380,7 @@ def _accumulate_range(
         dose[k] += s
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _accumulate_parallel(
     luts, inv_dr, h0, positions, axes, steps, axis_steps, step_bounds, weights_s, points, normals, candidates,
     visible, dose,
@@ -424,7 +427,7 @@ def accumulate(
         _accumulate_parallel(*args)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def lit_candidates(
     luts: FloatArray,
     inv_dr: FloatArray,
@@ -503,7 +506,7 @@ def merge_starts(
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def cone_candidates(
     centre: FloatArray, axis: FloatArray, tan_cone: float, spread_m: float, points: FloatArray
 ) -> npt.NDArray[np.intp]:

@@ -13,6 +13,7 @@ from app.dose.irradiance import Occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.dose.verdict import Verdict, judge
+from app.job.background import Background
 from app.lamp_path import LampPath
 from app.planning.region import Region
 
@@ -67,11 +68,26 @@ def dose_maps(
 ) -> tuple[DoseMaps, DoseAccumulator, DoseAccumulator | None]:
     """The dose maps of lamp paths (on top of a prior run's dose), and the accumulators that hold them."""
     acc_grid, acc_surf = accumulators(lamp, grid, surface, occluder=occluder, apply_decay=apply_decay, prior=prior)
-    for p in paths:
-        acc_grid.add_path(p)
-        if acc_surf is not None:
-            acc_surf.add_path(p)
+    if acc_surf is None:
+        _add_paths(acc_grid, paths)
+    else:
+        # The two maps share nothing but the (read-only) lamp and paths: the real surface's, with its shadow
+        # tests, fills on the other core meanwhile. Each accumulator sums its cells in the same order as
+        # before, and the occluder is asked the same questions in the same order: the same maps bit for bit.
+        surface_job = Background(_add_paths, acc_surf, paths, name="uvbot-dose")
+        try:
+            _add_paths(acc_grid, paths)
+        except Exception:
+            surface_job.failed()  # the occluder is asked nothing more once this returns
+            raise
+        surface_job.result()
     return maps_from(acc_grid, acc_surf, required_dose_j_per_m2), acc_grid, acc_surf
+
+
+def _add_paths(acc: DoseAccumulator, paths: list[LampPath]) -> None:
+    """Integrate the lamp paths in turn, each a stream of its own."""
+    for p in paths:
+        acc.add_path(p)
 
 
 def accumulators(

@@ -10,11 +10,13 @@ import numpy as np
 import numpy.typing as npt
 
 from app.dose.accumulator import DoseAccumulator
+from app.dose.irradiance import Occluder
 from app.dose.lamp import Lamp
 from app.dose.pathogens import Pathogen
 from app.dose.surface import SurfaceSamples
 from app.exceptions import CloudError, InputError
 from app.formats.lamp_files import load_lamp
+from app.job.background import Background
 from app.job.budget import check_job_size
 from app.job.maps import DoseMaps, dose_maps, surface_samples_3d
 from app.job.request import JobRequest, resolve_dose
@@ -101,22 +103,36 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
                 " mark corners on a surface of the cloud"
             )
     grid = region_grid(region, cell_m=request.cell_m, surface_offset=surface_offset)
-    surface3d = surface_samples_3d(scene, region) if scene is not None and request.real_surface_dose else None
-    occluder = scene.occluder if scene is not None else None
     from app.job.robot_plan import plan_robot  # the robot side: base poses, parts, IK, timing
 
-    coverage, robot, paths, robot_notes = plan_robot(
-        region,
-        lamp,
-        required_dose_j_per_m2,
-        params,
-        grid=grid,
-        scene=scene,
-        use_robot=request.use_robot,
-        base_pose_xy_yaw=request.base_pose_xy_yaw,
-        cell_m=request.cell_m,
-        sweep=request.drive_along,
+    # The real surface's samples and the scene's occluder (built on a scene's first plan) do not depend on the
+    # robot side: they are made on the other core meanwhile. Each is a pure function of its inputs, so the
+    # plan is the same bit for bit; an error is raised in the order it was before (surface, occluder, robot).
+    surface_job = (
+        Background(surface_samples_3d, scene, region, name="uvbot-surface")
+        if scene is not None and request.real_surface_dose
+        else None
     )
+    occluder_job = Background(_occluder_of, scene, name="uvbot-occluder") if scene is not None else None
+    try:
+        coverage, robot, paths, robot_notes = plan_robot(
+            region,
+            lamp,
+            required_dose_j_per_m2,
+            params,
+            grid=grid,
+            scene=scene,
+            use_robot=request.use_robot,
+            base_pose_xy_yaw=request.base_pose_xy_yaw,
+            cell_m=request.cell_m,
+            sweep=request.drive_along,
+        )
+    except Exception:
+        _wait_all(surface_job, occluder_job)  # their errors came first before: they still do
+        raise
+    _wait_all(surface_job, occluder_job)
+    surface3d = surface_job.result() if surface_job is not None else None
+    occluder = occluder_job.result() if occluder_job is not None else None
     notes = list(robot_notes)
     for c in coverage:
         notes += [n for n in c.speed_notes if "paper rule" not in n]
@@ -145,6 +161,18 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         notes=tuple(dict.fromkeys(notes)),
         planning_time_s=time.perf_counter() - t0,
     )
+
+
+def _wait_all(*jobs: Background | None) -> None:
+    """Wait for every job to end (none is left running), then raise the first one's error, in this order."""
+    failed = [job for job in jobs if job is not None and job.failed()]
+    if failed:
+        failed[0].result()
+
+
+def _occluder_of(scene: Scene) -> Occluder:
+    """The scene's shadow test (its occluder is a cached property: built, or read from the disk cache, once)."""
+    return scene.occluder
 
 
 TOUCH_UP_PAD_M = 0.01
@@ -204,8 +232,8 @@ def plan_touch_up(scene: Scene | None, plan: JobPlan, result: ExecutionResult) -
     notes = [*plan.notes, *notes]
     occluder = scene.occluder if scene is not None else None
     predicted, _, _ = dose_maps(
-        plan.lamp, prior.grid, prior.surface, required_dose_j_per_m2, occluder=occluder, apply_decay=plan.request.lamp_decay,
-        paths=paths, prior=prior,
+        plan.lamp, prior.grid, prior.surface, required_dose_j_per_m2, occluder=occluder,
+        apply_decay=plan.request.lamp_decay, paths=paths, prior=prior,
     )  # fmt: skip
     if (
         plan.request.shadow_passes

@@ -1,0 +1,44 @@
+"""Work a plan starts on another thread and waits for later: the other core of the machine meanwhile.
+
+Only work that shares nothing mutable with what the caller does meanwhile is started this way (the real
+surface's samples, the scene's occluder, the real surface's dose map), so a plan is the same bit for bit as
+when it ran in turn. The thread is a daemon: an interrupted caller (Ctrl-C, SIGTERM) raises at once and the
+process ends without waiting for it.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Generic, TypeVar
+
+T = TypeVar("T")
+
+
+class Background(Generic[T]):
+    """``fn(*args)`` running on a daemon thread; :meth:`result` waits for it and returns or raises what it did."""
+
+    def __init__(self, fn: Callable[..., T], *args: object, name: str = "uvbot-background") -> None:
+        """Start ``fn(*args)`` on a daemon thread called ``name``."""
+        self._value: T | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(fn, args), name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self, fn: Callable[..., T], args: tuple[object, ...]) -> None:
+        try:
+            self._value = fn(*args)
+        except BaseException as exc:  # handed to the caller by result()
+            self._error = exc
+
+    def failed(self) -> bool:
+        """Wait for the work to end; whether it raised."""
+        self._thread.join()
+        return self._error is not None
+
+    def result(self) -> T:
+        """Wait for the work to end; its value, or its error raised here."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value  # type: ignore[return-value]
