@@ -42,6 +42,9 @@ class _Scene:
     cloud = SimpleNamespace(points_m=np.zeros((0, 3)))
     viewpoint_m = None
 
+    def prefetch_occluder(self) -> None:
+        pass
+
     def surface_offset(self, points_m: np.ndarray, direction: np.ndarray) -> np.ndarray:
         return np.zeros(len(points_m))
 

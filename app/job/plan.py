@@ -108,12 +108,13 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     # The real surface's samples and the scene's occluder (built on a scene's first plan) do not depend on the
     # robot side: they are made on the other core meanwhile. Each is a pure function of its inputs, so the
     # plan is the same bit for bit; an error is raised in the order it was before (surface, occluder, robot).
+    if scene is not None:
+        scene.prefetch_occluder()
     surface_job = (
         Background(surface_samples_3d, scene, region, name="uvbot-surface")
         if scene is not None and request.real_surface_dose
         else None
     )
-    occluder_job = Background(_occluder_of, scene, name="uvbot-occluder") if scene is not None else None
     try:
         coverage, robot, paths, robot_notes = plan_robot(
             region,
@@ -128,11 +129,9 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
             sweep=request.drive_along,
         )
     except Exception:
-        _wait_all(surface_job, occluder_job)  # their errors came first before: they still do
+        _surface_and_occluder(scene, surface_job)  # their errors came first before: they still do
         raise
-    _wait_all(surface_job, occluder_job)
-    surface3d = surface_job.result() if surface_job is not None else None
-    occluder = occluder_job.result() if occluder_job is not None else None
+    surface3d, occluder = _surface_and_occluder(scene, surface_job)
     notes = list(robot_notes)
     for c in coverage:
         notes += [n for n in c.speed_notes if "paper rule" not in n]
@@ -163,16 +162,22 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     )
 
 
-def _wait_all(*jobs: Background | None) -> None:
-    """Wait for every job to end (none is left running), then raise the first one's error, in this order."""
-    failed = [job for job in jobs if job is not None and job.failed()]
-    if failed:
-        failed[0].result()
-
-
-def _occluder_of(scene: Scene) -> Occluder:
-    """The scene's shadow test (its occluder is a cached property: built, or read from the disk cache, once)."""
-    return scene.occluder
+def _surface_and_occluder(
+    scene: Scene | None, surface_job: Background[SurfaceSamples | None] | None
+) -> tuple[SurfaceSamples | None, Occluder | None]:
+    """The real surface's samples and the scene's occluder once both are made; an error of the surface first."""
+    if surface_job is not None:
+        surface_job.failed()  # wait: nothing of this plan is left running
+    occluder, error = None, None
+    if scene is not None:
+        try:
+            occluder = scene.occluder
+        except Exception as exc:
+            error = exc
+    surface3d = surface_job.result() if surface_job is not None else None
+    if error is not None:
+        raise error
+    return surface3d, occluder
 
 
 TOUCH_UP_PAD_M = 0.01

@@ -65,9 +65,15 @@ def load_job_scene(spec: str, backend: RosFetch | None, *, cloud_to_base: str | 
 def robot_and_scene(
     robot: str, profile_path: str | None, spec: str, *, cloud_to_base: str | None = None, seed: int = 0
 ) -> tuple[RosFetch | None, Scene]:
-    """:func:`robot_backend` and then :func:`load_job_scene` with it (the CLI's and the web app's start)."""
+    """:func:`robot_backend` and then :func:`load_job_scene` with it (the CLI's and the web app's start).
+
+    The scene's occluder starts building at once on another thread (seconds for a scan's mesh): the first
+    plan needs it only at its end.
+    """
     backend = robot_backend(robot, profile_path)
-    return backend, load_job_scene(spec, backend, cloud_to_base=cloud_to_base, seed=seed)
+    scene = load_job_scene(spec, backend, cloud_to_base=cloud_to_base, seed=seed)
+    scene.prefetch_occluder()
+    return backend, scene
 
 
 def watch_area(backend: RosFetch | None, monitor: AreaMonitor) -> RosAreaWatch | None:

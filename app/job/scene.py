@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import threading
 from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -19,6 +20,9 @@ if TYPE_CHECKING:
     from app.world.demo_scene import DemoScene
 
 FloatArray = npt.NDArray[np.float64]
+
+_PREFETCH_LOCK = threading.Lock()
+"""Guards a scene's started occluder build (one per scene, whichever thread asks first)."""
 
 DEMO_HEAD_PANS_RAD = (-0.55, 0.0, 0.55)
 """The demo robot looks left, ahead and right to see the whole table (the Carmine's FoV is 58°)."""
@@ -77,8 +81,35 @@ class Scene:
         """Shadow test: the mesh of the depth frames when the scan's frames are known, else the voxels.
 
         The mesh occluder and its per-point table come from the disk cache (``app/job/scene_cache.py``) when
-        the same frames were seen before by the same code; :meth:`save_cache` stores what a plan added.
+        the same frames were seen before by the same code; :meth:`save_cache` stores what a plan added. Started
+        by :meth:`prefetch_occluder`, it is the one that build gives.
         """
+        with _PREFETCH_LOCK:
+            job = self.__dict__.get("_occluder_job")
+        if job is None:
+            return self._build_occluder()
+        try:
+            return job.result()
+        finally:  # done (a failed build is tried again on the next call, as without the prefetch)
+            with _PREFETCH_LOCK:
+                self.__dict__.pop("_occluder_job", None)
+
+    def prefetch_occluder(self) -> None:
+        """Start building (or reading) the mesh occluder on another thread, unless it is built or started already.
+
+        The mesh occluder of the demo's scan takes seconds to rebuild from the disk cache (its ray-casting
+        structures); a plan needs it only for the real surface's dose map, at its end. Without depth frames
+        (the voxel occluder, quick once the voxels exist) nothing is started.
+        """
+        from app.job.background import Background
+
+        if self.depth_images_m is None:  # the voxel occluder: nothing slow to start
+            return
+        with _PREFETCH_LOCK:
+            if "occluder" not in self.__dict__ and "_occluder_job" not in self.__dict__:
+                self.__dict__["_occluder_job"] = Background(self._build_occluder, name="uvbot-occluder")
+
+    def _build_occluder(self):
         if self.depth_images_m is not None and self.camera_K is not None and self.Ts_world_camera is not None:
             from app.job import scene_cache
             from app.world.mesh_occluder import occluder_from_depth
