@@ -34,16 +34,18 @@ _GROUP = 6
 def depth_image_from_points(
     points_camera_m: FloatArray, K: FloatArray, shape_hw: tuple[int, int]
 ) -> npt.NDArray[np.float32]:
-    """A depth image [m] from points in a camera's optical frame: each point into its pixel, nearest wins.
+    """A depth image [m] from points in a camera's optical frame: each pixel the point nearest its centre.
 
-    Keeps the points' lateral noise (a frame's own depth image would drop it). The noise leaves some pixels
-    without a point and gives others two. With an organized frame (one row per pixel, N = H·W, NaN where the
-    ray returned nothing) a pixel left empty takes its *own* return's depth: only rays that returned get a
-    depth, so a pixel that saw nothing (a face at grazing incidence, the unseen top of a box) stays empty and
-    frees no space behind it. Otherwise an empty pixel takes the median of its neighbours only where at least
-    6 of the 8 have a point and they agree (spread ≤ 3 % of the depth): at a depth edge the median may be the
-    far side, and a far depth in a pixel whose ray ended on the near side would free space inside the object.
-    0 where there is nothing.
+    Keeps the points' lateral noise (a frame's own depth image would drop it). The noise leaves some pixels without a
+    point and gives others two; of two, the one nearer the pixel's centre, whatever its depth (a sensor reports one
+    depth per pixel). "The nearer depth wins" biased every face towards the camera by the depth step of a pixel's shift,
+    millimetres at grazing incidence: the box's walls and top edge stood out (table points 5 mm from its −y wall up to
+    0.23 darker than the exact meshes; now 0.18). With an organized frame (one row per pixel, N = H·W, NaN where the ray
+    returned nothing) a pixel left empty takes its *own* return's depth: only rays that returned get a depth, so a pixel
+    that saw nothing (a face at grazing incidence, the unseen top of a box) stays empty and frees no space behind it.
+    Otherwise an empty pixel takes the median of its neighbours only where at least 6 of the 8 have a point and they
+    agree (spread ≤ 3 % of the depth): at a depth edge the median may be the far side, and a far depth in a pixel whose
+    ray ended on the near side would free space inside the object. 0 where there is nothing.
 
     Args:
         points_camera_m: Shape (N, 3) [m], optical frame (z forward); non-finite rows are skipped.
@@ -54,11 +56,16 @@ def depth_image_from_points(
     h, w = shape_hw
     ok_rows = np.all(np.isfinite(p_all), axis=1) & (p_all[:, 2] > 0)
     p = p_all[ok_rows]
-    u = np.round(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
-    v = np.round(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
+    uf = K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]
+    vf = K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]
+    u, v = np.round(uf).astype(np.int64), np.round(vf).astype(np.int64)
     ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    pix, z = v[ok] * w + u[ok], p[ok, 2]
+    off2 = (uf[ok] - u[ok]) ** 2 + (vf[ok] - v[ok]) ** 2
+    order = np.lexsort((z, off2, pix))  # per pixel: the point nearest its centre (a tie: the nearer one)
+    first = order[np.r_[True, pix[order][1:] != pix[order][:-1]]]
     depth = np.full(h * w, np.inf)
-    np.minimum.at(depth, v[ok] * w + u[ok], p[ok, 2])
+    depth[pix[first]] = z[first]
     if p_all.shape[0] == h * w:  # organized: row r is pixel r's own ray
         own = ~np.isfinite(depth) & ok_rows
         depth[own] = p_all[own, 2]
@@ -201,7 +208,7 @@ def _box_triangles(boxes_m: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int3
 
 @numba.njit(cache=True)
 def _ball_sees(
-    sx, sy, sz, nx, ny, nz, cx, cy, cz, radius, horizons_r, n_sectors, reach_m
+    sx, sy, sz, nx, ny, nz, cx, cy, cz, radius, horizons_r, top_r, n_sectors, reach_m
 ):  # pragma: no cover - compiled
     """Whether every lamp within ``radius`` of (cx, cy, cz) is above the point's horizon (then it sees them all).
 
@@ -209,7 +216,8 @@ def _ball_sees(
     that surface out, so a lamp behind it is shadowed by it whatever the horizon says.
 
     Tested against the highest horizon of the sectors the ball spans (all of them when it stands over the
-    point): the lowest corner of the ball over its farthest horizontal distance.
+    point): the lowest corner of the ball over its farthest horizontal distance. ``top_r`` is the highest of
+    all the point's sectors: a ball above it needs no sector looked up.
     """
     width = 2.0 * math.pi / n_sectors
     bx, by = cx - sx, cy - sy
@@ -221,6 +229,8 @@ def _ball_sees(
     bz = cz - sz - radius
     if bz <= 0.0 or bxy >= reach_m:
         return False
+    if bz > top_r * bxy:
+        return True
     top = 0.0
     if dist > radius + 1e-9:
         half = math.asin(radius / dist)
@@ -250,10 +260,11 @@ def _balls(lamps, first, stop):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, parallel=True)
-def _sky_pairs(lamps, starts, horizons, rows, n_sectors, reach_m):  # pragma: no cover - compiled
-    """Visibility settled by the horizons, per pair (lamp m, point k): (lit, behind the point's own surface).
+def _sky_pairs(lamps, starts, horizons, tops, rows, n_sectors, reach_m):  # pragma: no cover - compiled
+    """Visibility settled by the horizons, per pair (point k, lamp m): (lit, behind the point's own surface).
 
-    Pairs neither lit nor behind are resolved further (:func:`_resolve_pairs`).
+    Both (K, M): a point's lamps side by side, as they are written here and read by the dose kernel. Pairs
+    neither lit nor behind are resolved further (:func:`_resolve_pairs`).
 
     The lamps of one call lie close together along the path (an accumulator chunk): one test of the ball
     around them all settles most points at once; next, balls around groups of ``_GROUP`` consecutive lamps
@@ -269,40 +280,39 @@ def _sky_pairs(lamps, starts, horizons, rows, n_sectors, reach_m):  # pragma: no
         c, rad = _balls(lamps, g * _GROUP, min(m_count, (g + 1) * _GROUP))
         centres[g] = c
         radii[g] = rad
-    out = np.zeros((m_count, k_count), dtype=np.bool_)
-    back = np.zeros((m_count, k_count), dtype=np.bool_)
+    out = np.zeros((k_count, m_count), dtype=np.bool_)
+    back = np.zeros((k_count, m_count), dtype=np.bool_)
     for k in numba.prange(k_count):
         r = rows[k]
         sx, sy, sz = starts[r, 0], starts[r, 1], starts[r, 2]
-        hz = horizons[r]
+        hz, top = horizons[r], tops[r]
         nx, ny, nz = starts[r, 3], starts[r, 4], starts[r, 5]
-        if _ball_sees(sx, sy, sz, nx, ny, nz, c_all[0], c_all[1], c_all[2], r_all, hz, n_sectors, reach_m):
+        if _ball_sees(sx, sy, sz, nx, ny, nz, c_all[0], c_all[1], c_all[2], r_all, hz, top, n_sectors, reach_m):
             for m in range(m_count):
-                out[m, k] = True
+                out[k, m] = True
             continue
         for g in range(n_groups):
             m0, m1 = g * _GROUP, min(m_count, (g + 1) * _GROUP)
-            if n_groups > 1 and _ball_sees(
-                sx, sy, sz, nx, ny, nz, centres[g, 0], centres[g, 1], centres[g, 2], radii[g], hz, n_sectors, reach_m
-            ):
+            cx, cy, cz = centres[g, 0], centres[g, 1], centres[g, 2]
+            if n_groups > 1 and _ball_sees(sx, sy, sz, nx, ny, nz, cx, cy, cz, radii[g], hz, top, n_sectors, reach_m):
                 for m in range(m0, m1):
-                    out[m, k] = True
+                    out[k, m] = True
                 continue
             for m in range(m0, m1):
                 dx = lamps[m, 0] - sx
                 dy = lamps[m, 1] - sy
                 dz = lamps[m, 2] - sz
                 if dx * nx + dy * ny + dz * nz <= 0.0:
-                    back[m, k] = True  # behind the point's own surface: shadowed by it, no ray needed
+                    back[k, m] = True  # behind the point's own surface: shadowed by it, no ray needed
                     continue
                 dxy = math.sqrt(dx * dx + dy * dy)
                 if dz <= 0.0 or dxy >= reach_m:
                     continue
                 if dxy < 1e-9:
-                    out[m, k] = hz[0] < np.inf
+                    out[k, m] = hz[0] < np.inf
                     continue
                 q = math.floor((math.atan2(dy, dx) + math.pi) / width) % n_sectors
-                out[m, k] = dz / dxy > hz[q]
+                out[k, m] = dz / dxy > hz[q]
     return out, back
 
 
@@ -389,6 +399,7 @@ class MeshOccluder:
         self._starts = np.empty((0, 6))
         self._blockers = np.empty(0, dtype=np.int64)
         self._horizons = np.empty((0, self.n_sectors), dtype=np.float32)
+        self._tops = np.empty(0, dtype=np.float32)
         self._lock = threading.Lock()
         self.pairs_cast = 0
         self.pairs_total = 0
@@ -480,8 +491,13 @@ class MeshOccluder:
 
     def _table(
         self, points_m: FloatArray
-    ) -> tuple[npt.NDArray[np.int64], FloatArray, npt.NDArray[np.float32], npt.NDArray[np.int64]]:
-        """(rows, ray starts, horizons, last blockers) for the points, adding unseen points' rows (one snapshot)."""
+    ) -> tuple[
+        npt.NDArray[np.int64], FloatArray, npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int64]
+    ]:
+        """(rows, ray starts, horizons, each row's highest horizon, last blockers) for the points.
+
+        Unseen points' rows are added first (one snapshot).
+        """
         keys = point_keys(points_m)  # points are recognised again by their coordinates, as in the voxel occluder
         with self._lock:
             idx, known = find_keys(self._keys, keys)
@@ -500,7 +516,9 @@ class MeshOccluder:
                 self._horizons = np.concatenate([self._horizons, hz])[order]
                 self._blockers = np.concatenate([self._blockers, np.full(len(hz), -1, np.int64)])[order]
                 idx = np.searchsorted(self._keys, keys)
-            return idx, self._starts, self._horizons, self._blockers
+            if self._tops.shape[0] != self._horizons.shape[0]:  # rows added (or a stored table put in)
+                self._tops = np.ascontiguousarray(self._horizons.max(axis=1, initial=0.0))
+            return idx, self._starts, self._horizons, self._tops, self._blockers
 
     def visible(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Whether the segment from just off each point's surface to each lamp position is free.
@@ -516,9 +534,9 @@ class MeshOccluder:
         pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
         if pts.shape[0] == 0 or lamps.shape[0] == 0:
             return np.ones((lamps.shape[0], pts.shape[0]), dtype=bool)
-        rows, starts, horizons, blockers = self._table(pts)
-        out, back = _sky_pairs(lamps, starts, horizons, rows, self.n_sectors, self.reach_m)
-        pair_m, pair_k = np.nonzero(~(out | back))
+        rows, starts, horizons, tops, blockers = self._table(pts)
+        out, back = _sky_pairs(lamps, starts, horizons, tops, rows, self.n_sectors, self.reach_m)  # (K, M)
+        pair_k, pair_m = np.nonzero(~(out | back))
         self.pairs_total += out.size
         if pair_m.size:
             origin, seg, status = _resolve_pairs(
@@ -531,10 +549,10 @@ class MeshOccluder:
             free, tri = self._cast_segments(origin[rest], seg[rest])
             lit = status == 0
             lit[rest] = free
-            out[pair_m, pair_k] = lit
+            out[pair_k, pair_m] = lit
             hit = rest[~free]
-            blockers[rows[pair_k[hit]]] = tri[~free]
-        return out
+            blockers[rows[pair_k[hit]]] = tri[~free]  # a point's last lamp in the chunk that was shadowed
+        return out.T
 
     def visible_exact(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Reference for :meth:`visible`: every pair ray cast, no horizon shortcut and no blocker memory."""
