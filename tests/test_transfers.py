@@ -61,3 +61,44 @@ def test_u_turn_refuses_poses_that_do_not_face_back() -> None:
     vlim = kinematics().velocity_limit
     assert u_turn(Q_A, Q_B, T_FROM, planar_pose(1.4, -0.798, -math.pi / 2), velocity_limit=vlim) is None
     assert u_turn(Q_A, Q_B, T_FROM, planar_pose(0.079, -0.498, math.pi / 2), velocity_limit=vlim) is None
+
+
+def _drive_s(distance_m: float, v_max: float, a_max: float) -> float:
+    """Rest-to-rest time of a trapezoidal (or triangular) profile: the analytic truth."""
+    v_peak = min(v_max, math.sqrt(distance_m * a_max))
+    return 2 * v_peak / a_max + max(0.0, distance_m - v_peak**2 / a_max) / v_peak
+
+
+def test_short_slide_back_along_the_heading_is_driven_backwards() -> None:
+    """0.25 m straight behind the base: driven in reverse, no half turn there and back (that was 2 × 4.4 s)."""
+    from app.robot.transfers import base_drive
+
+    prm = TimingParams()
+    T0 = planar_pose(1.42, 0.48, -math.pi / 2)
+    T1 = planar_pose(1.42, 0.73, -math.pi / 2)  # 0.25 m behind it (the base faces −y)
+    drive = base_drive(Q_A, T0, T1)
+    yaw = np.arctan2(drive.Ts_world_base[:, 1, 0], drive.Ts_world_base[:, 0, 0])
+    np.testing.assert_allclose(yaw, -math.pi / 2, atol=1e-9)  # never turns
+    np.testing.assert_allclose(drive.Ts_world_base[-1], T1, atol=1e-9)
+    step = np.diff(drive.Ts_world_base[:, :2, 3], axis=0)
+    assert np.all(step[:, 1] >= -1e-12)  # moves towards +y all the way: backwards
+    assert drive.times_s[-1] == pytest.approx(_drive_s(0.25, prm.base_speed_m_per_s, prm.base_accel_m_per_s2), abs=0.02)
+
+
+def test_long_leg_behind_the_base_is_driven_facing_it() -> None:
+    """Beyond base_reverse_max_m the base turns round (its laser faces forwards), drives, and turns back."""
+    from app.robot.transfers import base_drive
+
+    prm = TimingParams()
+    T0 = planar_pose(0.0, 0.0, 0.0)
+    T1 = planar_pose(-1.5, 0.0, 0.0)
+    drive = base_drive(Q_A, T0, T1)
+    yaw = np.arctan2(drive.Ts_world_base[:, 1, 0], drive.Ts_world_base[:, 0, 0])
+    assert np.max(np.abs(yaw)) == pytest.approx(math.pi, abs=1e-6)
+    half_turn_s = _drive_s(math.pi, prm.base_yaw_rate_rad_per_s, prm.base_yaw_accel_rad_per_s2)
+    expected = 2 * half_turn_s + _drive_s(1.5, prm.base_speed_m_per_s, prm.base_accel_m_per_s2)
+    assert drive.times_s[-1] == pytest.approx(expected, abs=0.05)
+    never = base_drive(Q_A, T0, planar_pose(-0.3, 0.0, 0.0), params=TimingParams(base_reverse_max_m=0.0))
+    assert never.times_s[-1] == pytest.approx(
+        2 * half_turn_s + _drive_s(0.3, prm.base_speed_m_per_s, prm.base_accel_m_per_s2), abs=0.05
+    )

@@ -77,6 +77,11 @@ def _trapezoid_s(distance: float, v_max: float, a_max: float, dt: float) -> Floa
     return np.clip(s, 0.0, distance)
 
 
+def _heading(a: FloatArray, b: FloatArray) -> float:
+    """The direction from a to b in the floor plane [rad]."""
+    return float(np.arctan2(b[1] - a[1], b[0] - a[0]))
+
+
 def base_drive(
     q: npt.ArrayLike,
     T_world_from: FloatArray,
@@ -88,8 +93,10 @@ def base_drive(
     """The base drives from one pose to the next, arm still, lamp off.
 
     A differential drive's turn on the spot, straight leg, turn ... through the ``via_xy_m`` points, then a
-    turn to the final heading. Every turn and leg starts and ends at rest within the base's speed and
-    acceleration limits (trapezoidal profiles).
+    turn to the final heading. A leg up to ``params.base_reverse_max_m`` long is driven backwards when facing
+    away from it needs less turning (before the leg, and after it to the next leg's or the final heading).
+    Every turn and leg starts and ends at rest within the base's speed and acceleration limits (trapezoidal
+    profiles).
     """
     prm = params or TimingParams()
     x0, y0, yaw0 = xy_yaw(T_world_from)
@@ -108,11 +115,25 @@ def base_drive(
         for s in _trapezoid_s(abs(d), prm.base_yaw_rate_rad_per_s, prm.base_yaw_accel_rad_per_s2, dt)[1:]:
             poses.append((x, y, yaw + math.copysign(s, d)))
 
-    for a, b in itertools.pairwise(pts):
+    legs = [(a, b) for a, b in itertools.pairwise(pts) if float(np.linalg.norm(b - a)) >= 1e-6]
+    for i, (a, b) in enumerate(legs):
         dist = float(np.linalg.norm(b - a))
-        if dist < 1e-6:
-            continue
-        turn_to(float(np.arctan2(b[1] - a[1], b[0] - a[0])))
+        heading = _heading(a, b)
+        if dist <= prm.base_reverse_max_m:
+            # Turning into the leg plus out of it: to the final heading, or to the next leg either way round.
+            ends = [yaw1]
+            if i + 1 < len(legs):
+                nxt = legs[i + 1]
+                ends = [_heading(*nxt)]
+                if float(np.linalg.norm(nxt[1] - nxt[0])) <= prm.base_reverse_max_m:
+                    ends.append(ends[0] + math.pi)
+
+            def turning(h: float, before: float = poses[-1][2], ends: list[float] = ends) -> float:
+                return abs(wrap_angle(h - before)) + min(abs(wrap_angle(e - h)) for e in ends)
+
+            if turning(heading + math.pi) < turning(heading) - 1e-9:
+                heading = wrap_angle(heading + math.pi)
+        turn_to(heading)
         yaw = poses[-1][2]
         for s in _trapezoid_s(dist, prm.base_speed_m_per_s, prm.base_accel_m_per_s2, dt)[1:]:
             p = a + (b - a) * (s / dist)
