@@ -71,6 +71,10 @@ def shadow_rounds(
 
     notes: list[str] = []
     shadow_s = 0.0
+    before = (robot, paths, predicted)
+    flown: list[tuple[JointTrajectory, _Stand, ShadowPass]] = []
+    rounds_flown = 0
+    boxes: tuple[ObstacleBox, ...] = ()
     for rnd in range(SHADOW_ROUNDS):
         if predicted.surface is None or predicted.surface_dose_j_per_m2 is None:
             break
@@ -81,6 +85,9 @@ def shadow_rounds(
                                    finish=rnd == SHADOW_ROUNDS - 1, short_margin=SHORT_MARGIN)  # fmt: skip
         notes += shadow.notes
         shadow_s += shadow.lamp_on_s
+        flown += shadow.motions
+        rounds_flown += bool(shadow.motions)
+        boxes = shadow.boxes or boxes
         added = None if apply_decay else _added_paths(robot, paths, shadow)
         robot, paths = shadow.robot, shadow.paths
         # The passes' dose on top of the plan's so far (the same lamp path's samples, each interval once); with
@@ -88,9 +95,43 @@ def shadow_rounds(
         predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=scene.occluder,
                                     apply_decay=apply_decay, paths=paths if added is None else added,
                                     prior=None if added is None else predicted)  # fmt: skip
+    if rounds_flown > 1 and before[0] is not None and robot is not None and predicted.surface is not None:
+        merged = _resequenced(before[0], flown, boxes, robot)
+        if merged is not None:  # every pass once, in one order along the floor: the same lamp-on motions
+            robot, paths, merged_note = merged
+            notes.append(merged_note)
+            added = None if apply_decay else _added_paths(before[0], before[1], ShadowAddition(
+                predicted.surface, robot, paths, [], shadow_s))  # fmt: skip
+            predicted, _, _ = dose_maps(lamp, grid, predicted.surface, required_dose_j_per_m2, occluder=scene.occluder,
+                                        apply_decay=apply_decay, paths=paths if added is None else added,
+                                        prior=None if added is None else before[2])  # fmt: skip
     if shadow_s > 0:
         notes.append(f"shadow passes: {shadow_s:.1f} s lamp-on in all")
     return ShadowRounds(predicted, robot, paths, notes, shadow_s)
+
+
+def _resequenced(
+    lanes: RobotPlan,
+    flown: list[tuple[JointTrajectory, _Stand, ShadowPass]],
+    boxes: tuple[ObstacleBox, ...],
+    rounds: RobotPlan,
+) -> tuple[RobotPlan, list[LampPath], str] | None:
+    """The passes of every round after the lanes in one floor order, or None (not shorter, or a move hits).
+
+    Each round appended its own drive round the table; here every pass is flown once, in one order along the
+    floor. The passes' own motions are unchanged (each starts and ends at rest at its own base pose), so the
+    dose they give is the rounds' dose; only the lamp-off moves between them differ.
+    """
+    from app.robot.fetch import lamp_path_from_trajectory
+
+    order = _in_floor_order(flown, _job_stands(lanes), lanes.trajectory.Ts_world_base[-1])
+    trajectory, blocked = _append(lanes.trajectory, order, list(boxes), first_index=len(lanes.parts))
+    old_s = float(rounds.trajectory.times_s[-1] - rounds.trajectory.times_s[0])
+    new_s = float(trajectory.times_s[-1] - trajectory.times_s[0])
+    if blocked or new_s >= old_s:
+        return None
+    note = f"shadow passes: the rounds' {len(flown)} passes flown in one floor order: job {old_s:.1f} → {new_s:.1f} s"
+    return dataclasses.replace(rounds, trajectory=trajectory), [lamp_path_from_trajectory(trajectory)], note
 
 
 def _added_paths(robot: RobotPlan | None, paths: list[LampPath], shadow: ShadowAddition) -> list[LampPath] | None:
@@ -121,6 +162,10 @@ class ShadowAddition(NamedTuple):
     notes: list[str]
     lamp_on_s: float
     """Lamp-on time of the shadow passes [s] (as executed by the robot when there is one)."""
+    motions: tuple[tuple[JointTrajectory, _Stand, ShadowPass], ...] = ()
+    """The passes the robot flies (timed arm motion, its base pose, the pass), in the order appended."""
+    boxes: tuple[ObstacleBox, ...] = ()
+    """The obstacles the passes and their lamp-off moves keep clear of."""
 
 
 def add_shadow_passes(
@@ -183,7 +228,7 @@ def add_shadow_passes(
     new_robot = dataclasses.replace(robot, trajectory=trajectory, notes=(*robot.notes, *notes))
     return ShadowAddition(
         dataclasses.replace(surface, unreachable=unreachable), new_robot, [lamp_path_from_trajectory(trajectory)],
-        notes, lamp_on,
+        notes, lamp_on, tuple(m for m in motions if all(m[2] is not b for b in blocked)), tuple(boxes),
     )  # fmt: skip
 
 
@@ -251,6 +296,19 @@ class _Stand:
         self.T_world_base = T_world_base
         self.in_collision = make_box_collision_checker(lamp_ik(), boxes, T_world_base) if boxes else (lambda q: False)
         self.ik = LampIk(kinematics(), collision=self.in_collision) if boxes else lamp_ik()
+        self._collision = self.in_collision if boxes else None
+        self._ik_fixed_torso: LampIk | None = None
+
+    @property
+    def ik_fixed_torso(self) -> LampIk:
+        """The same IK with the torso held along a path at its first waypoint's height (the arm alone moves)."""
+        from app.robot.fetch import kinematics
+        from app.robot.ik import IkParams, LampIk
+
+        if self._ik_fixed_torso is None:
+            params = IkParams(lock_torso_on_path=True)
+            self._ik_fixed_torso = LampIk(kinematics(), params=params, collision=self._collision)
+        return self._ik_fixed_torso
 
 
 def _fly(
@@ -265,28 +323,45 @@ def _fly(
     flown, dropped = [], []
     quick = lamp_ik()
     for p in passes:
+        best: tuple[float, tuple[int, int], JointTrajectory] | None = None
         for key, T in _stand_candidates(stands, p.waypoints.positions_m.mean(axis=0)):
             if not _holds(quick, T, p.waypoints.positions_m, p.waypoints.axes[0]):
                 continue  # this stand cannot hold the lamp there (a full solve would fail, slowly)
             if key not in built:
                 built[key] = _Stand(T, boxes)
-            try:
-                traj = time_lamp_path(built[key].ik, p.waypoints, T).trajectory  # type: ignore[arg-type]
-            except UnreachableError:
-                continue
-            flown.append((key, traj, built[key], p))
-            break
-        else:
+            fast = False
+            for ik in (built[key].ik, built[key].ik_fixed_torso):  # the torso held when it slows the pass
+                try:
+                    traj = time_lamp_path(ik, p.waypoints, T).trajectory  # type: ignore[arg-type]
+                except UnreachableError:
+                    continue
+                duration_s = float(traj.times_s[-1] - traj.times_s[0])
+                if best is None or duration_s < best[0]:
+                    best = (duration_s, key, traj)
+                fast = duration_s <= SLOW_PASS_FACTOR * p.duration_s + SLOW_PASS_RAMPS_S
+                if fast:
+                    break
+            if fast:
+                break  # the arm holds the pass's speed from here: no other stand can do much better
+        if best is None:
             dropped.append(p)
-    # One drive along each line of floor, starting with the line the base stands on, from where it stands.
-    here_line, here_s = _floor_order(robot.trajectory.Ts_world_base[-1], stands)
+        else:
+            flown.append((best[1], best[2], built[best[1]], p))
+    motions = [(m, st, p) for _, m, st, p in flown]
+    return _in_floor_order(motions, stands, robot.trajectory.Ts_world_base[-1]), dropped
 
-    def order(f: tuple) -> tuple[int, int, float]:
-        line, s = _floor_order(f[2].T_world_base, stands)
+
+def _in_floor_order(
+    motions: list[tuple[JointTrajectory, _Stand, ShadowPass]], stands: list[FloatArray], T_here: FloatArray
+) -> list[tuple[JointTrajectory, _Stand, ShadowPass]]:
+    """One drive along each line of floor, starting with the line the base stands on (T_here), from there."""
+    here_line, here_s = _floor_order(T_here, stands)
+
+    def order(m: tuple[JointTrajectory, _Stand, ShadowPass]) -> tuple[int, int, float]:
+        line, s = _floor_order(m[1].T_world_base, stands)
         return (0, line, abs(s - here_s)) if line == here_line else (1, line, s)
 
-    flown.sort(key=order)
-    return [(m, st, p) for _, m, st, p in flown], dropped
+    return sorted(motions, key=order)
 
 
 def _floor_order(T_world_base: FloatArray, stands: list[FloatArray]) -> tuple[int, float]:
@@ -300,6 +375,12 @@ def _floor_order(T_world_base: FloatArray, stands: list[FloatArray]) -> tuple[in
             return i, float(T_world_base[:2, 3] @ (S[:2, 0] / np.linalg.norm(S[:2, 0])))
     return len(stands), 0.0
 
+
+SLOW_PASS_FACTOR = 1.5
+SLOW_PASS_RAMPS_S = 1.0
+"""A pass the arm flies from a stand in more than this factor × its planned lamp-on time + this [s] (a joint's
+velocity limit caps its speed there: near a singular pose the slow torso follows the lamp) is also tried from
+the other stands that can hold it, and flown from the fastest (on the demo one pass took 36 s for 1.5 s)."""
 
 SLIDE_MAX_M = 0.8
 """Base moves along the same line of floor up to this long are driven with the arm in its initial pose [m]."""
