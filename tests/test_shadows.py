@@ -77,7 +77,7 @@ def test_never_brighter_than_exact_meshes_on_any_side(demo: Scene, d: float) -> 
 
     The survey round the table (app/job/scene.py DEMO_SURVEY_POSES) sees the table on every side of both: all
     5 × 4 + 12 points are checked (from the start pose alone 11–16 of them were hidden behind the objects).
-    Measured: worst +0.015 (the mug's −y side, beside its handle).
+    Measured: worst +0.020 (the mug's −y side, beside its handle).
     """
     exact = _exact(exact_raycasting_scene(demo))
     checked = 0
@@ -95,11 +95,11 @@ def test_lit_fraction_on_every_side_matches_exact_meshes(demo: Scene, d: float, 
     """Beam-weighted lit fraction on every side of the box and round the mug, against the exact meshes.
 
     With the survey from around the table the space no camera ray passed is only inside the objects, so the
-    far sides hold too. Measured (mesh − exact, TSDF truncation 10 mm): at 4 cm −0.009 … +0.005 (the issue's
-    ±0.02 band), at 2 cm −0.030 … +0.015 (±0.05 here; the issue's ±0.02 is missed by −0.021 … −0.030 on the
-    box's +x and ±y sides). From the start pose alone the far sides were −0.98 … −0.01 at 4 cm. Nearer the walls the
-    TSDF's faces fused from views at grazing incidence still stand out: 1 cm −0.121 … +0.012, 5 mm −0.230 …
-    +0.002 (docs/world.md).
+    far sides hold too. Measured (mesh − exact, TSDF truncation 10 mm): at 4 cm −0.009 … +0.006 (the issue's
+    ±0.02 band), at 2 cm −0.029 … +0.020 (±0.05 here; the issue's ±0.02 is missed by up to 0.009 on the box's
+    +x and ±y sides: its top edge stands 2–4 mm out). From the start pose alone the far sides were −0.98 … −0.01
+    at 4 cm. Nearer the walls the TSDF's faces fused from views at grazing incidence still stand out: 1 cm
+    −0.121 … +0.017, 5 mm −0.213 … +0.005 (docs/world.md).
     """
     exact = _exact(exact_raycasting_scene(demo))
     for name, points in _around(demo, d).items():
