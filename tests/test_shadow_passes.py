@@ -1,4 +1,4 @@
-"""Shadow passes (issue 13): a tilted pass's dose at the box's foot against exact geometry; unreachable points reported."""
+"""Shadow passes (issue 13): a tilted pass's dose at the box's foot against exact shadows; unreachable points shown."""
 
 from __future__ import annotations
 
@@ -25,14 +25,12 @@ def demo() -> Scene:
     return load_scene("demo")
 
 
-
-
 def _samples(points: np.ndarray) -> SurfaceSamples:
     return SurfaceSamples(points_m=points, normals=np.tile(UP, (len(points), 1)), area_m2=np.full(len(points), 2.5e-5))
 
 
 def test_tilted_pass_at_box_foot_matches_exact_line_integral(demo: Scene) -> None:
-    """The accumulator's dose of a planned tilted pass at the box's front foot is within 5 % of ∫E ds / v with exact shadows."""
+    """A planned tilted pass's dose at the box's front foot (accumulator) is within 5 % of ∫E ds / v, exact shadows."""
     p = demo.demo.params  # type: ignore[attr-defined]
     z = demo.demo.table_top_z_m  # type: ignore[attr-defined]
     x_wall = p.box_xy_m[0] - p.box_size_m[0] / 2
@@ -41,7 +39,8 @@ def test_tilted_pass_at_box_foot_matches_exact_line_integral(demo: Scene) -> Non
     surf = _samples(pts)
     lamp = load_lamp("seed-flashlight")
     plan = plan_shadow_passes(lamp, surf, np.zeros(len(pts)), 79.7, occluder=demo.occluder, up=UP)
-    assert plan.passes and not np.any(plan.unreachable)
+    assert plan.passes
+    assert not np.any(plan.unreachable)
     first = plan.passes[0]
     assert first.waypoints.axes[0][2] > -0.95, "the pass is tilted"
     acc = DoseAccumulator(lamp, surf, occluder=demo.occluder)
@@ -79,7 +78,8 @@ def test_inside_of_mug_is_reported_unreachable_not_hidden(demo: Scene) -> None:
     for sp in plan.passes:
         served[sp.served] = True
     # Every inner sample is either given a pass (seen through the opening from high up) or reported.
-    assert np.all(plan.unreachable[:8] | served[:8]) and not plan.unreachable[8]
+    assert np.all(plan.unreachable[:8] | served[:8])
+    assert not plan.unreachable[8]
     lost = int(plan.unreachable[:8].sum())
     # At least one inner sample is seen by no lamp pose (the mug's wall hides it). From the start pose alone
     # ≥ 2 were (the inside behind the camera-side wall was unseen, counted solid); with the survey round the
@@ -130,9 +130,23 @@ def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
     # The arm never enters the true objects (the scene's meshes, not the cloud's boxes the planner used): the
     # lamp-off moves between passes are checked too (unchecked they passed through the table: 0.0 m).
     assert _arm_clear_of_objects_m(plan, demo) > 0.03
+    # Every pass flown once, where the base is anyway: the passes beside the lanes' first side before it drives
+    # round the table's end, the others after the lanes on the second side — one change of side in the whole
+    # job (each round used to add its own drive round the table: 3).
+    tr = plan.robot.trajectory  # type: ignore[union-attr]
+    x_m = tr.Ts_world_base[:, 0, 3]
+    table_x_m = demo.demo.object("table_top").bounds_m[:, 0]  # type: ignore[attr-defined]
+    side = np.where(x_m < table_x_m[0], -1, np.where(x_m > table_x_m[1], 1, 0))
+    beside = side[side != 0]
+    assert int(np.sum(beside[1:] != beside[:-1])) == 1
+    lanes = len(plan.robot.parts)  # type: ignore[union-attr]
+    starts = np.flatnonzero(np.diff(tr.lamp_on.astype(int)) == 1) + 1
+    passes = [int(tr.part_index[i]) for i in starts if tr.part_index[i] >= lanes]
+    assert len(passes) == len(set(passes))  # a part index of its own each
     result = execute_job(plan, time_scale=math.inf, scene=demo).wait()
     v = result.executed.surface_verdict
-    assert v is not None and v.passed, v.to_dict()
+    assert v is not None
+    assert v.passed, v.to_dict()
     assert v.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
     lost = result.executed.surface.unreachable  # type: ignore[union-attr]
     # Reported, not hidden: the mug's inside and the scan's blind space that no lamp pose is known to see into
@@ -142,7 +156,7 @@ def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
 
 
 def test_shadow_passes_can_be_turned_off_and_the_shadows_then_fail(demo: Scene) -> None:
-    """shadow_passes=False (CLI --no-shadow-passes, the app's checkbox): lanes only, the object feet stay below D_req."""
+    """shadow_passes=False (CLI --no-shadow-passes, the app's checkbox): lanes only, object feet stay below D_req."""
     from app.job import JobRequest, plan_job
     from app.world.surface_helpers import auto_corners
 

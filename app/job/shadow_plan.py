@@ -95,12 +95,12 @@ def shadow_rounds(
         predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=scene.occluder,
                                     apply_decay=apply_decay, paths=paths if added is None else added,
                                     prior=None if added is None else predicted)  # fmt: skip
-    if rounds_flown > 1 and before[0] is not None and robot is not None and predicted.surface is not None:
+    if flown and before[0] is not None and robot is not None and predicted.surface is not None:
         merged = _resequenced(before[0], flown, boxes, robot)
-        if merged is not None:  # every pass once, in one order along the floor: the same lamp-on motions
-            robot, paths, merged_note = merged
+        if merged is not None:  # every pass once, where the base is anyway: the same lamp-on motions
+            robot, paths, merged_note, inserted = merged
             notes.append(merged_note)
-            added = None if apply_decay else _added_paths(before[0], before[1], ShadowAddition(
+            added = None if apply_decay or inserted else _added_paths(before[0], before[1], ShadowAddition(
                 predicted.surface, robot, paths, [], shadow_s))  # fmt: skip
             predicted, _, _ = dose_maps(lamp, grid, predicted.surface, required_dose_j_per_m2, occluder=scene.occluder,
                                         apply_decay=apply_decay, paths=paths if added is None else added,
@@ -115,23 +115,63 @@ def _resequenced(
     flown: list[tuple[JointTrajectory, _Stand, ShadowPass]],
     boxes: tuple[ObstacleBox, ...],
     rounds: RobotPlan,
-) -> tuple[RobotPlan, list[LampPath], str] | None:
-    """The passes of every round after the lanes in one floor order, or None (not shorter, or a move hits).
+) -> tuple[RobotPlan, list[LampPath], str, bool] | None:
+    """The passes of every round flown once, each line of floor's where the base is there anyway.
 
-    Each round appended its own drive round the table; here every pass is flown once, in one order along the
-    floor. The passes' own motions are unchanged (each starts and ends at rest at its own base pose), so the
-    dose they give is the rounds' dose; only the lamp-off moves between them differ.
+    Each round appended its own drive round the table after the lanes. Here the passes beside the lanes' first
+    side are flown before the base leaves that side (the lanes' turn round the table's end then starts from
+    where it did), the rest after the lanes in one floor order. The passes' own motions are unchanged (each
+    starts and ends at rest at its own base pose): only the lamp-off moves differ. None when that is not
+    shorter than the rounds' job or a lamp-off move of the new order hits something. The flag: whether passes
+    went in before the lanes' end (the dose must then be summed over the whole job again).
     """
     from app.robot.fetch import lamp_path_from_trajectory
+    from app.robot.trajectory import JointTrajectory
 
-    order = _in_floor_order(flown, _job_stands(lanes), lanes.trajectory.Ts_world_base[-1])
-    trajectory, blocked = _append(lanes.trajectory, order, list(boxes), first_index=len(lanes.parts))
+    stands = _job_stands(lanes)
+    tr = lanes.trajectory
+    obstacles = list(boxes)
+    cut = _first_turn(tr)
+    early = []
+    if cut is not None:
+        line = _floor_order(tr.Ts_world_base[cut], stands)[0]
+        early = [m for m in flown if _floor_order(m[1].T_world_base, stands)[0] == line]
+    late = [m for m in flown if all(m is not e for e in early)]
+    joined, k = tr, len(lanes.parts)
+    if early:
+        assert cut is not None
+        T_cut = tr.Ts_world_base[cut]
+        head, blocked = _append(tr.samples(0, cut + 1), _in_floor_order(early, stands, T_cut), obstacles,
+                                first_index=k)  # fmt: skip
+        if blocked:
+            return None
+        try:
+            back = _lamp_off_legs(head.q[-1], head.Ts_world_base[-1], early[-1][1], tr.q[cut], _Stand(T_cut, obstacles),
+                                  obstacles, part_index=-1)  # fmt: skip
+        except UnreachableError:
+            return None
+        joined, k = JointTrajectory.concatenate([head, *back, tr.samples(cut + 1)]), k + len(early)
+    trajectory, blocked = _append(joined, _in_floor_order(late, stands, tr.Ts_world_base[-1]), obstacles,
+                                  first_index=k)  # fmt: skip
     old_s = float(rounds.trajectory.times_s[-1] - rounds.trajectory.times_s[0])
     new_s = float(trajectory.times_s[-1] - trajectory.times_s[0])
     if blocked or new_s >= old_s:
         return None
-    note = f"shadow passes: the rounds' {len(flown)} passes flown in one floor order: job {old_s:.1f} → {new_s:.1f} s"
-    return dataclasses.replace(rounds, trajectory=trajectory), [lamp_path_from_trajectory(trajectory)], note
+    note = (f"shadow passes: the rounds' {len(flown)} passes flown once, {len(early)} before the base leaves the"
+            f" lanes' first side: job {old_s:.1f} → {new_s:.1f} s")  # fmt: skip
+    robot = dataclasses.replace(rounds, trajectory=trajectory)
+    return robot, [lamp_path_from_trajectory(trajectory)], note, bool(early)
+
+
+def _first_turn(trajectory: JointTrajectory) -> int | None:
+    """The sample where the job first ends a part at rest and the base drives off (the lanes' first side's end)."""
+    pi = trajectory.part_index
+    ends = np.flatnonzero((pi[:-1] >= 0) & (pi[1:] < 0))
+    for i in ends:
+        base_leaves = not np.allclose(trajectory.Ts_world_base[i], trajectory.Ts_world_base[-1], atol=1e-6)
+        if base_leaves and np.allclose(trajectory.qd[i], 0.0, atol=1e-6):
+            return int(i)
+    return None
 
 
 def _added_paths(robot: RobotPlan | None, paths: list[LampPath], shadow: ShadowAddition) -> list[LampPath] | None:
@@ -420,6 +460,51 @@ def _slide(
     return [raise_arm, base_drive(up, T_from, T_to)]
 
 
+def _lamp_off_legs(
+    q_prev: FloatArray,
+    T_prev: FloatArray,
+    stand_prev: _Stand | None,
+    q_to: FloatArray,
+    stand_to: _Stand,
+    boxes: list[ObstacleBox],
+    *,
+    part_index: int,
+) -> list[JointTrajectory]:
+    """The lamp-off moves from (q_prev, T_prev) to q_to at stand_to's base pose, every arm move checked.
+
+    A slide with the arm raised, or tuck, drive and untuck. Raises UnreachableError when no checked move gets
+    there.
+    """
+    from app.robot.base_route import base_route
+    from app.robot.checked_transfer import checked_transfer
+    from app.robot.fetch import kinematics
+    from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
+    from app.robot.transfers import base_drive
+
+    vlim = kinematics().velocity_limit
+    T0 = stand_to.T_world_base
+    legs = []
+    q_at = q_prev
+    moves = not np.allclose(T0, T_prev, atol=1e-6)
+    slide = _slide(q_prev, T_prev, T0, boxes, stand_prev) if moves else None
+    if slide is not None:
+        legs += slide
+        q_at = np.asarray(INITIAL_POSE, dtype=np.float64)
+    elif moves:
+        prev = stand_prev if stand_prev is not None else _Stand(T_prev, boxes)
+        legs.append(checked_transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, ik=prev.ik,
+                                     in_collision=prev.in_collision, part_index=-1, lift_to=False,
+                                     vias=(INITIAL_POSE,)))  # fmt: skip
+        route = base_route(T_prev, T0, boxes)
+        via = [b[:2, 3] for _, b in route[:-1]]
+        legs.append(base_drive(TUCK_POSE, T_prev, T0, via_xy_m=np.array(via) if via else None))
+        q_at = np.asarray(TUCK_POSE, dtype=np.float64)
+    legs.append(checked_transfer(q_at, q_to, T0, velocity_limit=vlim, ik=stand_to.ik,
+                                 in_collision=stand_to.in_collision, part_index=part_index,
+                                 vias=(INITIAL_POSE,)))  # fmt: skip
+    return legs
+
+
 def _append(
     trajectory: JointTrajectory,
     motions: list[tuple[JointTrajectory, _Stand, ShadowPass]],
@@ -432,46 +517,21 @@ def _append(
     Every lamp-off arm move is collision checked (:func:`app.robot.checked_transfer.checked_transfer`: direct,
     or lifted over); a pass that no checked move reaches is dropped and returned.
     """
-    from app.robot.base_route import base_route
-    from app.robot.checked_transfer import checked_transfer
-    from app.robot.fetch import kinematics
-    from app.robot.kinematics import INITIAL_POSE, TUCK_POSE
     from app.robot.trajectory import JointTrajectory, hold
-    from app.robot.transfers import base_drive
 
-    vlim = kinematics().velocity_limit
     out = [trajectory]
     dropped: list[ShadowPass] = []
     q_prev, T_prev = trajectory.q[-1], trajectory.Ts_world_base[-1]
     stand_prev: _Stand | None = None
     k = first_index
     for tr, stand, sp in motions:
-        T0 = tr.Ts_world_base[0]
-        legs = []
         try:
-            q_at = q_prev
-            moves = not np.allclose(T0, T_prev, atol=1e-6)
-            slide = _slide(q_prev, T_prev, T0, boxes, stand_prev) if moves else None
-            if slide is not None:
-                legs += slide
-                q_at = np.asarray(INITIAL_POSE, dtype=np.float64)
-            elif moves:
-                prev = stand_prev if stand_prev is not None else _Stand(T_prev, boxes)
-                legs.append(checked_transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, ik=prev.ik,
-                                             in_collision=prev.in_collision, part_index=-1, lift_to=False,
-                                             vias=(INITIAL_POSE,)))  # fmt: skip
-                route = base_route(T_prev, T0, boxes)
-                via = [b[:2, 3] for _, b in route[:-1]]
-                legs.append(base_drive(TUCK_POSE, T_prev, T0, via_xy_m=np.array(via) if via else None))
-                q_at = np.asarray(TUCK_POSE, dtype=np.float64)
-            legs.append(checked_transfer(q_at, tr.q[0], T0, velocity_limit=vlim, ik=stand.ik,
-                                         in_collision=stand.in_collision, part_index=k,
-                                         vias=(INITIAL_POSE,)))  # fmt: skip
+            legs = _lamp_off_legs(q_prev, T_prev, stand_prev, tr.q[0], stand, boxes, part_index=k)
         except UnreachableError:
             dropped.append(sp)
             continue
         out += legs
-        out.append(hold(tr.q[0], T0, SETTLE_S, part_index=k))
+        out.append(hold(tr.q[0], tr.Ts_world_base[0], SETTLE_S, part_index=k))
         out.append(dataclasses.replace(tr, part_index=np.full(tr.times_s.size, k)))
         q_prev, T_prev, stand_prev = tr.q[-1], tr.Ts_world_base[-1], stand
         k += 1

@@ -118,6 +118,14 @@ class JointTrajectory:
         """Duration [s]."""
         return float(self.times_s[-1] - self.times_s[0])
 
+    def samples(self, start: int, stop: int | None = None) -> JointTrajectory:
+        """Samples start … stop − 1 (times unchanged)."""
+        sl = slice(start, stop)
+        return JointTrajectory(
+            times_s=self.times_s[sl], q=self.q[sl], qd=self.qd[sl], Ts_world_base=self.Ts_world_base[sl],
+            lamp_on=self.lamp_on[sl], lamp_speed_m_per_s=self.lamp_speed_m_per_s[sl], part_index=self.part_index[sl],
+        )  # fmt: skip
+
     @staticmethod
     def concatenate(trajs: list[JointTrajectory]) -> JointTrajectory:
         """Join trajectories in order, shifting each to start one sample period after the previous ends."""
