@@ -422,17 +422,22 @@ SLOW_PASS_RAMPS_S = 1.0
 velocity limit caps its speed there: near a singular pose the slow torso follows the lamp) is also tried from
 the other stands that can hold it, and flown from the fastest (on the demo one pass took 36 s for 1.5 s)."""
 
+SLIDE_CHECK_M = 0.01
+"""A slide's arm pose is collision checked every this far along the drive [m]."""
+
 SLIDE_MAX_M = 0.8
-"""Base moves along the same line of floor up to this long are driven with the arm in its initial pose [m]."""
+"""Base moves along the same line of floor up to this long are driven without tucking the arm [m]."""
 
 
 def _slide(
     q_from: FloatArray, T_from: FloatArray, T_to: FloatArray, boxes: list[ObstacleBox], stand: _Stand | None
-) -> list[JointTrajectory] | None:
-    """A short drive along the base's own heading with the arm raised in its initial pose (no tuck), or None.
+) -> tuple[list[JointTrajectory], FloatArray] | None:
+    """A short drive along the base's own heading without tucking: (legs, the arm's pose), or None.
 
-    The arm's move to the initial pose is checked like every lamp-off move, and the raised arm at every 5 cm
-    of the drive; None when the move is not such a slide or anything hits.
+    The arm stays where the pass left it when it clears the obstacles all along the drive (checked every
+    SLIDE_CHECK_M, as the lanes hold the arm out over the table while the base drives); else it is raised to
+    its initial pose first (that move checked like every lamp-off move, the raised arm every SLIDE_CHECK_M).
+    None when the move is not such a slide or both hit.
     """
     from app.robot.base_placement import make_box_collision_checker
     from app.robot.checked_transfer import checked_transfer
@@ -444,20 +449,29 @@ def _slide(
     same_heading = float(T_from[:2, 0] @ T_to[:2, 0]) > 0.0  # a slide keeps the heading (not a U-turn's)
     if not (same_heading and _same_line(T_from, T_to, 0.01)) or np.linalg.norm(d) > SLIDE_MAX_M:
         return None
-    up = np.asarray(INITIAL_POSE, dtype=np.float64)
     ik = lamp_ik()
-    for t in np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(d) / 0.05)) + 1)):
-        T = T_from.copy()
-        T[:2, 3] += t * d
-        if boxes and make_box_collision_checker(ik, boxes, T)(up):
-            return None
+    along = np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(d) / SLIDE_CHECK_M)) + 1))
+
+    def clear(q: FloatArray) -> bool:
+        for t in along:
+            T = T_from.copy()
+            T[:2, 3] += t * d
+            if boxes and make_box_collision_checker(ik, boxes, T)(q):
+                return False
+        return True
+
+    if clear(q_from):
+        return [base_drive(q_from, T_from, T_to)], q_from
+    up = np.asarray(INITIAL_POSE, dtype=np.float64)
+    if not clear(up):
+        return None
     prev = stand if stand is not None else _Stand(T_from, boxes)
     try:
         raise_arm = checked_transfer(q_from, up, T_from, velocity_limit=kinematics().velocity_limit, ik=prev.ik,
                                      in_collision=prev.in_collision, part_index=-1, lift_to=False)  # fmt: skip
     except UnreachableError:
         return None
-    return [raise_arm, base_drive(up, T_from, T_to)]
+    return [raise_arm, base_drive(up, T_from, T_to)], up
 
 
 def _lamp_off_legs(
@@ -488,8 +502,8 @@ def _lamp_off_legs(
     moves = not np.allclose(T0, T_prev, atol=1e-6)
     slide = _slide(q_prev, T_prev, T0, boxes, stand_prev) if moves else None
     if slide is not None:
-        legs += slide
-        q_at = np.asarray(INITIAL_POSE, dtype=np.float64)
+        legs += slide[0]
+        q_at = slide[1]
     elif moves:
         prev = stand_prev if stand_prev is not None else _Stand(T_prev, boxes)
         legs.append(checked_transfer(q_prev, TUCK_POSE, T_prev, velocity_limit=vlim, ik=prev.ik,
