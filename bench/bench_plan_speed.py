@@ -3,9 +3,10 @@
 * ``app_plan``: ``plan_job`` in a warmed-up process (``warm_up(scene)`` ran, as the web app does at start),
   ``repeats`` times, each with the corners dragged 1 mm further along x (a supervisor's corner drag: no run
   repeats another's request): wall and CPU time (``time.process_time``, all threads of this process) of each,
-  and the CPU time of its parts (surface samples, robot side with the coverage plan and its dose checks,
-  predicted maps). Shadow passes off (``JobRequest(shadow_passes=False)``); once with the scene's occluder (the
-  mesh of the depth frames), once with the voxel occluder; then one plan with the shadow passes.
+  and the wall time of its parts (surface samples — on another thread beside the robot side —, robot side with
+  the coverage plan and its dose checks, predicted maps). Shadow passes off (``JobRequest(shadow_passes=False)``);
+  once with the scene's occluder (the mesh of the depth frames), once with the voxel occluder; then one plan with
+  the shadow passes.
 * ``cli``: ``uvbot plan --scene demo --corners auto ... --json`` in fresh processes, no execution, with and without
   ``--no-shadow-passes``: its ``planning_time_s`` and the whole run's wall and CPU time (user + system, from
   ``resource``). The first run of a new checkout (or after an edit of the scene's code) fills the scene cache
@@ -40,18 +41,22 @@ REPEATS = 3
 
 
 def _timed_parts() -> dict[str, float]:
-    """Wrap the plan's parts to add up their CPU time [s] (a dict filled while plan_job runs)."""
+    """Wrap the plan's parts to add up their wall time [s] (a dict filled while plan_job runs).
+
+    Wall, not CPU: the surface samples run on another thread beside the robot side, and the real surface's
+    dose map beside the grid's, so the process's CPU time within one part counts the others' too.
+    """
     import app.job.plan as plan_module
 
-    cpu: dict[str, float] = {}
+    wall: dict[str, float] = {}
 
     def wrap(name: str, fn):
         def timed(*args, **kwargs):
-            t0 = time.process_time()
+            t0 = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
-                cpu[name] = cpu.get(name, 0.0) + time.process_time() - t0
+                wall[name] = wall.get(name, 0.0) + time.perf_counter() - t0
 
         return timed
 
@@ -60,14 +65,14 @@ def _timed_parts() -> dict[str, float]:
     from app.job import robot_plan
 
     robot_plan.plan_robot = wrap("plan_robot (coverage, dose checks, sweep, IK, timing)", robot_plan.plan_robot)
-    return cpu
+    return wall
 
 
 def app_plan(scene: object, request: JobRequest, repeats: int = REPEATS) -> dict[str, object]:
-    cpu_parts = _timed_parts()
+    wall_parts = _timed_parts()
     runs = []
     for k in range(repeats):
-        cpu_parts.clear()
+        wall_parts.clear()
         dragged = dataclasses.replace(
             request, corners_world_m=request.corners_world_m + np.array([0.001 * (k + 1), 0.0, 0.0])
         )
@@ -77,7 +82,7 @@ def app_plan(scene: object, request: JobRequest, repeats: int = REPEATS) -> dict
             {
                 "wall_s": round(time.perf_counter() - w0, 3),
                 "cpu_s": round(time.process_time() - c0, 3),
-                "parts_cpu_s": {k: round(v, 3) for k, v in cpu_parts.items()},
+                "parts_wall_s": {k: round(v, 3) for k, v in wall_parts.items()},
                 "predicted_min_j_per_m2": round(plan.predicted.grid_verdict.min_dose_j_per_m2, 2),
                 "load_1min": round(os.getloadavg()[0], 2),
             }
