@@ -91,12 +91,12 @@ def test_long_leg_behind_the_base_is_driven_facing_it() -> None:
 
     prm = TimingParams()
     T0 = planar_pose(0.0, 0.0, 0.0)
-    T1 = planar_pose(-1.5, 0.0, 0.0)
+    T1 = planar_pose(-2.0, 0.0, 0.0)
     drive = base_drive(Q_A, T0, T1)
     yaw = np.arctan2(drive.Ts_world_base[:, 1, 0], drive.Ts_world_base[:, 0, 0])
     assert np.max(np.abs(yaw)) == pytest.approx(math.pi, abs=1e-6)
     half_turn_s = _drive_s(math.pi, prm.base_yaw_rate_rad_per_s, prm.base_yaw_accel_rad_per_s2)
-    expected = 2 * half_turn_s + _drive_s(1.5, prm.base_speed_m_per_s, prm.base_accel_m_per_s2)
+    expected = 2 * half_turn_s + _drive_s(2.0, prm.base_speed_m_per_s, prm.base_accel_m_per_s2)
     assert drive.times_s[-1] == pytest.approx(expected, abs=0.05)
     never = base_drive(Q_A, T0, planar_pose(-0.3, 0.0, 0.0), params=TimingParams(base_reverse_max_m=0.0))
     assert never.times_s[-1] == pytest.approx(

@@ -425,7 +425,7 @@ the other stands that can hold it, and flown from the fastest (on the demo one p
 SLIDE_CHECK_M = 0.01
 """A slide's arm pose is collision checked every this far along the drive [m]."""
 
-SLIDE_MAX_M = 0.8
+SLIDE_MAX_M = 1.5
 """Base moves along the same line of floor up to this long are driven without tucking the arm [m]."""
 
 

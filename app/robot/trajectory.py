@@ -47,10 +47,11 @@ class TimingParams:
     """Base acceleration [m/s²]: acc_lim_x of the Fetch's navigation profile (fetch_navigation move_base.yaml)."""
     base_yaw_accel_rad_per_s2: float = 0.8
     """Base angular acceleration [rad/s²]: acc_lim_theta of the same profile."""
-    base_reverse_max_m: float = 1.0
+    base_reverse_max_m: float = 1.5
     """A lamp-off drive leg this short or shorter is driven backwards when that turns the base less (a slide
-    back along the table: no half turn there and back, 8.8 s). The lanes reverse too; the Fetch's laser faces
-    forwards, so long legs are driven facing where the base goes [m]. 0: never backwards."""
+    back along the table: no half turn there and back, 8.8 s). The lanes reverse too, a table's length; the
+    Fetch's laser faces forwards, so longer legs are driven facing where the base goes [m]. 0: never
+    backwards."""
     max_joint_jump_rad: float = 0.25
     """Largest joint change between neighbouring dense IK samples before the path counts as needing a
     reconfiguration (which a lane cannot do) [rad, m]."""
