@@ -123,6 +123,99 @@ def _line_integral(
     return e.sum(axis=0) * (length / n)
 
 
+Line = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+"""A candidate pass: its two end points, the lamp's axis, the direction along it, ∫E ds at each point."""
+
+
+def _candidate_lines(
+    lamp: Lamp,
+    pts: FloatArray,
+    nrm: FloatArray,
+    occluder: Occluder | None,
+    up: FloatArray,
+    plane_axes: tuple[FloatArray, FloatArray],
+    boxes: list[ObstacleBox],
+    prm: ShadowPassParams,
+    reachable: Callable[[FloatArray, FloatArray], bool] | None,
+) -> list[Line]:
+    """Candidate lines round a group of points, each with its integral at the points.
+
+    At each standoff, elevation and azimuth round the group's centre: the lamp aimed at it, clear of the boxes
+    and held by the robot when ``reachable`` says so.
+    """
+    centre = pts.mean(axis=0)
+    e1, e2 = plane_axes
+    cands = []
+    for r in prm.standoff_m:
+        for beta in prm.elevations_rad:
+            for phi in np.linspace(0.0, 2 * np.pi, prm.n_azimuths, endpoint=False):
+                out = np.cos(phi) * e1 + np.sin(phi) * e2
+                across = np.cross(up, out)
+                lamp_c = centre + r * (np.cos(beta) * out + np.sin(beta) * up)
+                axis = (centre - lamp_c) / r
+                ext = (pts - centre) @ across
+                half = 0.5 * (ext.max() - ext.min()) + prm.overrun_m
+                mid = lamp_c + 0.5 * (ext.max() + ext.min()) * across
+                line = np.array([mid - half * across, mid + half * across])
+                samples = line[0] + np.linspace(0, 1, 9)[:, None] * (line[1] - line[0])
+                low = np.min((samples - centre) @ up) < prm.min_height_m
+                if low or not _clear(samples, boxes, prm.clearance_m):
+                    continue
+                if reachable is not None and not reachable(line, axis):
+                    continue
+                cands.append((line, axis, across, _line_integral(lamp, line, axis, pts, nrm, occluder, prm.step_m)))
+    return cands
+
+
+def _best_line(
+    cands: list[Line], todo: npt.NDArray[np.bool_], need: FloatArray, prm: ShadowPassParams
+) -> tuple[FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_]] | None:
+    """The line bringing the most samples to their target per second of lamp time, and the samples it serves.
+
+    Each sample's own speed brings it to its target (the pass then runs at ≤ that); a line serves its samples
+    down to some speed: most samples per second of lamp time wins. None when every line needs a speed below
+    the slowest.
+    """
+    best = None
+    for line, axis, across, integral in cands:
+        v_own = np.where(todo, integral / np.maximum(need, 1e-12), 0.0)
+        v_sorted = np.sort(v_own[v_own >= prm.min_speed_m_per_s])[::-1]
+        if v_sorted.size == 0:
+            continue
+        rate = np.arange(1, v_sorted.size + 1) * np.minimum(v_sorted, prm.max_speed_m_per_s)
+        j = int(np.argmax(rate))
+        score = float(rate[j] / np.linalg.norm(line[1] - line[0]))
+        if best is None or score > best[0]:
+            best = (score, line, axis, across, todo & (v_own >= v_sorted[j]))
+    return None if best is None else best[1:]
+
+
+def _trimmed_pass(
+    lamp: Lamp,
+    line: FloatArray,
+    axis: FloatArray,
+    across: FloatArray,
+    ok: npt.NDArray[np.bool_],
+    pts: FloatArray,
+    nrm: FloatArray,
+    occluder: Occluder | None,
+    prm: ShadowPassParams,
+) -> tuple[FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_]] | None:
+    """The line trimmed to the points it serves (their extent along it, plus the overrun), and what it gives.
+
+    (End points, axis, ∫E ds at each point, the served points); the whole line when the trimmed one misses
+    them; None when both do.
+    """
+    ext = (pts[ok] - line[0]) @ across
+    trimmed = np.array([line[0] + (ext.min() - prm.overrun_m) * across, line[0] + (ext.max() + prm.overrun_m) * across])
+    for candidate in (trimmed, line):
+        integral = _line_integral(lamp, candidate, axis, pts, nrm, occluder, prm.step_m)
+        served = ok & (integral > 0)
+        if np.any(served):
+            return candidate, axis, integral, served
+    return None
+
+
 def plan_shadow_passes(
     lamp: Lamp,
     surface: SurfaceSamples,
@@ -183,25 +276,7 @@ def plan_shadow_passes(
     for g in range(labels.max() + 1):
         idx = under[labels == g]
         pts, nrm = surface.points_m[idx], surface.normals[idx]
-        centre = pts.mean(axis=0)
-        cands = []
-        for r in prm.standoff_m:
-            for beta in prm.elevations_rad:
-                for phi in np.linspace(0.0, 2 * np.pi, prm.n_azimuths, endpoint=False):
-                    out = np.cos(phi) * e1 + np.sin(phi) * e2
-                    across = np.cross(up, out)
-                    lamp_c = centre + r * (np.cos(beta) * out + np.sin(beta) * up)
-                    axis = (centre - lamp_c) / r
-                    ext = (pts - centre) @ across
-                    half = 0.5 * (ext.max() - ext.min()) + prm.overrun_m
-                    mid = lamp_c + 0.5 * (ext.max() + ext.min()) * across
-                    line = np.array([mid - half * across, mid + half * across])
-                    samples = line[0] + np.linspace(0, 1, 9)[:, None] * (line[1] - line[0])
-                    if np.min((samples - centre) @ up) < prm.min_height_m or not _clear(samples, boxes, prm.clearance_m):
-                        continue
-                    if reachable is not None and not reachable(line, axis):
-                        continue
-                    cands.append((line, axis, across, _line_integral(lamp, line, axis, pts, nrm, occluder, prm.step_m)))
+        cands = _candidate_lines(lamp, pts, nrm, occluder, up, (e1, e2), boxes, prm, reachable)
         lit_by_any = np.zeros(idx.size, dtype=bool)
         for c in cands:
             lit_by_any |= c[3] > 0
@@ -211,47 +286,23 @@ def plan_shadow_passes(
             todo = (need > 0) & lit_by_any
             if not np.any(todo):
                 break
-            best = None
-            for line, axis, across, integral in cands:
-                # Each sample's own speed (the pass brings it to its target at ≤ that); the pass serves the
-                # samples down to some speed: most samples per second of lamp time wins.
-                v_own = np.where(todo, integral / np.maximum(need, 1e-12), 0.0)
-                v_sorted = np.sort(v_own[v_own >= prm.min_speed_m_per_s])[::-1]
-                if v_sorted.size == 0:
-                    continue
-                rate = np.arange(1, v_sorted.size + 1) * np.minimum(v_sorted, prm.max_speed_m_per_s)
-                j = int(np.argmax(rate))
-                score = float(rate[j] / np.linalg.norm(line[1] - line[0]))
-                if best is None or score > best[0]:
-                    best = (score, line, axis, across, todo & (v_own >= v_sorted[j]))
+            best = _best_line(cands, todo, need, prm)
             if best is None:  # the rest would need passes slower than the slowest
                 if not finish:
                     break  # left for a later round, planned on the dose these passes give
                 line, axis, across, integral = max(cands, key=lambda c: float(np.sum(todo & (c[3] > 0))))
                 if not np.any(todo & (integral > 0)):
                     break
-                best = (0.0, line, axis, across, todo & (integral > 0))  # at the slowest speed, again if need be
-            _, line, axis, across, ok = best
-            # Trimmed to the points it serves (their extent along the line, plus the overrun), then timed.
-            ext = (pts[ok] - line[0]) @ across
-            trimmed = np.array([line[0] + (ext.min() - prm.overrun_m) * across, line[0] + (ext.max() + prm.overrun_m) * across])
-            integral = _line_integral(lamp, trimmed, axis, pts, nrm, occluder, prm.step_m)
-            served = ok & (integral > 0)
-            if not np.any(served):  # the trimmed line misses them: the whole line
-                trimmed = line
-                integral = _line_integral(lamp, trimmed, axis, pts, nrm, occluder, prm.step_m)
-                served = ok & (integral > 0)
-                if not np.any(served):
-                    break
+                best = (line, axis, across, todo & (integral > 0))  # at the slowest speed, again if need be
+            timed = _trimmed_pass(lamp, *best, pts, nrm, occluder, prm)
+            if timed is None:
+                break
+            trimmed, axis, integral, served = timed
             v = float(np.clip(np.min(integral[served] / need[served]), prm.min_speed_m_per_s, prm.max_speed_m_per_s))
             dose[idx] += integral / v
-            passes.append(
-                ShadowPass(
-                    waypoints=LampWaypoints(positions_m=trimmed, axes=np.tile(axis, (2, 1)),
-                                            speed_m_per_s=np.array([v]), on_surface=np.array([True])),
-                    served=idx[served],
-                )  # fmt: skip
-            )
+            waypoints = LampWaypoints(positions_m=trimmed, axes=np.tile(axis, (2, 1)), speed_m_per_s=np.array([v]),
+                                      on_surface=np.array([True]))  # fmt: skip
+            passes.append(ShadowPass(waypoints=waypoints, served=idx[served]))
     notes = (
         f"shadow passes: {len(passes)} tilted pass(es), {sum(p.duration_s for p in passes):.1f} s lamp-on, for"
         f" {under.size} samples below D_req after the lanes; {int(unreachable.sum())} unreachable by light",
