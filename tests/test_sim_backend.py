@@ -10,8 +10,8 @@ import pytest
 from app.dose.lamp import Lamp, RadialProfile
 from app.robot.ik import LampIk
 from app.robot.kinematics import FetchKinematics
-from app.robot.sim_backend import SimParams, SimulatedFetch
 from app.robot.lamp_timing import time_lamp_path
+from app.robot.sim_backend import SimParams, SimulatedFetch
 from tests.test_timing import _boustrophedon
 
 
