@@ -16,4 +16,23 @@ import numba
 
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]  # pyright: ignore[reportPrivateImportUsage, reportAttributeAccessIssue]
 
-__all__ = ["numba"]
+__all__ = ["numba", "parallel_thread_safe"]
+
+
+def parallel_thread_safe() -> bool:
+    """Whether compiled parallel kernels may be launched from two threads at once.
+
+    OpenMP and TBB allow it; numba's own workqueue layer (the last resort, or NUMBA_THREADING_LAYER=workqueue)
+    does not, and aborts the process: then a plan runs its parts in turn.
+    """
+    try:
+        return numba.threading_layer() != "workqueue"
+    except ValueError:  # no parallel kernel ran yet: the layer numba will pick, OpenMP first
+        pass
+    if str(numba.config.THREADING_LAYER).lower() == "workqueue":  # pyright: ignore[reportAttributeAccessIssue]
+        return False
+    try:
+        from numba.np.ufunc import omppool  # noqa: F401
+    except ImportError:
+        return False
+    return True

@@ -66,3 +66,27 @@ def test_plan_raises_the_surfaces_error_before_the_robots(monkeypatch: pytest.Mo
     monkeypatch.setattr(plan_module, "surface_samples_3d", lambda scene, region: None)
     with pytest.raises(UnreachableError, match="no base pose"):
         plan_job(_Scene(), request)  # type: ignore[arg-type]
+
+
+def test_dose_maps_beside_each_other_or_in_turn_are_the_same(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The real surface's map filled beside the grid's equals the one filled in turn, bit for bit.
+
+    In turn: where parallel kernels may not run from two threads at once (``parallel_thread_safe`` false).
+    """
+    import app.job.maps as maps_module
+    from app.job.maps import dose_maps
+
+    plan = plan_job(
+        None, JobRequest(corners_world_m=CORNERS, reduction_percent=99.9, pathogen="ebola", use_robot=False)
+    )
+    grid = plan.predicted.grid
+    args = (plan.lamp, grid, grid, plan.required_dose_j_per_m2)
+    paths = [plan.planned_path, plan.planned_path]
+    beside, _, _ = dose_maps(*args, occluder=None, apply_decay=False, paths=paths)
+    monkeypatch.setattr(maps_module, "parallel_thread_safe", lambda: False)
+    in_turn, _, _ = dose_maps(*args, occluder=None, apply_decay=False, paths=paths)
+    assert beside.surface_dose_j_per_m2 is not None
+    assert in_turn.surface_dose_j_per_m2 is not None
+    assert np.array_equal(beside.grid_dose_j_per_m2, in_turn.grid_dose_j_per_m2)
+    assert np.array_equal(beside.surface_dose_j_per_m2, in_turn.surface_dose_j_per_m2)
+    assert np.array_equal(beside.surface_dose_j_per_m2, beside.grid_dose_j_per_m2)

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from app.compiled import parallel_thread_safe
 from app.dose.accumulator import DoseAccumulator
 from app.dose.irradiance import Occluder
 from app.dose.lamp import Lamp
@@ -68,8 +69,11 @@ def dose_maps(
 ) -> tuple[DoseMaps, DoseAccumulator, DoseAccumulator | None]:
     """The dose maps of lamp paths (on top of a prior run's dose), and the accumulators that hold them."""
     acc_grid, acc_surf = accumulators(lamp, grid, surface, occluder=occluder, apply_decay=apply_decay, prior=prior)
-    if acc_surf is None:
-        _add_paths(acc_grid, paths)
+    if acc_surf is None or not parallel_thread_safe():
+        for p in paths:
+            acc_grid.add_path(p)
+            if acc_surf is not None:
+                acc_surf.add_path(p)
     else:
         # The two maps share nothing but the (read-only) lamp and paths: the real surface's, with its shadow
         # tests, fills on the other core meanwhile. Each accumulator sums its cells in the same order as

@@ -99,12 +99,14 @@ class Scene:
 
         The mesh occluder of the demo's scan takes seconds to rebuild from the disk cache (its ray-casting
         structures); a plan needs it only for the real surface's dose map, at its end. Without depth frames
-        (the voxel occluder, quick once the voxels exist) nothing is started.
+        (the voxel occluder, quick once the voxels exist), or where parallel kernels may not run from two threads
+        at once (``app.compiled.parallel_thread_safe``), nothing is started.
         """
+        from app.compiled import parallel_thread_safe
         from app.job.background import Background
 
-        if self.depth_images_m is None:  # the voxel occluder: nothing slow to start
-            return
+        if self.depth_images_m is None or not parallel_thread_safe():  # the voxel occluder: nothing slow to start;
+            return  # a build from the depth frames runs parallel kernels, beside the plan's only where that is safe
         with _PREFETCH_LOCK:
             if "occluder" not in self.__dict__ and "_occluder_job" not in self.__dict__:
                 self.__dict__["_occluder_job"] = Background(self._build_occluder, name="uvbot-occluder")
