@@ -98,10 +98,9 @@ def shadow_rounds(
     if flown and before[0] is not None and robot is not None and predicted.surface is not None:
         merged = _resequenced(before[0], flown, boxes, robot)
         if merged is not None:  # every pass once, where the base is anyway: the same lamp-on motions
-            robot, paths, merged_note, inserted = merged
+            robot, paths, merged_note, added = merged
             notes.append(merged_note)
-            added = None if apply_decay or inserted else _added_paths(before[0], before[1], ShadowAddition(
-                predicted.surface, robot, paths, [], shadow_s))  # fmt: skip
+            added = None if apply_decay else added
             predicted, _, _ = dose_maps(lamp, grid, predicted.surface, required_dose_j_per_m2, occluder=scene.occluder,
                                         apply_decay=apply_decay, paths=paths if added is None else added,
                                         prior=None if added is None else before[2])  # fmt: skip
@@ -115,15 +114,19 @@ def _resequenced(
     flown: list[tuple[JointTrajectory, _Stand, ShadowPass]],
     boxes: tuple[ObstacleBox, ...],
     rounds: RobotPlan,
-) -> tuple[RobotPlan, list[LampPath], str, bool] | None:
+) -> tuple[RobotPlan, list[LampPath], str, list[LampPath]] | None:
     """The passes of every round flown once, each line of floor's where the base is there anyway.
 
     Each round appended its own drive round the table after the lanes. Here the passes beside the lanes' first
     side are flown before the base leaves that side (the lanes' turn round the table's end then starts from
     where it did), the rest after the lanes in one floor order. The passes' own motions are unchanged (each
     starts and ends at rest at its own base pose): only the lamp-off moves differ. None when that is not
-    shorter than the rounds' job or a lamp-off move of the new order hits something. The flag: whether passes
-    went in before the lanes' end (the dose must then be summed over the whole job again).
+    shorter than the rounds' job or a lamp-off move of the new order hits something.
+
+    Returns:
+        The robot plan, its lamp path, a note, and the lamp path the passes add to the lanes' (the stretch
+        inserted before the lanes' turn, and what follows the lanes' end): dosed on top of the lanes' dose,
+        that is the whole job's.
     """
     from app.robot.fetch import lamp_path_from_trajectory
     from app.robot.trajectory import JointTrajectory
@@ -138,6 +141,7 @@ def _resequenced(
         early = [m for m in flown if _floor_order(m[1].T_world_base, stands)[0] == line]
     late = [m for m in flown if all(m is not e for e in early)]
     joined, k = tr, len(lanes.parts)
+    added: list[LampPath] = []
     if early:
         assert cut is not None
         T_cut = tr.Ts_world_base[cut]
@@ -151,6 +155,11 @@ def _resequenced(
         except UnreachableError:
             return None
         joined, k = JointTrajectory.concatenate([head, *back, tr.samples(cut + 1)]), k + len(early)
+        resume = head.times_s.size + sum(b.times_s.size for b in back)  # the lanes' sample after the cut
+        # From the excursion's first sample to where the lanes resume. The lanes' own interval at the cut (one
+        # sample period at rest at the lanes' end, in their dose already) stands for the new one there, which
+        # rests at the same pose for as long; they differ by the turn's first 10 ms of motion from rest.
+        added.append(lamp_path_from_trajectory(joined.samples(cut + 1, resume + 1)))
     trajectory, blocked = _append(joined, _in_floor_order(late, stands, tr.Ts_world_base[-1]), obstacles,
                                   first_index=k)  # fmt: skip
     old_s = float(rounds.trajectory.times_s[-1] - rounds.trajectory.times_s[0])
@@ -160,7 +169,9 @@ def _resequenced(
     note = (f"shadow passes: the rounds' {len(flown)} passes flown once, {len(early)} before the base leaves the"
             f" lanes' first side: job {old_s:.1f} → {new_s:.1f} s")  # fmt: skip
     robot = dataclasses.replace(rounds, trajectory=trajectory)
-    return robot, [lamp_path_from_trajectory(trajectory)], note, bool(early)
+    if late:  # from the lanes' last sample on, as each round's addition
+        added.append(lamp_path_from_trajectory(trajectory.samples(joined.times_s.size - 1)))
+    return robot, [lamp_path_from_trajectory(trajectory)], note, added
 
 
 def _first_turn(trajectory: JointTrajectory) -> int | None:
