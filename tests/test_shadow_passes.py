@@ -149,10 +149,14 @@ def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
     assert v.passed, v.to_dict()
     assert v.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
     lost = result.executed.surface.unreachable  # type: ignore[union-attr]
-    # Reported, not hidden: the mug's inside and the scan's blind space that no lamp pose is known to see into
-    # (the mesh occluder counts space no camera ray passed as solid: ~470 cm², 7 % of the table, docs/world.md).
+    # What no flyable pass lights is reported apart (its area in the verdict, the mask on the samples). On the
+    # survey scan every real-surface sample of the demo table is now dosed: a pass the arm cannot fly is
+    # re-planned with another geometry (the mug's inside is reported in the test above, with samples of its
+    # own). From one pose the scan's blind space behind the objects was ~470 cm².
     assert lost is not None
-    assert 0 < v.unreachable_area_m2 < 0.06
+    area_m2 = float(np.sum(result.executed.surface.area_m2[lost & result.executed.surface.region_mask]))  # type: ignore[union-attr]
+    assert v.unreachable_area_m2 == pytest.approx(area_m2, abs=1e-9)
+    assert v.unreachable_area_m2 < 0.002
 
 
 def test_shadow_passes_can_be_turned_off_and_the_shadows_then_fail(demo: Scene) -> None:

@@ -258,6 +258,15 @@ def add_shadow_passes(
             dataclasses.replace(surface, unreachable=unreachable), None, [*paths, *extra], notes, sp.duration_s
         )
     motions, dropped = _fly(sp.passes, robot, boxes)
+    if dropped:  # their samples again, without lines like theirs: another geometry may be flyable
+        retry = _replan_unflown(lamp, surface, dose_j_per_m2, required_dose_j_per_m2, dropped, scene, region,
+                                robot, boxes, finish=finish, short_margin=short_margin)  # fmt: skip
+        if retry is not None:
+            more, dropped, lost = retry
+            unreachable |= lost
+            motions = _in_floor_order([*motions, *more], _job_stands(robot), robot.trajectory.Ts_world_base[-1])
+            notes.append(f"shadow passes: {len(more)} more pass(es) of other geometry for the samples of the ones"
+                         " the arm cannot fly")  # fmt: skip
     if motions:
         trajectory, blocked = _append(robot.trajectory, motions, boxes, first_index=len(robot.parts))
         flown = [m for m, _, p in motions if all(p is not b for b in blocked)]
@@ -281,6 +290,58 @@ def add_shadow_passes(
         dataclasses.replace(surface, unreachable=unreachable), new_robot, [lamp_path_from_trajectory(trajectory)],
         notes, lamp_on, tuple(m for m in motions if all(m[2] is not b for b in blocked)), tuple(boxes),
     )  # fmt: skip
+
+
+UNFLOWN_AXIS_RAD = np.deg2rad(20.0)
+UNFLOWN_MID_M = 0.05
+"""A re-planned pass avoids lines whose axis is within this of an unflyable pass's and whose middle is within
+this of its middle [rad, m]."""
+
+
+def _replan_unflown(
+    lamp: Lamp,
+    surface: SurfaceSamples,
+    dose_j_per_m2: FloatArray,
+    required_dose_j_per_m2: float,
+    dropped: list[ShadowPass],
+    scene: Scene,
+    region: Region,
+    robot: RobotPlan,
+    boxes: list[ObstacleBox],
+    *,
+    finish: bool,
+    short_margin: float,
+) -> tuple[list[tuple[JointTrajectory, _Stand, ShadowPass]], list[ShadowPass], npt.NDArray[np.bool_]] | None:
+    """Passes of other geometry for the samples of the passes the arm cannot fly, or None when none is found.
+
+    Planned on the dose before this round (those samples may then get a little more than they need), among
+    lines unlike the unflown ones (axis and middle). Returns the flown motions, the passes still unflyable and
+    the samples no such line lights.
+    """
+    served = np.zeros(surface.count, dtype=bool)
+    for p in dropped:
+        served[p.served] = True
+    dose = np.where(served, dose_j_per_m2, np.inf)  # only these samples are short
+    failed = [(p.waypoints.positions_m.mean(axis=0), p.waypoints.axes[0]) for p in dropped]
+    base = _within_reach(robot)
+
+    def reachable(line_m: FloatArray, axis: FloatArray) -> bool:
+        mid = line_m.mean(axis=0)
+        like = any(np.linalg.norm(mid - m) < UNFLOWN_MID_M and float(axis @ a) > np.cos(UNFLOWN_AXIS_RAD)
+                   for m, a in failed)  # fmt: skip
+        return not like and base(line_m, axis)
+
+    sp = plan_shadow_passes(
+        lamp, surface, dose, required_dose_j_per_m2, occluder=scene.occluder, up=region.plane.normal, boxes=boxes,
+        finish=finish, short_margin=short_margin, reachable=reachable,
+    )  # fmt: skip
+    if not sp.passes:
+        return None
+    more, still = _fly(sp.passes, robot, boxes)
+    if not more:
+        return None
+    lost = sp.unreachable & served
+    return more, still, lost
 
 
 def _job_stands(robot: RobotPlan) -> list[FloatArray]:
