@@ -17,7 +17,7 @@ from app.job.background import Background
 CORNERS = np.array([[0.50, -0.2, 0.72], [0.70, -0.2, 0.72], [0.70, 0.2, 0.72], [0.50, 0.2, 0.72]])
 
 
-def test_background_returns_or_raises_on_a_daemon_thread() -> None:
+def test_background_returns_or_raises_on_another_thread() -> None:
     job = Background(lambda a, b: a + b, 2, 3, name="t")
     assert job.result() == 5
     assert not job.failed()
@@ -31,7 +31,7 @@ def test_background_returns_or_raises_on_a_daemon_thread() -> None:
     assert bad.failed()
     with pytest.raises(CloudError, match="no points"):
         bad.result()
-    assert seen[0].daemon  # an interrupted caller does not wait for it at exit
+    assert not seen[0].daemon  # the process ends after it: native code is not cut off at exit
     assert seen[0] is not threading.current_thread()
 
 

@@ -2,8 +2,9 @@
 
 Only work that shares nothing mutable with what the caller does meanwhile is started this way (the real
 surface's samples, the scene's occluder, the real surface's dose map), so a plan is the same bit for bit as
-when it ran in turn. The thread is a daemon: an interrupted caller (Ctrl-C, SIGTERM) raises at once and the
-process ends without waiting for it.
+when it ran in turn. The thread is not a daemon: an interrupted caller (Ctrl-C, SIGTERM) raises at once, and
+the process ends once the work has (seconds): native code (Embree, OpenMP) cut off at exit made the exit status
+1 instead of 130 in about a third of interrupted ``uvbot plan`` runs.
 """
 
 from __future__ import annotations
@@ -16,13 +17,13 @@ T = TypeVar("T")
 
 
 class Background(Generic[T]):
-    """``fn(*args)`` running on a daemon thread; :meth:`result` waits for it and returns or raises what it did."""
+    """``fn(*args)`` running on another thread; :meth:`result` waits for it and returns or raises what it did."""
 
     def __init__(self, fn: Callable[..., T], *args: object, name: str = "uvbot-background") -> None:
-        """Start ``fn(*args)`` on a daemon thread called ``name``."""
+        """Start ``fn(*args)`` on a thread called ``name``."""
         self._value: T | None = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(fn, args), name=name, daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(fn, args), name=name, daemon=False)
         self._thread.start()
 
     def _run(self, fn: Callable[..., T], args: tuple[object, ...]) -> None:

@@ -99,14 +99,22 @@ class Scene:
 
         The mesh occluder of the demo's scan takes seconds to rebuild from the disk cache (its ray-casting
         structures); a plan needs it only for the real surface's dose map, at its end. Without depth frames
-        (the voxel occluder, quick once the voxels exist), or where parallel kernels may not run from two threads
-        at once (``app.compiled.parallel_thread_safe``), nothing is started.
+        (the voxel occluder, quick once the voxels exist), when the disk cache does not hold it (a whole build,
+        tens of seconds, runs in turn, where Ctrl-C stops it), or where parallel kernels may not run from two
+        threads at once (``app.compiled.parallel_thread_safe``), nothing is started.
         """
         from app.compiled import parallel_thread_safe
         from app.job.background import Background
 
         if self.depth_images_m is None or not parallel_thread_safe():  # the voxel occluder: nothing slow to start;
             return  # a build from the depth frames runs parallel kernels, beside the plan's only where that is safe
+        if self.camera_K is None or self.Ts_world_camera is None:
+            return
+        from app.job import scene_cache
+
+        key = scene_cache.key_of("mesh-occluder", *self.depth_images_m, self.camera_K, self.Ts_world_camera)
+        if not scene_cache.has(key):  # a whole build (tens of seconds): in turn, where Ctrl-C stops it
+            return
         with _PREFETCH_LOCK:
             if "occluder" not in self.__dict__ and "_occluder_job" not in self.__dict__:
                 self.__dict__["_occluder_job"] = Background(self._build_occluder, name="uvbot-occluder")

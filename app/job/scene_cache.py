@@ -96,6 +96,12 @@ def load(key: str) -> dict[str, npt.NDArray[Any]] | None:
         return None
 
 
+def has(key: str) -> bool:
+    """Whether something is stored under ``key`` (a cache turned off holds nothing)."""
+    d = cache_dir()
+    return d is not None and (d / f"{key}.npz").is_file()
+
+
 def store(key: str, arrays: dict[str, npt.ArrayLike]) -> None:
     """Store arrays under ``key`` (written aside, then renamed in: readers never see half a file)."""
     d = cache_dir()
