@@ -67,6 +67,16 @@ def test_out_of_reach_is_reported_not_skipped(ik):
         res.raise_if_failed()
 
 
+def test_fail_fast_stops_at_the_first_unreachable_waypoint(ik):
+    """fail_fast: the waypoints after the first failure are not solved and carry its reason (one entry each)."""
+    P = np.array([[0.55, 0.0, 1.02], [0.7, 0.0, 1.02], [1.2, 0.0, 1.02], [0.6, 0.0, 1.02]])
+    A = np.tile([0.0, 0.0, -1.0], (4, 1))
+    res = ik.solve_path(P, A, fail_fast=True)
+    assert res.q.shape == (4, 8)
+    assert list(res.success) == [True, True, False, False]  # the reachable last one is not tried
+    assert res.reason[2:] == ("reach", "reach")
+
+
 def test_behind_the_robot_fails_by_joint_limit(ik):
     """A target beside the shoulder but behind it is within arm length yet blocked by the pan limit."""
     _q, reason, ep, _ea = ik.solve_one([-0.35, 0.0, 1.2], [0.0, 0.0, -1.0])

@@ -436,21 +436,26 @@ def _fly(
     quick = lamp_ik()
     for p in passes:
         best: tuple[float, tuple[int, int], JointTrajectory] | None = None
+        slow_s = SLOW_PASS_FACTOR * p.duration_s + SLOW_PASS_RAMPS_S
+        tried_after_slow = 0
         for key, T in _stand_candidates(stands, p.waypoints.positions_m.mean(axis=0)):
+            if best is not None and tried_after_slow >= SLOW_PASS_MORE_STANDS:
+                break
             if not _holds(quick, T, p.waypoints.positions_m, p.waypoints.axes[0]):
                 continue  # this stand cannot hold the lamp there (a full solve would fail, slowly)
             if key not in built:
                 built[key] = _Stand(T, boxes)
+            tried_after_slow += best is not None
             fast = False
-            for ik in (built[key].ik, built[key].ik_fixed_torso):  # the torso held when it slows the pass
+            for ik in (built[key].ik, built[key].ik_fixed_torso):  # the torso held when the arm alone is slow
                 try:
-                    traj = time_lamp_path(ik, p.waypoints, T).trajectory  # type: ignore[arg-type]
+                    traj = time_lamp_path(ik, p.waypoints, T, fail_fast=True).trajectory  # type: ignore[arg-type]
                 except UnreachableError:
-                    continue
+                    break  # not from this stand (the held torso reaches less)
                 duration_s = float(traj.times_s[-1] - traj.times_s[0])
                 if best is None or duration_s < best[0]:
                     best = (duration_s, key, traj)
-                fast = duration_s <= SLOW_PASS_FACTOR * p.duration_s + SLOW_PASS_RAMPS_S
+                fast = duration_s <= slow_s
                 if fast:
                     break
             if fast:
@@ -488,11 +493,13 @@ def _floor_order(T_world_base: FloatArray, stands: list[FloatArray]) -> tuple[in
     return len(stands), 0.0
 
 
-SLOW_PASS_FACTOR = 1.5
-SLOW_PASS_RAMPS_S = 1.0
+SLOW_PASS_FACTOR = 3.0
+SLOW_PASS_RAMPS_S = 2.0
+SLOW_PASS_MORE_STANDS = 2
 """A pass the arm flies from a stand in more than this factor × its planned lamp-on time + this [s] (a joint's
-velocity limit caps its speed there: near a singular pose the slow torso follows the lamp) is also tried from
-the other stands that can hold it, and flown from the fastest (on the demo one pass took 36 s for 1.5 s)."""
+velocity limit caps its speed there: near a singular pose the slow torso follows the lamp; on the demo one
+pass took 36 s for 1.5 s) is tried with the torso held, and from up to this many more stands that can hold
+it (each a full IK and timing), and flown from the fastest. The ramps from and to rest are not slowness."""
 
 SLIDE_CHECK_M = 0.01
 """A slide's arm pose is collision checked every this far along the drive [m]."""

@@ -381,7 +381,12 @@ class LampIk:
         return q, "ok", ep, ea
 
     def solve_path(
-        self, positions_m: npt.ArrayLike, axes: npt.ArrayLike, *, q_start: npt.ArrayLike | None = None
+        self,
+        positions_m: npt.ArrayLike,
+        axes: npt.ArrayLike,
+        *,
+        q_start: npt.ArrayLike | None = None,
+        fail_fast: bool = False,
     ) -> IkResult:
         """Solve a sequence of lamp targets in the base frame, warm-starting each from the previous solution.
 
@@ -389,9 +394,12 @@ class LampIk:
             positions_m: Lamp face centres, shape (W, 3) [m], base frame.
             axes: Optical axes (pointing at the surface), shape (W, 3), base frame.
             q_start: Configuration to start from (default: cold start with several seeds).
+            fail_fast: Stop at the first waypoint without a solution; the ones after it are not solved and
+                carry its reason (a caller that only asks whether the whole path is reachable: each cold solve
+                after a failure costs seconds).
 
         Returns:
-            IkResult with one entry per waypoint; no waypoint is skipped.
+            IkResult with one entry per waypoint; no waypoint is skipped unless ``fail_fast``.
         """
         P = np.asarray(positions_m, dtype=np.float64)
         Ax = np.asarray(axes, dtype=np.float64)
@@ -411,6 +419,11 @@ class LampIk:
             reasons.append(r)
             if r == "ok":
                 q_prev, cold = q, False
+            elif fail_fast:
+                qs[i + 1 :] = q
+                reasons += [r] * (W - i - 1)
+                ep[i + 1 :], ea[i + 1 :] = ep[i], ea[i]
+                break
             else:
                 cold = True  # don't warm-start from a failed solution
         return IkResult(q=qs, success=ok, reason=tuple(reasons), position_error_m=ep, axis_error_rad=ea)

@@ -150,6 +150,7 @@ def time_lamp_path(
     q_start: npt.ArrayLike | None = None,
     params: TimingParams | None = None,
     part_index: int = 0,
+    fail_fast: bool = False,
 ) -> TimedPath:
     """IK and time-parameterize one part's lamp path (the base stands still at T_world_base).
 
@@ -160,6 +161,8 @@ def time_lamp_path(
         q_start: Warm start for the first waypoint (e.g. the previous part's last q); None = cold start.
         params: Timing settings.
         part_index: Written into the trajectory's part_index.
+        fail_fast: Give up at the first unreachable lamp sample (the error then names only the segments up to
+            it): for callers that try several base poses.
 
     Returns:
         TimedPath: the trajectory (lamp on throughout, starting and ending at rest), IK details, speed changes.
@@ -173,7 +176,7 @@ def time_lamp_path(
     P_w, A_w, seg_r = densify(rounded, prm.step_m)
     seg = seg_orig[seg_r]
     P_b, A_b = to_base(T_world_base, P_w, A_w)
-    res = ik.solve_path(P_b, A_b, q_start=q_start)
+    res = ik.solve_path(P_b, A_b, q_start=q_start, fail_fast=fail_fast)
     _raise_if_unreached(res, seg, part_index)
     P_w, A_w, seg_r, res = _refine_fast_stretches(ik, T_world_base, P_w, A_w, seg_r, res, prm.max_joint_jump_rad)
     seg = seg_orig[seg_r]
