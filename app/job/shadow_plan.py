@@ -71,9 +71,8 @@ def shadow_rounds(
 
     notes: list[str] = []
     shadow_s = 0.0
-    before = (robot, paths, predicted)
+    lanes_robot, lanes_predicted = robot, predicted  # the plan before any pass
     flown: list[tuple[JointTrajectory, _Stand, ShadowPass]] = []
-    rounds_flown = 0
     boxes: tuple[ObstacleBox, ...] = ()
     for rnd in range(SHADOW_ROUNDS):
         if predicted.surface is None or predicted.surface_dose_j_per_m2 is None:
@@ -86,7 +85,6 @@ def shadow_rounds(
         notes += shadow.notes
         shadow_s += shadow.lamp_on_s
         flown += shadow.motions
-        rounds_flown += bool(shadow.motions)
         boxes = shadow.boxes or boxes
         added = None if apply_decay else _added_paths(robot, paths, shadow)
         robot, paths = shadow.robot, shadow.paths
@@ -95,15 +93,15 @@ def shadow_rounds(
         predicted, _, _ = dose_maps(lamp, grid, shadow.surface, required_dose_j_per_m2, occluder=scene.occluder,
                                     apply_decay=apply_decay, paths=paths if added is None else added,
                                     prior=None if added is None else predicted)  # fmt: skip
-    if flown and before[0] is not None and robot is not None and predicted.surface is not None:
-        merged = _resequenced(before[0], flown, boxes, robot)
+    if flown and lanes_robot is not None and robot is not None and predicted.surface is not None:
+        merged = _resequenced(lanes_robot, flown, boxes, robot)
         if merged is not None:  # every pass once, where the base is anyway: the same lamp-on motions
             robot, paths, merged_note, added = merged
             notes.append(merged_note)
             added = None if apply_decay else added
             predicted, _, _ = dose_maps(lamp, grid, predicted.surface, required_dose_j_per_m2, occluder=scene.occluder,
                                         apply_decay=apply_decay, paths=paths if added is None else added,
-                                        prior=None if added is None else before[2])  # fmt: skip
+                                        prior=None if added is None else lanes_predicted)  # fmt: skip
     if shadow_s > 0:
         notes.append(f"shadow passes: {shadow_s:.1f} s lamp-on in all")
     return ShadowRounds(predicted, robot, paths, notes, shadow_s)
