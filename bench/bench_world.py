@@ -25,6 +25,7 @@ from app.world.demo_scene import build_demo_scene
 from app.world.depth_camera import (
     DepthCameraParams,
     T_world_camera_from_pan_tilt,
+    later_frames,
     render_depth,
     scan_frames,
     scan_scene,
@@ -61,24 +62,29 @@ def _lanes() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _demo_mesh_rates(scene, K, run, cpu_rates: dict[str, float]) -> dict[str, dict[str, float]]:
     """Rates of the mesh occluder of the demo's own scans: the start pose alone, and the survey round the table.
 
+    Each view held for the demo's frames per view, as ``load_scene("demo")`` scans (8: the fine TSDF settings).
+
     (app/job/scene.py; issue 13: less space left unseen, so fewer solid voxels.)
     """
-    from app.job.scene import DEMO_SURVEY_POSES, demo_camera_poses
+    from app.job.scene import DEMO_FRAMES_PER_VIEW, DEMO_SURVEY_POSES, demo_camera_poses
     from app.robot.kinematics import FetchKinematics
 
     demo_rates: dict[str, dict[str, float]] = {}
     for name, survey in (("start_pose", DEMO_SURVEY_POSES[:1]), ("survey", DEMO_SURVEY_POSES)):
-        Ts_demo = demo_camera_poses(FetchKinematics(), survey)
-        frames_demo = scan_frames(scene, Ts_demo, seed=0)
+        Ts_views = demo_camera_poses(FetchKinematics(), survey)
+        frames_demo = [*scan_frames(scene, Ts_views, seed=0), *later_frames(scene, Ts_views, DEMO_FRAMES_PER_VIEW)]
         depths_demo = [depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape)
                        for f in frames_demo]  # fmt: skip
+        Ts_demo = np.concatenate([Ts_views] * DEMO_FRAMES_PER_VIEW)
         c0 = time.process_time()
         occ_demo = occluder_from_depth(depths_demo, K, Ts_demo)
         build_cpu = time.process_time() - c0
         run(occ_demo)
         rate = max(run(occ_demo, f"mesh_{name}") for _ in range(2))
         demo_rates[name] = {
-            "views": len(Ts_demo),
+            "views": len(Ts_views),
+            "frames": len(Ts_demo),
+            "triangles": occ_demo.triangle_count + int(occ_demo.solid_triangles.shape[0]),
             "build_cpu_s": round(build_cpu, 2),
             "solid_voxels": int(occ_demo.solid_voxels[0].sum()),
             "solid_boxes": int(occ_demo.solid_boxes_m.shape[0]),

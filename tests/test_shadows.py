@@ -13,7 +13,12 @@ from app.world.mesh_occluder import MeshOccluder
 from tests.exact_demo import exact_raycasting_scene
 
 LAMP_HEIGHT_M = 0.30
-GRID = np.arange(-0.25, 0.2501, 0.01)
+GRID = np.arange(-0.25, 0.25 + 1e-9, 0.0025)
+"""Lamp positions ±0.25 m round the point, 2.5 mm apart. The lit fraction is an integral over the lamp's positions;
+on a 1 cm grid its quadrature alone is off by up to 0.02 (the exact meshes' fraction 5 mm from the box's +y wall:
+0.685 on 1 cm, 0.671 on 2.5 mm, 0.665 on 1.25 mm), and at 2 cm a whole row of lamps 5 cm out lies exactly on the
+shadow line of the box's 12 cm top edge (0.02 × 0.30 / 0.12 = 0.05): 0.022 of the beam decided by a tangent ray."""
+DISTANCES_M = (0.002, 0.005, 0.01, 0.02, 0.04)
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +68,17 @@ def _around(scene: Scene, d: float) -> dict[str, list[np.ndarray]]:
     }
 
 
+@pytest.fixture(scope="module")
+def lit_table(demo: Scene) -> dict[float, list[tuple[str, np.ndarray, float, float]]]:
+    """(side, point, ours, exact) lit fractions of every point round the box and the mug, by distance."""
+    exact = _exact(exact_raycasting_scene(demo))
+    return {
+        d: [(name, q, _lit_fraction(q, demo.occluder.visible), _lit_fraction(q, exact))
+            for name, points in _around(demo, d).items() for q in points]
+        for d in DISTANCES_M
+    }  # fmt: skip
+
+
 def _seen(scene: Scene, points: list[np.ndarray]) -> list[np.ndarray]:
     """The points the camera saw: a cloud point within 4 mm (table behind an object from the camera is not)."""
     from scipy.spatial import cKDTree
@@ -71,42 +87,34 @@ def _seen(scene: Scene, points: list[np.ndarray]) -> list[np.ndarray]:
     return [q for q, e in zip(points, dist, strict=True) if e < 0.004]
 
 
-@pytest.mark.parametrize("d", [0.002, 0.005, 0.01, 0.02, 0.04])
-def test_never_brighter_than_exact_meshes_on_any_side(demo: Scene, d: float) -> None:
+@pytest.mark.parametrize("d", DISTANCES_M)
+def test_never_brighter_than_exact_meshes_on_any_side(demo: Scene, lit_table, d: float) -> None:
     """On every side of the box and around the mug: never brighter than truth + 0.05.
 
     The survey round the table (app/job/scene.py DEMO_SURVEY_POSES) sees the table on every side of both: all
     5 × 4 + 12 points are checked (from the start pose alone 11–16 of them were hidden behind the objects).
-    Measured: worst +0.020 (the mug's −y side, beside its handle).
+    Measured: worst +0.025 (at 2 mm, the mug beside its handle).
     """
-    exact = _exact(exact_raycasting_scene(demo))
-    checked = 0
-    for name, points in _around(demo, d).items():
-        for point in _seen(demo, points):
-            truth = _lit_fraction(point, exact)
-            ours = _lit_fraction(point, demo.occluder.visible)
-            assert ours <= truth + 0.05, (name, d, point, ours, truth)
-            checked += 1
-    assert checked == 32, checked
+    seen = {tuple(q) for q in _seen(demo, [q for _, q, _, _ in lit_table[d]])}
+    assert len(seen) == 32, len(seen)
+    for name, point, ours, truth in lit_table[d]:
+        assert ours <= truth + 0.05, (name, d, point, ours, truth)
 
 
-@pytest.mark.parametrize(("d", "band"), [(0.02, 0.05), (0.04, 0.02)])
-def test_lit_fraction_on_every_side_matches_exact_meshes(demo: Scene, d: float, band: float) -> None:
-    """Beam-weighted lit fraction on every side of the box and round the mug, against the exact meshes.
+@pytest.mark.parametrize(("d", "band"), [(0.005, 0.05), (0.01, 0.05), (0.02, 0.02), (0.04, 0.02)])
+def test_lit_fraction_on_every_side_matches_exact_meshes(lit_table, d: float, band: float) -> None:
+    """Beam-weighted lit fraction on every side of the box and round the mug against the exact meshes: issue 13.
 
-    With the survey from around the table the space no camera ray passed is only inside the objects, so the
-    far sides hold too. Measured (mesh − exact, TSDF truncation 10 mm): at 4 cm −0.009 … +0.006 (the issue's
-    ±0.02 band), at 2 cm −0.029 … +0.020 (±0.05 here; the issue's ±0.02 is missed by up to 0.009 on the box's
-    +x and ±y sides: its top edge stands 2–4 mm out). From the start pose alone the far sides were −0.98 … −0.01
-    at 4 cm. Nearer the walls the TSDF's faces fused from views at grazing incidence still stand out: 1 cm
-    −0.121 … +0.017, 5 mm −0.213 … +0.005 (docs/world.md).
+    ±0.05 from 5 mm of the walls and ±0.02 from 2 cm.
+
+    The TSDF fuses the survey's 8 frames per view (their noise averaged) in 2 mm voxels with 3 mm truncation.
+    Measured (mesh − exact): 5 mm −0.045 … +0.017, 1 cm −0.031 … +0.013, 2 cm −0.005 … +0.015, 4 cm −0.001 …
+    +0.004; nearer, at 2 mm, −0.081 … +0.025 (the walls' faces stand up to 2 mm out near the top). With one frame
+    per view (4 mm voxels, 10 mm truncation, on a 1 cm lamp grid): 5 mm −0.21, 1 cm −0.12, 2 cm −0.029
+    (docs/world.md).
     """
-    exact = _exact(exact_raycasting_scene(demo))
-    for name, points in _around(demo, d).items():
-        for point in points:
-            truth = _lit_fraction(point, exact)
-            ours = _lit_fraction(point, demo.occluder.visible)
-            assert ours == pytest.approx(truth, abs=band), (name, d, point, ours, truth)
+    for name, point, ours, truth in lit_table[d]:
+        assert ours == pytest.approx(truth, abs=band), (name, d, point, ours, truth)
 
 
 def test_unseen_side_of_the_box_is_not_brighter_than_truth(demo: Scene) -> None:

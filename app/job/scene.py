@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import math
 import threading
 from functools import cached_property
@@ -30,6 +31,11 @@ DEMO_HEAD_TILT_RAD = 0.75
 """Head tilt for the demo scan (down towards the table) [rad]."""
 DEMO_CLOUD_VOXEL_M = 0.005
 """The demo scan's cloud is thinned by a voxel filter of this edge [m]."""
+DEMO_FRAMES_PER_VIEW = 8
+"""Depth frames the demo's camera streams at each view (0.27 s at the Carmine's 30 Hz), all fused into the mesh
+occluder: their noise averages out. The cloud keeps each view's first frame. With one frame per view, table
+points 5 mm from the box's walls came out up to 0.20 darker than the exact meshes, with 8 frames 0.045
+(docs/world.md, "Mesh occluder")."""
 DEMO_SURVEY_TORSO_M = 0.38
 """Torso lift of the survey poses other than the start [m]: a camera higher over the table sees the box's
 top and the far faces at less grazing incidence (a ray with no return frees no space)."""
@@ -60,7 +66,7 @@ class Scene:
     demo: DemoScene | None = None
     """The ``app.world.DemoScene`` ground truth when the scene is the demo."""
     Ts_world_camera: FloatArray | None = None
-    """Camera poses of the scan (V, 4, 4), when known."""
+    """Camera poses of the scan's depth images (one per image, a pose held for several frames repeats), when known."""
     viewpoint_m: FloatArray | None = None
     """Where the sensor stood: one position (3,), or every camera position of the scan (V, 3) [m]. Normals of
     the real surface are turned towards it (with several: towards the nearest camera that saw the point)."""
@@ -199,11 +205,13 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
         from app.robot.kinematics import FetchKinematics
         from app.world.cloud import Cloud
         from app.world.demo_scene import build_demo_scene
-        from app.world.depth_camera import DepthCameraParams, scan_frames
+        from app.world.depth_camera import DepthCameraParams, later_frames, scan_frames
         from app.world.mesh_occluder import depth_image_from_points
 
         demo = build_demo_scene()
-        key = scene_cache.key_of("demo-scan", seed, DEMO_SURVEY_POSES, DEMO_HEAD_TILT_RAD, DEMO_CLOUD_VOXEL_M)
+        key = scene_cache.key_of(
+            "demo-scan", seed, DEMO_SURVEY_POSES, DEMO_HEAD_TILT_RAD, DEMO_CLOUD_VOXEL_M, DEMO_FRAMES_PER_VIEW
+        )
         stored = scene_cache.load(key)
         if stored is not None and {"points_m", "frame", "source", "Ts", "K", "depths"} <= stored.keys():
             cloud = Cloud(
@@ -217,15 +225,18 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
             cloud = voxel_downsample(Cloud.concatenate([f.cloud_world() for f in frames]), DEMO_CLOUD_VOXEL_M)
             K = DepthCameraParams().K
             depths = tuple(
-                depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape) for f in frames
+                depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape)
+                for f in itertools.chain(frames, later_frames(demo, Ts, DEMO_FRAMES_PER_VIEW, seed=seed))
             )
+            Ts = np.concatenate([Ts] * DEMO_FRAMES_PER_VIEW)  # one pose per depth image
             arrays = {"points_m": cloud.points_m, "frame": np.array(cloud.frame), "source": np.array(cloud.source),
                       "Ts": Ts, "K": K, "depths": np.stack(depths)}  # fmt: skip
             if cloud.colors_rgb is not None:
                 arrays["colors_rgb"] = cloud.colors_rgb
             scene_cache.store(key, arrays)
         return Scene(
-            name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts, viewpoint_m=Ts[:, :3, 3].copy(),
+            name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts,
+            viewpoint_m=Ts[: len(Ts) // DEMO_FRAMES_PER_VIEW, :3, 3].copy(),
             depth_images_m=depths, camera_K=K,
         )  # fmt: skip
     path = Path(spec)

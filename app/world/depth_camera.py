@@ -10,7 +10,7 @@ the far side of depth edges (the projector's shadow), and a small random dropout
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -237,3 +237,28 @@ def scan_frames(
     Ts = np.asarray(Ts_world_camera, dtype=np.float64).reshape(-1, 4, 4)
     seeds = np.random.SeedSequence(seed).generate_state(len(Ts))
     return [render_depth(scene, T, camera=camera, seed=int(s)) for T, s in zip(Ts, seeds, strict=True)]
+
+
+def later_frames(
+    scene: DemoScene | Sequence[SceneObject],
+    Ts_world_camera: npt.ArrayLike,
+    frames_per_view: int,
+    *,
+    camera: DepthCameraParams | None = None,
+    seed: int = 0,
+) -> Iterator[DepthFrame]:
+    """The frames a streaming camera gives after :func:`scan_frames`' first one, while each view is held still.
+
+    A depth camera streams (the Carmine at 30 Hz): held at a view for ``frames_per_view`` frames, it returns the same
+    surfaces with fresh noise and dropout each frame. Frame k (k ≥ 1) of every view has its own seed, drawn from
+    (``seed``, k), so the first frames stay :func:`scan_frames`' own.
+
+    Yields:
+        Views' frames k = 1 … frames_per_view − 1, view by view within each k: (frames_per_view − 1)·V frames, one
+        round of views at a time (a frame takes 7 MB).
+    """
+    if frames_per_view < 1:
+        raise InputError(f"frames per view must be ≥ 1; got {frames_per_view}")
+    for k in range(1, frames_per_view):
+        k_seed = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+        yield from scan_frames(scene, Ts_world_camera, camera=camera, seed=k_seed)

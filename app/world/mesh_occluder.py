@@ -81,6 +81,14 @@ def depth_image_from_points(
     return depth.astype(np.float32)
 
 
+DECIMATE_ABOVE_TRIANGLES = 1_000_000
+"""A fused mesh with more triangles is simplified (quadric error, Garland and Heckbert) to 1/:data:`DECIMATE_FACTOR`."""
+DECIMATE_FACTOR = 6
+"""The demo's survey with 2 mm voxels fuses 3.25 M triangles, mostly on flat floor and table: at 1/6 its ray casting
+structures rebuild from the cache in a third of the time and the lit fraction next to the box and the mug is as
+close to the exact meshes (5 mm: −0.045 against −0.051 before; the quadrics average the noise on flat faces)."""
+
+
 def tsdf_mesh(
     depth_images_m: Sequence[npt.NDArray[np.float32]],
     K: FloatArray,
@@ -98,11 +106,12 @@ def tsdf_mesh(
         Ts_world_camera: Optical-frame poses, shape (V, 4, 4).
         voxel_m: TSDF voxel edge [m].
         trunc_m: Truncation distance of the signed distance [m]. With views from around an object (the demo's
-            survey) a face seen by one view at grazing incidence is behind another's within the truncation:
-            at 15 mm the faces stood 1–2 mm out and the box's top edge had a lip (table points 5 mm from the
-            walls up to 0.38 darker than the exact meshes, 1 cm: 0.28); at 10 mm 0.23 and 0.12. At 6 mm the
-            mug's 12 mm handle got holes (a foot beside it 0.19 brighter than the exact meshes); 8 mm measured
-            +0.028 there, 10 mm +0.015.
+            survey) a face seen by one view at grazing incidence is behind another's within the truncation, and
+            space just past an edge lies behind the face a far view saw: the faces stand out and the box's top
+            edge gets a lip. With one frame per view (its noise not averaged) 10 mm was the least that kept the
+            mug's 12 mm handle whole (at 6 mm it got holes: a foot beside it 0.19 brighter than the exact meshes),
+            and table points 5 mm from the walls came out up to 0.20 darker than the exact meshes. With 8 frames
+            per view, 2 mm voxels and 3 mm: 0.045, the handle whole (docs/world.md, "Mesh occluder").
         max_depth_m: Returns farther than this are ignored [m].
 
     Returns:
@@ -128,6 +137,8 @@ def tsdf_mesh(
         blocks = grid.compute_unique_block_coordinates(image, K_t, E, 1.0, max_depth_m, trunc_voxel_multiplier=mult)
         grid.integrate(blocks, image, K_t, E, 1.0, max_depth_m, mult)
     mesh = grid.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
+    if len(mesh.triangles) > DECIMATE_ABOVE_TRIANGLES:
+        mesh = mesh.simplify_quadric_decimation(len(mesh.triangles) // DECIMATE_FACTOR)
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.triangles, dtype=np.int32)
     if f.shape[0] == 0:
@@ -746,12 +757,38 @@ def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, s
     return origin, seg, status
 
 
+FINE_TSDF_FRAMES = 8
+"""Frames per camera pose from which the fine TSDF settings are used (:func:`tsdf_settings_m`)."""
+
+
+def frames_per_pose(Ts_world_camera: FloatArray) -> int:
+    """How many depth images the least-seen camera pose of a scan has (poses equal within 1 µm and 1 µrad)."""
+    Ts = np.asarray(Ts_world_camera, dtype=np.float64).reshape(-1, 16)
+    _, counts = np.unique(np.round(Ts * 1e6).astype(np.int64), axis=0, return_counts=True)
+    return int(counts.min())
+
+
+def tsdf_settings_m(Ts_world_camera: FloatArray) -> tuple[float, float]:
+    """(TSDF voxel edge, truncation) [m] for a scan: finer where every pose was held for several frames.
+
+    Measured on the demo (lit fraction of table points next to the box and the mug against the exact meshes,
+    tests/test_shadows.py): one frame per pose needs 10 mm of truncation to keep the mug's 12 mm handle whole
+    (4 mm voxels; table points 5 mm from the box 0.20 darker than the truth); 8 frames per pose average the
+    noise down so that 2 mm voxels and 3 mm hold the handle and resolve the walls and the top edge (0.045).
+    4 frames with those settings: 0.07.
+    """
+    if frames_per_pose(Ts_world_camera) >= FINE_TSDF_FRAMES:
+        return 0.002, 0.003
+    return 0.004, 0.010
+
+
 def occluder_from_depth(
     depth_images_m: Sequence[npt.NDArray[np.float32]],
     K: FloatArray,
     Ts_world_camera: FloatArray,
     *,
-    voxel_m: float = 0.004,
+    voxel_m: float | None = None,
+    trunc_m: float | None = None,
     near_m: float = 1.6,
 ) -> MeshOccluder:
     """The mesh occluder of a scan with known camera poses: TSDF surface plus the space seen only behind it.
@@ -759,14 +796,18 @@ def occluder_from_depth(
     Args:
         depth_images_m: One depth image per view, shape (H, W) [m], 0 where no return.
         K: Intrinsics, shape (3, 3) [px].
-        Ts_world_camera: Optical-frame poses, shape (V, 4, 4).
-        voxel_m: TSDF voxel edge [m].
+        Ts_world_camera: Optical-frame poses, shape (V, 4, 4) (a pose held for several frames repeats).
+        voxel_m: TSDF voxel edge [m]; by default :func:`tsdf_settings_m`'s.
+        trunc_m: TSDF truncation [m]; by default :func:`tsdf_settings_m`'s.
         near_m: Surfaces are fused, and space carved, from the returns nearer than this (the work space) [m].
     """
     from app.world.space_carving import occluded_voxels
 
     Ts = np.asarray(Ts_world_camera, dtype=np.float64).reshape(-1, 4, 4)
-    v, f = tsdf_mesh(depth_images_m, K, Ts, voxel_m=voxel_m, max_depth_m=near_m)
+    auto_voxel_m, auto_trunc_m = tsdf_settings_m(Ts)
+    v, f = tsdf_mesh(
+        depth_images_m, K, Ts, voxel_m=voxel_m or auto_voxel_m, trunc_m=trunc_m or auto_trunc_m, max_depth_m=near_m
+    )
     near = []
     for depth, T in zip(depth_images_m, Ts, strict=True):
         vv, uu = np.nonzero((depth > 0) & (depth < near_m))
