@@ -275,7 +275,7 @@ def warm_up(scene: Scene | None = None) -> None:
     """Load what the first plan would otherwise wait for (a server calls this at start).
 
     That is the pathogen table, the robot model and IK, the compiled beam kernel and, for a scene,
-    its world model.
+    its world model and the free floor.
     """
     import app.robot.lamp_timing  # TOPP-RA loads on import
     import app.robot.sweep
@@ -302,6 +302,7 @@ def warm_up(scene: Scene | None = None) -> None:
             axes=np.array([-up, -up]),
         )
         DoseAccumulator(lamp, lit, occluder=scene.occluder).add_path(lamp_path)
+        scene.floor_free(0.0, 0.0)  # the floor's k-d tree, built once per scene
     # One small lamp-only plan: the layout's linear program, the accumulator and the verdict run once (no
     # IK: the robot model is shared and a user's plan may start meanwhile).
     corners = np.array([[0.5, -0.1, 0.7], [0.7, -0.1, 0.7], [0.7, 0.1, 0.7], [0.5, 0.1, 0.7]])

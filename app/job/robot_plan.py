@@ -21,7 +21,7 @@ from app.planning.region import MIN_CORNER_SEPARATION_M, Region, make_region
 from app.planning.surface_grid import SurfaceOffset, region_grid
 from app.robot.base_route import base_route
 from app.robot.fetch import kinematics, lamp_ik, lamp_path_from_trajectory
-from app.world.obstacles import ObstacleBox, floor_free_from, obstacle_boxes
+from app.world.obstacles import ObstacleBox, obstacle_boxes
 
 if TYPE_CHECKING:  # the robot modules load pinocchio, TOPP-RA and ruckig: imported where first needed
     from app.robot.base_placement import BasePart
@@ -299,7 +299,7 @@ def _plan_sweeps(
     def in_collision_at(q: FloatArray, T_world_base: FloatArray) -> bool:
         return bool(boxes) and make_box_collision_checker(ik, boxes, T_world_base)(q)
 
-    floor_free = floor_free_from(scene.cloud.points_m) if scene is not None else None
+    floor_free = scene.floor_free if scene is not None else None
     failures = []
     for direction in (None, region.plane.T_world_plane[:3, 1]):
         # Lanes along the region's longest direction first, then across it (a patch in a long table's middle).
@@ -397,7 +397,7 @@ def _placed_parts(region: Region, scene: Scene | None, ctx: _PartContext) -> lis
         ctx.lamp.footprint_radius_m(params.height_m),
         ik=lamp_ik(),
         obstacles=ctx.boxes,
-        floor_free=(floor_free_from(scene.cloud.points_m) if scene is not None else None),
+        floor_free=(scene.floor_free if scene is not None else None),
         run_up_m=params.run_up_m,
         lane_extension_m=probe.overshoot_m + probe.run_up_m,
         check_part=ctx.check,

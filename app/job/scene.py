@@ -100,6 +100,20 @@ class Scene:
             with _PREFETCH_LOCK:
                 self.__dict__.pop("_occluder_job", None)
 
+    @cached_property
+    def _occluder_key_of_frames(self) -> str:
+        """The mesh occluder's disk-cache key: a hash of the depth frames (the demo's 64: 79 MB, 0.14 s), once."""
+        from app.job import scene_cache
+
+        return scene_cache.key_of("mesh-occluder", *(self.depth_images_m or ()), self.camera_K, self.Ts_world_camera)
+
+    @cached_property
+    def floor_free(self):
+        """``floor_free(x, y)`` for base placement, from the whole cloud (``app.world.obstacles.floor_free_from``)."""
+        from app.world.obstacles import floor_free_from
+
+        return floor_free_from(self.cloud.points_m)
+
     def prefetch_occluder(self) -> None:
         """Start building (or reading) the mesh occluder on another thread, unless it is built or started already.
 
@@ -118,7 +132,7 @@ class Scene:
             return
         from app.job import scene_cache
 
-        key = scene_cache.key_of("mesh-occluder", *self.depth_images_m, self.camera_K, self.Ts_world_camera)
+        key = self._occluder_key_of_frames
         if not scene_cache.has(key):  # a whole build (tens of seconds): in turn, where Ctrl-C stops it
             return
         with _PREFETCH_LOCK:
@@ -130,7 +144,7 @@ class Scene:
             from app.job import scene_cache
             from app.world.mesh_occluder import occluder_from_depth
 
-            key = scene_cache.key_of("mesh-occluder", *self.depth_images_m, self.camera_K, self.Ts_world_camera)
+            key = self._occluder_key_of_frames
             stored = scene_cache.load(key)
             occ = None
             if stored is not None:

@@ -82,10 +82,14 @@ class EndModel:
         lo, hi = np.minimum(p + step / 2, 0.0), p - step / 2
         t_hi = np.maximum(_time_to_stop_s(hi, speed_m_per_s, accel_m_per_s2), self.uncredited_s)
         dt = t_hi - np.maximum(_time_to_stop_s(lo, speed_m_per_s, accel_m_per_s2), self.uncredited_s)
-        # out[j] at q = p[0] + x[0] + j·step (scipy.signal's FFT convolution costs a second to import); a mirrored
-        # footprint's columns past the lane's line are those before it, so are their convolutions, bit for bit
-        columns = self.e_w_per_m2.T[: k + 1] if self._mirrored else self.e_w_per_m2.T
-        full = np.column_stack([np.convolve(dt, col) for col in columns])
+        # out[j] at q = p[0] + x[0] + j·step: every column convolved with dt at once by numpy's FFT (one column at a
+        # time, np.convolve took 0.14 s of a plan; scipy.signal costs a second to import); a mirrored footprint's
+        # columns past the lane's line are those before it, so are their convolutions
+        columns = self.e_w_per_m2[:, : k + 1] if self._mirrored else self.e_w_per_m2
+        n_full = dt.size + columns.shape[0] - 1
+        n_fft = 1 << (n_full - 1).bit_length()
+        spectrum = np.fft.rfft(dt, n_fft)[:, None] * np.fft.rfft(columns, n_fft, axis=0)
+        full = np.fft.irfft(spectrum, n_fft, axis=0)[:n_full]
         if self._mirrored:
             full = np.hstack([full, full[:, -2::-1]])
         q = p[0] + self.x_m[0] + np.arange(full.shape[0]) * step

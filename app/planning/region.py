@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -65,9 +66,9 @@ class Region:
     corners_world_m: FloatArray
     """The corners as given, shape (P, 3) [m]."""
 
-    @property
+    @cached_property
     def shape(self) -> Polygon:
-        """The polygon as a shapely geometry in plane coordinates."""
+        """The polygon as a shapely geometry in plane coordinates (built once: a plan asks for it ~50 times)."""
         return Polygon(self.polygon_uv_m)
 
     @property

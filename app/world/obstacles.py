@@ -6,6 +6,8 @@ Pure functions of point arrays (world frame, z up, floor at z = 0), so that any 
 from __future__ import annotations
 
 import dataclasses
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
 
 import numpy as np
@@ -59,16 +61,44 @@ def obstacle_boxes(points_m: FloatArray, polygon_world_m: FloatArray) -> list[Ob
             & np.all(near[:, :2] <= smax, axis=1)
         ]
         if len(above) > 20:
-            import open3d as o3d
-
-            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above))
-            labels = np.asarray(pc.cluster_dbscan(eps=0.03, min_points=10))
+            labels = _clusters(above)
             for lab in range(labels.max() + 1 if labels.size else 0):
                 c = above[labels == lab]
                 bmin, bmax = c.min(axis=0), c.max(axis=0)
                 bmin[2] = top_z
                 boxes.append(ObstacleBox(center_m=(bmin + bmax) / 2, size_m=np.maximum(bmax - bmin, 0.01)))
     return boxes
+
+
+_CLUSTERS: OrderedDict[bytes, npt.NDArray[np.int32]] = OrderedDict()
+"""The last few clusterings by the bytes' hash of the points clustered (a corner drag mostly keeps them)."""
+_CLUSTERS_LOCK = threading.Lock()
+
+
+def _clusters(points_m: FloatArray) -> npt.NDArray[np.int32]:
+    """DBSCAN labels of the points (eps 3 cm, 10 points; −1 noise), remembered for the same points, bit for bit.
+
+    Open3D's DBSCAN of the objects above the demo table takes 0.08–0.12 s; a plan after a corner drag clusters
+    the very same points (the table's extent comes from all its points, not from the corners).
+    """
+    import hashlib
+
+    import open3d as o3d
+
+    a = np.ascontiguousarray(points_m, dtype=np.float64)
+    key = hashlib.blake2b(f"{a.shape}".encode() + a.tobytes(), digest_size=20).digest()
+    with _CLUSTERS_LOCK:
+        if key in _CLUSTERS:
+            _CLUSTERS.move_to_end(key)
+            return _CLUSTERS[key]
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a))
+    labels = np.asarray(pc.cluster_dbscan(eps=0.03, min_points=10), dtype=np.int32)
+    labels.setflags(write=False)
+    with _CLUSTERS_LOCK:
+        _CLUSTERS[key] = labels
+        while len(_CLUSTERS) > 8:
+            _CLUSTERS.popitem(last=False)
+    return labels
 
 
 def floor_free_from(
