@@ -89,6 +89,35 @@ structures rebuild from the cache in a third of the time and the lit fraction ne
 close to the exact meshes (5 mm: −0.045 against −0.051 before; the quadrics average the noise on flat faces)."""
 
 
+FLOATER_MAX_EXTENT_M = 0.01
+"""A piece of the fused mesh connected to nothing and smaller than this in every direction is dropped [m]."""
+
+
+def _without_floaters(
+    v: FloatArray, f: npt.NDArray[np.int32], mesh: o3d.geometry.TriangleMesh, *, min_extent_m: float
+) -> npt.NDArray[np.int32]:
+    """The triangles of the connected pieces at least ``min_extent_m`` across in some direction.
+
+    With a truncation near the sensor's noise (3 mm on the demo's 8 frames per view), the noise leaves sign flips in
+    the distance field a few millimetres behind a surface: blobs and sheets under the table top (127 pieces of at
+    most 1 cm over the demo table, 4–13 mm below its top). A table point the surface samples put among them
+    (their height noisy too) starts its rays between two sheets and came out unlit (0 J/m², 12 such points): a
+    false shadow that cost a shadow pass each. A real object under 1 cm in every direction is below what the
+    sensor resolves at 1–1.5 m (3 mm noise per frame, 2 mm pixels); space no ray passed stays solid anyway.
+    """
+    cl, n, _ = mesh.cluster_connected_triangles()
+    label = np.asarray(cl, dtype=np.int64)
+    if label.size != f.shape[0] or len(n) <= 1:
+        return f
+    corners = v[f]
+    lo = np.full((len(n), 3), np.inf)
+    hi = np.full((len(n), 3), -np.inf)
+    np.minimum.at(lo, label, corners.min(axis=1))
+    np.maximum.at(hi, label, corners.max(axis=1))
+    keep = (hi - lo).max(axis=1) >= min_extent_m
+    return f[keep[label]]
+
+
 def tsdf_mesh(
     depth_images_m: Sequence[npt.NDArray[np.float32]],
     K: FloatArray,
@@ -140,7 +169,7 @@ def tsdf_mesh(
     if len(mesh.triangles) > DECIMATE_ABOVE_TRIANGLES:
         mesh = mesh.simplify_quadric_decimation(len(mesh.triangles) // DECIMATE_FACTOR)
     v = np.asarray(mesh.vertices, dtype=np.float64)
-    f = np.asarray(mesh.triangles, dtype=np.int32)
+    f = _without_floaters(v, np.asarray(mesh.triangles, dtype=np.int32), mesh, min_extent_m=FLOATER_MAX_EXTENT_M)
     if f.shape[0] == 0:
         raise CloudError("the depth frames fused into an empty surface (no returns within range?)")
     return v, _facing_cameras(v, f, Ts[:, :3, 3])
