@@ -25,7 +25,6 @@ from app.world.demo_scene import build_demo_scene
 from app.world.depth_camera import (
     DepthCameraParams,
     T_world_camera_from_pan_tilt,
-    later_frames,
     render_depth,
     scan_frames,
     scan_scene,
@@ -62,20 +61,17 @@ def _lanes() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _demo_mesh_rates(scene, K, run, cpu_rates: dict[str, float]) -> dict[str, dict[str, float]]:
     """Rates of the mesh occluder of the demo's own scans: the start pose alone, and the survey round the table.
 
-    Each view held for the demo's frames per view, as ``load_scene("demo")`` scans (8: the fine TSDF settings).
+    Each view held for the demo's frames per view, as ``load_scene("demo")`` scans (``held_view_depth_images``).
 
     (app/job/scene.py; issue 13: less space left unseen, so fewer solid voxels.)
     """
-    from app.job.scene import DEMO_FRAMES_PER_VIEW, DEMO_SURVEY_POSES, demo_camera_poses
+    from app.job.scene import DEMO_SURVEY_POSES, demo_camera_poses, held_view_depth_images
     from app.robot.kinematics import FetchKinematics
 
     demo_rates: dict[str, dict[str, float]] = {}
     for name, survey in (("start_pose", DEMO_SURVEY_POSES[:1]), ("survey", DEMO_SURVEY_POSES)):
         Ts_views = demo_camera_poses(FetchKinematics(), survey)
-        frames_demo = [*scan_frames(scene, Ts_views, seed=0), *later_frames(scene, Ts_views, DEMO_FRAMES_PER_VIEW)]
-        depths_demo = [depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape)
-                       for f in frames_demo]  # fmt: skip
-        Ts_demo = np.concatenate([Ts_views] * DEMO_FRAMES_PER_VIEW)
+        depths_demo, Ts_demo = held_view_depth_images(scene, Ts_views, K, scan_frames(scene, Ts_views, seed=0))
         c0 = time.process_time()
         occ_demo = occluder_from_depth(depths_demo, K, Ts_demo)
         build_cpu = time.process_time() - c0

@@ -202,6 +202,29 @@ def demo_camera_poses(kin, survey: tuple = DEMO_SURVEY_POSES) -> FloatArray:
     return np.stack(Ts)
 
 
+def held_view_depth_images(
+    demo: DemoScene, Ts_views: FloatArray, K: FloatArray, first_frames: list, *, seed: int = 0
+) -> tuple[tuple[npt.NDArray[np.float32], ...], FloatArray]:
+    """Depth images of every view held for :data:`DEMO_FRAMES_PER_VIEW` frames, and one camera pose per image.
+
+    Args:
+        demo: The scene the simulated camera sees.
+        Ts_views: The views' optical-frame poses, shape (V, 4, 4).
+        K: The camera's intrinsics [px].
+        first_frames: ``scan_frames(demo, Ts_views, seed=seed)``, the frames the cloud is made of.
+        seed: Seed of the sensor's noise.
+
+    Returns:
+        The V·frames depth images, the views' first frames first, and their poses (V·frames, 4, 4).
+    """
+    from app.world.depth_camera import later_frames
+    from app.world.mesh_occluder import depth_image_from_points
+
+    frames = itertools.chain(first_frames, later_frames(demo, Ts_views, DEMO_FRAMES_PER_VIEW, seed=seed))
+    depths = tuple(depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape) for f in frames)
+    return depths, np.concatenate([Ts_views] * DEMO_FRAMES_PER_VIEW)
+
+
 def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: int = 0) -> Scene:
     """``demo`` (the simulated room, seen by the simulated head camera) or a cloud file.
 
@@ -219,8 +242,7 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
         from app.robot.kinematics import FetchKinematics
         from app.world.cloud import Cloud
         from app.world.demo_scene import build_demo_scene
-        from app.world.depth_camera import DepthCameraParams, later_frames, scan_frames
-        from app.world.mesh_occluder import depth_image_from_points
+        from app.world.depth_camera import DepthCameraParams, scan_frames
 
         demo = build_demo_scene()
         key = scene_cache.key_of(
@@ -238,11 +260,7 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
             frames = scan_frames(demo, Ts, seed=seed)
             cloud = voxel_downsample(Cloud.concatenate([f.cloud_world() for f in frames]), DEMO_CLOUD_VOXEL_M)
             K = DepthCameraParams().K
-            depths = tuple(
-                depth_image_from_points(f.points_camera_m.reshape(-1, 3), K, f.depth_m.shape)
-                for f in itertools.chain(frames, later_frames(demo, Ts, DEMO_FRAMES_PER_VIEW, seed=seed))
-            )
-            Ts = np.concatenate([Ts] * DEMO_FRAMES_PER_VIEW)  # one pose per depth image
+            depths, Ts = held_view_depth_images(demo, Ts, K, frames, seed=seed)
             arrays = {"points_m": cloud.points_m, "frame": np.array(cloud.frame), "source": np.array(cloud.source),
                       "Ts": Ts, "K": K, "depths": np.stack(depths)}  # fmt: skip
             if cloud.colors_rgb is not None:

@@ -94,9 +94,9 @@ FLOATER_MAX_EXTENT_M = 0.01
 
 
 def _without_floaters(
-    v: FloatArray, f: npt.NDArray[np.int32], mesh: o3d.geometry.TriangleMesh, *, min_extent_m: float
-) -> npt.NDArray[np.int32]:
-    """The triangles of the connected pieces at least ``min_extent_m`` across in some direction.
+    mesh: o3d.geometry.TriangleMesh, *, min_extent_m: float
+) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+    """Vertices and the triangles of the mesh's connected pieces at least ``min_extent_m`` across in some direction.
 
     With a truncation near the sensor's noise (3 mm on the demo's 8 frames per view), the noise leaves sign flips in
     the distance field a few millimetres behind a surface: blobs and sheets under the table top (127 pieces of at
@@ -105,17 +105,19 @@ def _without_floaters(
     false shadow that cost a shadow pass each. A real object under 1 cm in every direction is below what the
     sensor resolves at 1–1.5 m (3 mm noise per frame, 2 mm pixels); space no ray passed stays solid anyway.
     """
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.triangles, dtype=np.int32)
     cl, n, _ = mesh.cluster_connected_triangles()
     label = np.asarray(cl, dtype=np.int64)
-    if label.size != f.shape[0] or len(n) <= 1:
-        return f
+    if len(n) <= 1:
+        return v, f
     corners = v[f]
     lo = np.full((len(n), 3), np.inf)
     hi = np.full((len(n), 3), -np.inf)
     np.minimum.at(lo, label, corners.min(axis=1))
     np.maximum.at(hi, label, corners.max(axis=1))
     keep = (hi - lo).max(axis=1) >= min_extent_m
-    return f[keep[label]]
+    return v, f[keep[label]]
 
 
 def tsdf_mesh(
@@ -168,8 +170,7 @@ def tsdf_mesh(
     mesh = grid.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
     if len(mesh.triangles) > DECIMATE_ABOVE_TRIANGLES:
         mesh = mesh.simplify_quadric_decimation(len(mesh.triangles) // DECIMATE_FACTOR)
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    f = _without_floaters(v, np.asarray(mesh.triangles, dtype=np.int32), mesh, min_extent_m=FLOATER_MAX_EXTENT_M)
+    v, f = _without_floaters(mesh, min_extent_m=FLOATER_MAX_EXTENT_M)
     if f.shape[0] == 0:
         raise CloudError("the depth frames fused into an empty surface (no returns within range?)")
     return v, _facing_cameras(v, f, Ts[:, :3, 3])
@@ -834,9 +835,9 @@ def occluder_from_depth(
 
     Ts = np.asarray(Ts_world_camera, dtype=np.float64).reshape(-1, 4, 4)
     auto_voxel_m, auto_trunc_m = tsdf_settings_m(Ts)
-    v, f = tsdf_mesh(
-        depth_images_m, K, Ts, voxel_m=voxel_m or auto_voxel_m, trunc_m=trunc_m or auto_trunc_m, max_depth_m=near_m
-    )
+    voxel_m = auto_voxel_m if voxel_m is None else voxel_m
+    trunc_m = auto_trunc_m if trunc_m is None else trunc_m
+    v, f = tsdf_mesh(depth_images_m, K, Ts, voxel_m=voxel_m, trunc_m=trunc_m, max_depth_m=near_m)
     near = []
     for depth, T in zip(depth_images_m, Ts, strict=True):
         vv, uu = np.nonzero((depth > 0) & (depth < near_m))
