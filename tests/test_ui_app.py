@@ -15,6 +15,7 @@ from viser import _messages
 from app import job
 from app.sensors.sim_bar import sensor_bar_on_region
 from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp
+from app.ui.ahead import _request_key
 from app.ui.session import Phase, PreviewAhead
 from app.world.demo_scene import DemoSceneParams
 from tests.app_runner import running_app
@@ -235,6 +236,54 @@ def test_preview_is_computed_before_the_click(ui: UvApp, tab: WsTab, monkeypatch
     assert set(calls) == {"uvbot-preview"}  # nothing computed in the click's callback
     expected = real_preview_path(ui.scene, ui.session.request())
     assert np.array_equal(shown[0].positions_m, expected.positions_m)
+
+
+def test_plan_is_made_before_the_click(ui: UvApp, tab: WsTab, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Placing the corners has the full plan made in the background; the click only draws it.
+
+    The plan the click shows is the core's plan of exactly that request (the same doses).
+    """
+    calls: list[tuple[str, bytes]] = []
+
+    def plan_job(scene, request):
+        calls.append((threading.current_thread().name, request.corners_world_m.tobytes()))
+        return real_plan_job(scene, request)
+
+    real_plan_job = job.plan_job
+    monkeypatch.setattr(job, "plan_job", plan_job)
+    _place_region(ui, tab)
+    # Another test may have planned these corners already (that plan is kept): drag one 2 mm, a new request.
+    ui.session.move_corner(0, ui.session.corners[0] + np.array([0.002, 0.0, 0.0]))
+    assert tab.wait_for(ui.session.plan_ready, timeout_s=120.0)
+    request = ui.session.request()
+    tab.click_button(ui.panel.gui_plan)
+    assert tab.wait_for(lambda: ui.session.phase == Phase.PLANNED, timeout_s=60.0), _notifications(tab)
+    final = [name for name, corners in calls if corners == request.corners_world_m.tobytes()]
+    assert final == ["uvbot-plan-ahead"]  # made once, ahead of the click, nothing in the click's callback
+    shown = ui.session.plan
+    assert shown is not None
+    fresh = real_plan_job(ui.scene, request)
+    assert np.array_equal(shown.predicted.grid_dose_j_per_m2, fresh.predicted.grid_dose_j_per_m2)
+    assert shown.predicted.surface_dose_j_per_m2 is not None and fresh.predicted.surface_dose_j_per_m2 is not None
+    np.testing.assert_allclose(shown.predicted.surface_dose_j_per_m2, fresh.predicted.surface_dose_j_per_m2, atol=1e-9)
+    assert shown.planned_duration_s == fresh.planned_duration_s
+
+
+def test_moving_a_corner_cancels_the_plan_in_flight(ui: UvApp, tab: WsTab) -> None:
+    """A corner moved while the old corners' plan is being made: that plan stops, the new one is made."""
+    _place_region(ui, tab)
+    ui.session.move_corner(1, ui.session.corners[1] + np.array([0.003, 0.0, 0.0]))  # not planned by another test
+    ahead = ui.session._plans  # noqa: SLF001 - the web app's look-ahead, watched from outside
+    before = ahead.cancelled
+    old = ui.session.request()
+    key = _request_key(old)
+    assert tab.wait_for(lambda: ahead._busy is not None and ahead._busy[0] == key or ahead.ready(old), timeout_s=30.0)  # noqa: SLF001
+    if ahead.ready(old):
+        pytest.skip("the machine planned the region before the corner could move")
+    ui.session.move_corner(0, ui.session.corners[0] + np.array([0.01, 0.0, 0.0]))
+    assert tab.wait_for(ui.session.plan_ready, timeout_s=120.0)
+    assert ahead.cancelled == before + 1
+    assert not ahead.ready(old)
 
 
 def test_preview_ahead_keeps_only_the_latest_request() -> None:

@@ -11,6 +11,7 @@ import threading
 import numpy as np
 import numpy.typing as npt
 
+from app.cancel import raise_if_cancelled
 from app.dose.beam_kernel import accumulate, cone_candidates, lit_candidates, merge_starts, step_bounds_of
 from app.dose.irradiance import FloatArray, Occluder
 from app.dose.lamp import Lamp
@@ -202,6 +203,7 @@ class DoseAccumulator:
             w = w * self.lamp.power_factor(t0[gs][seg] + frac * g_dt[seg])
             w[one] = np.add.reduceat(dt * self.lamp.power_factor(t0 + dt / 2), gs)[seg[one]]
         for start in range(0, seg.size, _CHUNK):
+            raise_if_cancelled()  # a plan computed ahead of the click whose request changed stops here
             sl = slice(start, start + _CHUNK)
             self._add_chunk(pos[sl], ax[sl], step[sl], axis_step[sl], w[sl])
 

@@ -9,6 +9,7 @@ the process ends once the work has (seconds): native code (Embree, OpenMP) cut o
 
 from __future__ import annotations
 
+import contextvars
 import threading
 from collections.abc import Callable
 from typing import Generic, TypeVar
@@ -23,7 +24,11 @@ class Background(Generic[T]):
         """Start ``fn(*args)`` on a thread called ``name``."""
         self._value: T | None = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(fn, args), name=name, daemon=False)
+        # In a copy of the caller's context: a cancellable caller's event (app.cancel) reaches the work too.
+        context = contextvars.copy_context()
+        self._thread = threading.Thread(
+            target=context.run, args=(self._run, fn, args), name=name, daemon=False
+        )
         self._thread.start()
 
     def _run(self, fn: Callable[..., T], args: tuple[object, ...]) -> None:

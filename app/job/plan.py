@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from app.cancel import raise_if_cancelled
 from app.dose.accumulator import DoseAccumulator
 from app.dose.irradiance import Occluder
 from app.dose.lamp import Lamp
@@ -116,6 +117,7 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         else None
     )
     try:
+        raise_if_cancelled()
         coverage, robot, paths, robot_notes = plan_robot(
             region,
             lamp,
@@ -132,6 +134,7 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         _surface_and_occluder(scene, surface_job)  # their errors came first before: they still do
         raise
     surface3d, occluder = _surface_and_occluder(scene, surface_job)
+    raise_if_cancelled()
     notes = list(robot_notes)
     for c in coverage:
         notes += [n for n in c.speed_notes if "paper rule" not in n]

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from app.cancel import raise_if_cancelled
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.dose.verdict import judge
@@ -75,6 +76,7 @@ def shadow_rounds(
     flown: list[tuple[JointTrajectory, _Stand, ShadowPass]] = []
     boxes: tuple[ObstacleBox, ...] = ()
     for rnd in range(SHADOW_ROUNDS):
+        raise_if_cancelled()
         if predicted.surface is None or predicted.surface_dose_j_per_m2 is None:
             break
         if judge(predicted.surface, predicted.surface_dose_j_per_m2, required_dose_j_per_m2 * SHORT_MARGIN).passed:
@@ -437,6 +439,7 @@ def _fly(
         slow_s = SLOW_PASS_FACTOR * p.duration_s + SLOW_PASS_RAMPS_S
         tried_after_slow = 0
         for key, T in _stand_candidates(stands, p.waypoints.positions_m.mean(axis=0)):
+            raise_if_cancelled()  # IK from each stand: seconds in all
             if best is not None and tried_after_slow >= SLOW_PASS_MORE_STANDS:
                 break
             if not _holds(quick, T, p.waypoints.positions_m, p.waypoints.axes[0]):

@@ -26,94 +26,13 @@ from app.history.station import Station
 from app.job.interlocks import AreaMonitor, InterlockGuard, InterlockParams
 from app.lamp_path import LampPath
 from app.planning.coverage import CoverageParams, SpeedRule
+from app.ui.ahead import PlanAhead, PreviewAhead
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 SPEED_CHOICES = (1.0, 5.0, 20.0)
 """The simulated robot's speed-ups a supervisor may pick to watch a job (a real robot always runs at ×1)."""
-
-
-def _request_key(request: job.JobRequest) -> tuple:
-    """A hashable value equal for equal requests (arrays by shape and bytes)."""
-    return tuple(
-        (f.name, (v.shape, v.tobytes()) if isinstance(v, np.ndarray) else v)
-        for f in dataclasses.fields(request)
-        for v in (getattr(request, f.name),)
-    )
-
-
-class PreviewAhead:
-    """The lanes' preview of the latest request, computed in a background thread before "Plan path" is clicked.
-
-    The corners and the menu are set before the click; the preview depends on nothing else, so the click
-    finds it ready (or waits for the one in flight) instead of spending ~0.1 s on it. Only the latest
-    request is kept; a failed preview is not kept (the click then computes it and reports the error).
-    """
-
-    def __init__(self, compute: Callable[[job.JobRequest], LampPath]) -> None:
-        """Start the worker; ``compute(request)`` makes a preview."""
-        self._compute = compute
-        self._cond = threading.Condition()
-        self._wanted: tuple[tuple, job.JobRequest] | None = None
-        self._busy: tuple | None = None
-        self._done: tuple[tuple, LampPath] | None = None
-        self._closed = False
-        threading.Thread(target=self._loop, name="uvbot-preview", daemon=True).start()
-
-    def want(self, request: job.JobRequest) -> None:
-        """Compute the preview of this request next (a request already done or in flight is not redone)."""
-        key = _request_key(request)
-        with self._cond:
-            if key in (self._busy, self._done[0] if self._done else None):
-                return
-            self._wanted = (key, request)
-            self._cond.notify_all()
-
-    def take(self, request: job.JobRequest, timeout_s: float = 30.0) -> LampPath | None:
-        """The preview of this request if it is ready, queued or in flight (waited for), else None.
-
-        The wait is never longer than computing it afresh would be (the one in flight finishes first), so
-        it is generous: the survey's 940 000-point demo cloud takes ~1.8 s for its first preview, more when
-        the machine is busy drawing it.
-        """
-        key = _request_key(request)
-
-        def pending() -> bool:
-            return self._busy == key or (self._wanted is not None and self._wanted[0] == key)
-
-        with self._cond:
-            self._cond.wait_for(lambda: not pending(), timeout=timeout_s)
-            return self._done[1] if self._done is not None and self._done[0] == key else None
-
-    def ready(self, request: job.JobRequest) -> bool:
-        """Whether the preview of this request is computed (a click now only shows it)."""
-        with self._cond:
-            return self._done is not None and self._done[0] == _request_key(request)
-
-    def close(self) -> None:
-        """Stop the worker."""
-        with self._cond:
-            self._closed = True
-            self._cond.notify_all()
-
-    def _loop(self) -> None:
-        while True:
-            with self._cond:
-                self._cond.wait_for(lambda: self._closed or self._wanted is not None)
-                if self._closed or self._wanted is None:
-                    return
-                (key, request), self._wanted = self._wanted, None
-                self._busy = key
-            try:
-                done: tuple[tuple, LampPath] | None = (key, self._compute(request))
-            except Exception:  # the click computes it again and reports the error
-                done = None
-            with self._cond:
-                self._busy = None
-                if done is not None:
-                    self._done = done
-                self._cond.notify_all()
 
 
 class Phase(str, enum.Enum):
@@ -240,6 +159,7 @@ class Session:
         """(start, end) of the last execution on the monotonic clock [s] (end = nan while it runs)."""
         self.live_pushes = 0
         self._previews = PreviewAhead(lambda request: job.preview_path(scene, request))
+        self._plans: PlanAhead[job.JobPlan] = PlanAhead(lambda request: job.plan_job(scene, request))
         self._stop_ticker = threading.Event()
         self._ticker = threading.Thread(target=self._tick_loop, name="uvbot-live", daemon=True)
         self._ticker.start()
@@ -263,6 +183,7 @@ class Session:
         self._stop_ticker.set()
         self._ticker.join(timeout=2.0)
         self._previews.close()
+        self._plans.close()
 
     # ---- corners and settings -----------------------------------------------------------------
     def set_corners(self, corners_world_m: npt.ArrayLike) -> None:
@@ -362,6 +283,15 @@ class Session:
                 return False
         return self._previews.ready(request)
 
+    def plan_ready(self) -> bool:
+        """Whether the full plan of the current corners and settings is already made (a click only draws it)."""
+        with self._lock:
+            try:
+                request = self.request()
+            except Exception:  # no valid request: nothing can be ready
+                return False
+        return self._plans.ready(request)
+
     def _look_ahead(self) -> None:
         """Have the preview of the current corners and settings computed before the click."""
         with self._lock:
@@ -372,6 +302,7 @@ class Session:
             except Exception:  # the click reports a bad request
                 return
         self._previews.want(request)
+        self._plans.want(request)
 
     def _forget_plan(self) -> None:
         if self.phase in (Phase.PLANNED, Phase.DONE, Phase.APPROVED, Phase.REJECTED):
@@ -409,7 +340,7 @@ class Session:
         with self._lock:
             self._require_editable()
             try:
-                plan = job.plan_job(self.scene, request)
+                plan = self._plans.take(request)  # made ahead of the click, or now (app.ui.ahead)
             finally:
                 self.preview = None
             self.plan, self.result, self.decision, self.execution = plan, None, None, None
@@ -440,6 +371,7 @@ class Session:
             )  # fmt: skip
             self.executed_between_s = (time.monotonic(), float("nan"))
             self.phase = Phase.EXECUTING
+            self._plans.cancel()  # the run has the cores
             execution = self.execution
         threading.Thread(target=self._watch, args=(execution,), name="uvbot-exec", daemon=True).start()
         self._publish(Topic.PHASE)

@@ -426,9 +426,9 @@ class MeshOccluder:
         self._eyes = None if viewpoint_m is None else distinct_eyes(self.viewpoint_m)
         self._surface = _ray_scene([(v, f)])
         fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 × area: area-weighted
-        vn = np.zeros_like(v)
-        for c in range(3):
-            np.add.at(vn, f[:, c], fn)
+        # Σ of each vertex's triangles' normals, added corner by corner in triangle order (as np.add.at did, 5x slower)
+        corners, weights = f.T.reshape(-1), np.tile(fn, (3, 1))
+        vn = np.column_stack([np.bincount(corners, weights=weights[:, a], minlength=v.shape[0]) for a in range(3)])
         self._vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
         self._solid, self._solid_origin_m, self._solid_voxel_m = _cropped(solid_voxels)
         self.solid_boxes_m = solid_boxes(self._solid, self._solid_origin_m, self._solid_voxel_m)
@@ -693,8 +693,10 @@ def _cropped(
     if solid_voxels is None or not np.any(solid_voxels[0]):
         return np.zeros((1, 1, 1), dtype=bool), np.zeros(3), 1.0
     solid, origin_m, voxel_m = solid_voxels
-    idx = np.argwhere(solid)
-    lo, hi = idx.min(axis=0), idx.max(axis=0) + 1
+    # The bounds from each axis's projection: np.argwhere listed every solid voxel's index (0.9 s on the demo).
+    spans = [np.flatnonzero(np.any(solid, axis=tuple(b for b in range(3) if b != a))) for a in range(3)]
+    lo = np.array([s[0] for s in spans])
+    hi = np.array([s[-1] for s in spans]) + 1
     grid = np.ascontiguousarray(solid[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]])
     return grid, np.asarray(origin_m, dtype=np.float64) + lo * float(voxel_m), float(voxel_m)
 

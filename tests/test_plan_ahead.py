@@ -1,0 +1,185 @@
+"""The full plan is made ahead of the "Plan path" click: the latest request only, a stale one cancelled.
+
+Unit tests drive ``PlanAhead`` with a stand-in computation that checks for cancellation as the plan's loops do
+(``app.cancel.raise_if_cancelled``); the last test runs the real core plan of the demo table in the web app.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from app import job
+from app.cancel import Cancelled, cancellable, raise_if_cancelled
+from app.exceptions import InputError, UnreachableError
+from app.ui.ahead import PlanAhead
+
+
+def _request(x: float) -> job.JobRequest:
+    corners = np.array([[x, 0.0, 0.7], [x + 0.3, 0.0, 0.7], [x + 0.3, 0.2, 0.7], [x, 0.2, 0.7]])
+    return job.JobRequest(corners_world_m=corners, reduction_percent=99.9, k_m2_per_j=0.0867)
+
+
+class _Planner:
+    """Records every computation; a request at x < 0 fails, one at x ≥ 1 runs until cancelled."""
+
+    def __init__(self) -> None:
+        self.started: list[float] = []
+        self.ended: list[tuple[float, str]] = []
+        self.release = threading.Event()
+
+    def __call__(self, r: job.JobRequest) -> float:
+        x = float(r.corners_world_m[0, 0])
+        self.started.append(x)
+        try:
+            if x < 0:
+                raise UnreachableError(f"corner at x = {x} m is out of reach")
+            while x >= 1.0 and not self.release.is_set():
+                raise_if_cancelled()
+                time.sleep(0.005)
+        except BaseException as exc:
+            self.ended.append((x, type(exc).__name__))
+            raise
+        self.ended.append((x, "done"))
+        return x
+
+
+def test_cancel_check_raises_only_inside_a_cancelled_block() -> None:
+    raise_if_cancelled()  # outside any block: nothing
+    event = threading.Event()
+    with cancellable(event):
+        raise_if_cancelled()
+        event.set()
+        with pytest.raises(Cancelled):
+            raise_if_cancelled()
+    raise_if_cancelled()  # the block's event no longer applies
+    assert not issubclass(Cancelled, Exception)  # no `except Exception` on the way swallows it
+
+
+def test_cancellation_reaches_the_plans_background_threads() -> None:
+    """A thread the plan starts (``Background``) checks the caller's event too."""
+    from app.job.background import Background
+
+    event = threading.Event()
+    with cancellable(event):
+        event.set()
+        work = Background(raise_if_cancelled, name="uvbot-test")
+    with pytest.raises(Cancelled):
+        work.result()
+
+
+def test_the_click_takes_the_plan_made_ahead() -> None:
+    planner = _Planner()
+    ahead = PlanAhead(planner, delay_s=0.05)
+    try:
+        ahead.want(_request(0.5))
+        deadline = time.monotonic() + 10.0
+        while not ahead.ready(_request(0.5)) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert ahead.ready(_request(0.5))
+        assert ahead.take(_request(0.5)) == 0.5
+        assert planner.started == [0.5]  # the click computed nothing
+        assert ahead.take(_request(0.6)) == 0.6  # another request is planned at the click
+        assert planner.started == [0.5, 0.6]
+    finally:
+        ahead.close()
+
+
+def test_a_request_changed_within_the_delay_is_planned_once() -> None:
+    """A drag's stream of corner updates starts no plan; the request it ends on does."""
+    planner = _Planner()
+    ahead = PlanAhead(planner, delay_s=0.3)
+    try:
+        for x in np.linspace(0.50, 0.60, 11):  # a corner dragged in 11 steps, faster than the delay
+            ahead.want(_request(float(x)))
+            time.sleep(0.01)
+        assert ahead.take(_request(0.60)) == pytest.approx(0.60)
+        assert planner.started == [pytest.approx(0.60)]
+    finally:
+        ahead.close()
+
+
+def test_a_stale_plan_in_flight_is_cancelled() -> None:
+    planner = _Planner()
+    ahead = PlanAhead(planner, delay_s=0.0)
+    try:
+        ahead.want(_request(2.0))  # runs until cancelled
+        deadline = time.monotonic() + 10.0
+        while planner.started != [2.0] and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert planner.started == [2.0]
+        assert ahead.take(_request(0.5)) == 0.5  # the click's request: the stale plan stops first
+        assert planner.ended == [(2.0, "Cancelled"), (0.5, "done")]
+        assert ahead.cancelled == 1
+        assert not ahead.ready(_request(2.0))
+    finally:
+        ahead.close()
+
+
+def test_a_request_that_cannot_be_planned_reports_its_error_at_the_click() -> None:
+    planner = _Planner()
+    ahead = PlanAhead(planner, delay_s=0.0)
+    try:
+        ahead.want(_request(-1.0))
+        for _ in range(2):  # kept: the second click gets the same error without planning again
+            with pytest.raises(UnreachableError, match="x = -1.0 m"):
+                ahead.take(_request(-1.0))
+        assert planner.started == [-1.0]
+    finally:
+        ahead.close()
+
+
+def test_an_unexpected_failure_is_planned_again_at_the_next_click() -> None:
+    calls: list[int] = []
+
+    def flaky(r: job.JobRequest) -> int:
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("a fault that is not the request's")
+        return len(calls)
+
+    ahead = PlanAhead(flaky, delay_s=0.0)
+    try:
+        with pytest.raises(RuntimeError):
+            ahead.take(_request(0.5))
+        assert ahead.take(_request(0.5)) == 2
+    finally:
+        ahead.close()
+
+
+def test_cancel_drops_the_wanted_plan() -> None:
+    planner = _Planner()
+    ahead = PlanAhead(planner, delay_s=0.2)
+    try:
+        ahead.want(_request(0.5))
+        ahead.cancel()  # a run starts: nothing is planned behind its back
+        time.sleep(0.4)
+        assert planner.started == []
+    finally:
+        ahead.close()
+
+
+def test_closing_releases_a_waiting_click() -> None:
+    planner = _Planner()
+    ahead = PlanAhead(planner, delay_s=0.0)
+    errors: list[BaseException] = []
+
+    def click() -> None:
+        try:
+            ahead.take(_request(3.0))  # runs until cancelled
+        except BaseException as exc:
+            errors.append(exc)
+
+    t = threading.Thread(target=click)
+    t.start()
+    deadline = time.monotonic() + 10.0
+    while planner.started != [3.0] and time.monotonic() < deadline:
+        time.sleep(0.005)
+    ahead.close()
+    t.join(timeout=10.0)
+    assert not t.is_alive()
+    assert len(errors) == 1 and "shutting down" in str(errors[0])
+    assert not isinstance(errors[0], InputError)
