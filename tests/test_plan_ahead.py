@@ -119,6 +119,45 @@ def test_a_stale_plan_in_flight_is_cancelled() -> None:
         ahead.close()
 
 
+def test_going_back_to_the_request_in_flight_keeps_it() -> None:
+    """A corner dragged away and back while its plan is made: that request is planned, the one between is not."""
+    planner = _Planner()
+    ahead = PlanAhead(planner, delay_s=0.2)
+    try:
+        ahead.want(_request(2.0), now=True)  # runs until released
+        deadline = time.monotonic() + 10.0
+        while planner.started != [2.0] and time.monotonic() < deadline:
+            time.sleep(0.005)
+        ahead.want(_request(1.5))
+        ahead.want(_request(2.0))  # back: the plan in flight was already cancelled, so it is wanted again
+        planner.release.set()
+        assert ahead.take(_request(2.0)) == 2.0
+        assert 1.5 not in planner.started
+    finally:
+        ahead.close()
+
+
+def test_a_click_whose_plan_another_request_cancelled_gets_it_planned() -> None:
+    planner = _Planner()
+    ahead = PlanAhead(planner, delay_s=0.0)
+    got: list[float] = []
+    try:
+        ahead.want(_request(2.0))
+        deadline = time.monotonic() + 10.0
+        while planner.started != [2.0] and time.monotonic() < deadline:
+            time.sleep(0.005)
+        click = threading.Thread(target=lambda: got.append(ahead.take(_request(2.0))))
+        click.start()
+        ahead.want(_request(0.5))  # another tab's change cancels the click's plan in flight
+        time.sleep(0.2)
+        planner.release.set()
+        click.join(timeout=10.0)
+        assert got == [2.0]
+        assert planner.started.count(2.0) == 2  # cancelled once, then planned again for the waiting click
+    finally:
+        ahead.close()
+
+
 def test_a_request_that_cannot_be_planned_reports_its_error_at_the_click() -> None:
     planner = _Planner()
     ahead = PlanAhead(planner, delay_s=0.0)

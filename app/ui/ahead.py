@@ -132,23 +132,27 @@ class PlanAhead(Generic[T]):
         self._closed = False
         self.cancelled = 0
         """How many plans in flight were cancelled (their request changed)."""
-        threading.Thread(target=self._loop, name="uvbot-plan-ahead", daemon=True).start()
+        self._thread = threading.Thread(target=self._loop, name="uvbot-plan-ahead", daemon=True)
+        self._thread.start()
 
     def want(self, request: job.JobRequest, *, now: bool = False) -> None:
         """Plan this request next, after ``delay_s`` without another request (at once with ``now``)."""
-        key = _request_key(request)
         with self._cond:
-            if self._done is not None and self._done[0] == key:
+            self._want(_request_key(request), request, now=now)
+
+    def _want(self, key: tuple, request: job.JobRequest, *, now: bool) -> None:
+        if self._done is not None and self._done[0] == key:
+            return
+        if self._busy is not None:
+            if self._busy[0] == key and not self._busy[1].is_set():
+                self._wanted = None  # the plan in flight is of the latest request
                 return
-            if self._busy is not None:
-                if self._busy[0] == key:
-                    return
-                self._busy[1].set()  # stale: it stops at its next check
-            start = time.monotonic() + (0.0 if now else self._delay_s)
-            if now and self._wanted is not None and self._wanted[0] == key:
-                start = min(start, self._wanted[2])
-            self._wanted = (key, request, start)
-            self._cond.notify_all()
+            self._busy[1].set()  # stale: it stops at its next check
+        start = time.monotonic() + (0.0 if now else self._delay_s)
+        if now and self._wanted is not None and self._wanted[0] == key:
+            start = min(start, self._wanted[2])
+        self._wanted = (key, request, start)
+        self._cond.notify_all()
 
     def cancel(self) -> None:
         """Plan nothing more ahead: the plan in flight stops, the wanted one is dropped (a run is starting)."""
@@ -170,9 +174,14 @@ class PlanAhead(Generic[T]):
             What the plan raised (an ``app.exceptions.UvAppError`` for a request that cannot be planned).
         """
         key = _request_key(request)
-        self.want(request, now=True)
         with self._cond:
-            self._cond.wait_for(lambda: self._closed or (self._done is not None and self._done[0] == key))
+            while not self._closed and not (self._done is not None and self._done[0] == key):
+                in_flight = self._busy is not None and self._busy[0] == key and not self._busy[1].is_set()
+                w = self._wanted
+                starting = w is not None and w[0] == key and w[2] <= time.monotonic()
+                if not (in_flight or starting):
+                    self._want(key, request, now=True)  # (again, if another request cancelled it meanwhile)
+                self._cond.wait()
             if self._done is None or self._done[0] != key:
                 raise UvAppError("the web app is shutting down: the plan was not made")
             result = self._done[1]
@@ -182,13 +191,15 @@ class PlanAhead(Generic[T]):
             raise result
         return result
 
-    def close(self) -> None:
-        """Stop the worker (a plan in flight is cancelled)."""
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Stop the worker: a plan in flight is cancelled, and waited for until its next check (≤ ``timeout_s``)."""
         with self._cond:
             self._closed = True
             if self._busy is not None:
                 self._busy[1].set()
             self._cond.notify_all()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=timeout_s)
 
     def _next(self) -> tuple[tuple, job.JobRequest, threading.Event] | None:
         """Wait for a wanted request whose start time has come (None once closed)."""

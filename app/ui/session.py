@@ -7,6 +7,7 @@ Views subscribe to topics and render from the session, so every tab shows the sa
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import logging
@@ -293,14 +294,19 @@ class Session:
         return self._plans.ready(request)
 
     def _look_ahead(self) -> None:
-        """Have the preview of the current corners and settings computed before the click."""
+        """Have the preview and the plan of the current corners and settings made before the click.
+
+        With no valid request (fewer than 3 corners, a bad setting) or while executing, no plan is made ahead,
+        and one in flight stops: its request is not the supervisor's any more.
+        """
         with self._lock:
-            if len(self.corners) < 3 or self.phase == Phase.EXECUTING:
-                return
-            try:
-                request = self.request()
-            except Exception:  # the click reports a bad request
-                return
+            request = None
+            if len(self.corners) >= 3 and self.phase != Phase.EXECUTING:
+                with contextlib.suppress(Exception):  # the click reports a bad request
+                    request = self.request()
+        if request is None:
+            self._plans.cancel()
+            return
         self._previews.want(request)
         self._plans.want(request)
 
