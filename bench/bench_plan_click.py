@@ -38,32 +38,41 @@ def _drag(app: object, dx_m: float) -> None:
     session.move_corner(0, session.corners[0] + np.array([dx_m, 0.0, 0.0]))
 
 
+def click_plan(app: object, page: object) -> dict[str, float]:
+    """Click "Plan path"; from the page's click event to the first frame with the plan's path (page clock)."""
+    from app.ui.server import PATH_NODE
+    from tests.browser_flow import PAGE_PROBE_JS, _wait
+
+    page.evaluate(PAGE_PROBE_JS, PATH_NODE)  # type: ignore[attr-defined]
+    clicks0 = page.evaluate("window.__uvbotLatency.clicks.length")  # type: ignore[attr-defined]
+    draws0 = page.evaluate("window.__uvbotLatency.draws.length")  # type: ignore[attr-defined]
+    app.plan_timing = None  # type: ignore[attr-defined]
+    page.get_by_role("button", name="Plan path").click()  # type: ignore[attr-defined]
+    _wait(lambda: app.plan_timing is not None and app.plan_timing.plan_sent_at_s is not None, 120.0, "the plan")  # type: ignore[attr-defined]
+    timing = app.plan_timing  # type: ignore[attr-defined]
+    assert timing is not None
+
+    def plan_draw() -> dict | None:
+        draws = page.evaluate(f"window.__uvbotLatency.draws.slice({draws0})")  # type: ignore[attr-defined]
+        return next((d for d in draws if d["segments"] == timing.plan_segments), None)
+
+    _wait(lambda: plan_draw() is not None, 60.0, "the plan's path in a rendered frame")
+    clicks = page.evaluate(f"window.__uvbotLatency.clicks.slice({clicks0})")  # type: ignore[attr-defined]
+    assert len(clicks) == 1, f"expected one click on 'Plan path', the page saw {len(clicks)}"
+    click_s = clicks[0] / 1000.0
+    return {"drawn_s": plan_draw()["t"] / 1000.0 - click_s, "server_s": timing.plan_sent_at_s - click_s}  # type: ignore[index]
+
+
 def main() -> None:
     from app.ui.server import start
     from tests.browser_flow import (
-        CAMERA_LOOK_AT_M, CAMERA_POSITION_M, CHROMIUM, PAGE_PROBE_JS, _move_camera, _wait, chromium_page,
+        CAMERA_LOOK_AT_M,
+        CAMERA_POSITION_M,
+        CHROMIUM,
+        _move_camera,
+        _wait,
+        chromium_page,
     )
-    from app.ui.server import PATH_NODE
-
-    def click_plan(app: object, page: object) -> dict[str, float]:
-        """Click "Plan path"; from the page's click event to the first frame with the plan's path (page clock)."""
-        page.evaluate(PAGE_PROBE_JS, PATH_NODE)  # type: ignore[attr-defined]
-        clicks0 = page.evaluate("window.__uvbotLatency.clicks.length")  # type: ignore[attr-defined]
-        draws0 = page.evaluate("window.__uvbotLatency.draws.length")  # type: ignore[attr-defined]
-        app.plan_timing = None  # type: ignore[attr-defined]
-        page.get_by_role("button", name="Plan path").click()  # type: ignore[attr-defined]
-        _wait(lambda: app.plan_timing is not None and app.plan_timing.plan_sent_at_s is not None, 120.0, "the plan")  # type: ignore[attr-defined]
-        timing = app.plan_timing  # type: ignore[attr-defined]
-
-        def plan_draw() -> dict | None:
-            draws = page.evaluate(f"window.__uvbotLatency.draws.slice({draws0})")  # type: ignore[attr-defined]
-            return next((d for d in draws if d["segments"] == timing.plan_segments), None)
-
-        _wait(lambda: plan_draw() is not None, 60.0, "the plan's path in a rendered frame")
-        clicks = page.evaluate(f"window.__uvbotLatency.clicks.slice({clicks0})")  # type: ignore[attr-defined]
-        assert len(clicks) == 1, f"expected one click on 'Plan path', the page saw {len(clicks)}"
-        click_s = clicks[0] / 1000.0
-        return {"drawn_s": plan_draw()["t"] / 1000.0 - click_s, "server_s": timing.plan_sent_at_s - click_s}  # type: ignore[index]
 
     if not CHROMIUM.exists():
         print(json.dumps({"name": "plan_click_demo_table", "skipped": f"{CHROMIUM} absent"}))

@@ -164,7 +164,7 @@ def test_a_request_that_cannot_be_planned_reports_its_error_at_the_click() -> No
     try:
         ahead.want(_request(-1.0))
         for _ in range(2):  # kept: the second click gets the same error without planning again
-            with pytest.raises(UnreachableError, match="x = -1.0 m"):
+            with pytest.raises(UnreachableError, match=r"x = -1\.0 m"):
                 ahead.take(_request(-1.0))
         assert planner.started == [-1.0]
     finally:
@@ -220,5 +220,6 @@ def test_closing_releases_a_waiting_click() -> None:
     ahead.close()
     t.join(timeout=10.0)
     assert not t.is_alive()
-    assert len(errors) == 1 and "shutting down" in str(errors[0])
+    assert len(errors) == 1
+    assert "shutting down" in str(errors[0])
     assert not isinstance(errors[0], InputError)

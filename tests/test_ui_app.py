@@ -14,8 +14,8 @@ from viser import _messages
 
 from app import job
 from app.sensors.sim_bar import sensor_bar_on_region
-from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp
 from app.ui.ahead import _request_key
+from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp
 from app.ui.session import Phase, PreviewAhead
 from app.world.demo_scene import DemoSceneParams
 from tests.app_runner import running_app
@@ -264,7 +264,8 @@ def test_plan_is_made_before_the_click(ui: UvApp, tab: WsTab, monkeypatch: pytes
     assert shown is not None
     fresh = real_plan_job(ui.scene, request)
     assert np.array_equal(shown.predicted.grid_dose_j_per_m2, fresh.predicted.grid_dose_j_per_m2)
-    assert shown.predicted.surface_dose_j_per_m2 is not None and fresh.predicted.surface_dose_j_per_m2 is not None
+    assert shown.predicted.surface_dose_j_per_m2 is not None
+    assert fresh.predicted.surface_dose_j_per_m2 is not None
     np.testing.assert_allclose(shown.predicted.surface_dose_j_per_m2, fresh.predicted.surface_dose_j_per_m2, atol=1e-9)
     assert shown.planned_duration_s == fresh.planned_duration_s
 
@@ -273,11 +274,12 @@ def test_moving_a_corner_cancels_the_plan_in_flight(ui: UvApp, tab: WsTab) -> No
     """A corner moved while the old corners' plan is being made: that plan stops, the new one is made."""
     _place_region(ui, tab)
     ui.session.move_corner(1, ui.session.corners[1] + np.array([0.003, 0.0, 0.0]))  # not planned by another test
-    ahead = ui.session._plans  # noqa: SLF001 - the web app's look-ahead, watched from outside
+    ahead = ui.session._plans  # the web app's look-ahead, watched from outside
     before = ahead.cancelled
     old = ui.session.request()
     key = _request_key(old)
-    assert tab.wait_for(lambda: ahead._busy is not None and ahead._busy[0] == key or ahead.ready(old), timeout_s=30.0)  # noqa: SLF001
+    in_flight = lambda: ahead._busy is not None and ahead._busy[0] == key  # noqa: E731
+    assert tab.wait_for(lambda: in_flight() or ahead.ready(old), timeout_s=30.0)
     if ahead.ready(old):
         pytest.skip("the machine planned the region before the corner could move")
     ui.session.move_corner(0, ui.session.corners[0] + np.array([0.01, 0.0, 0.0]))

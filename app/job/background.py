@@ -26,9 +26,7 @@ class Background(Generic[T]):
         self._error: BaseException | None = None
         # In a copy of the caller's context: a cancellable caller's event (app.cancel) reaches the work too.
         context = contextvars.copy_context()
-        self._thread = threading.Thread(
-            target=context.run, args=(self._run, fn, args), name=name, daemon=False
-        )
+        self._thread = threading.Thread(target=context.run, args=(self._run, fn, args), name=name, daemon=False)
         self._thread.start()
 
     def _run(self, fn: Callable[..., T], args: tuple[object, ...]) -> None:
