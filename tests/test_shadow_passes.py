@@ -157,6 +157,16 @@ def test_demo_table_passes_executed_on_the_simulated_fetch(demo: Scene) -> None:
     area_m2 = float(np.sum(result.executed.surface.area_m2[lost & result.executed.surface.region_mask]))  # type: ignore[union-attr]
     assert v.unreachable_area_m2 == pytest.approx(area_m2, abs=1e-9)
     assert v.unreachable_area_m2 < 0.002
+    # The hold before each pass's lamp goes on (SETTLE_S) is short: the arm must still be where the pass starts
+    # when the controller lags half as much again as the executor compensates (0.45 s against 0.3 s).
+    from app.robot.fetch import kinematics
+    from app.robot.sim_backend import SimParams, SimulatedFetch
+
+    slow = SimulatedFetch(kinematics(), params=SimParams(controller_lag_s=0.45))
+    lagged = execute_job(plan, time_scale=math.inf, scene=demo, backend=slow).wait().executed.surface_verdict
+    assert lagged is not None
+    assert lagged.passed, lagged.to_dict()
+    assert lagged.min_dose_j_per_m2 >= plan.required_dose_j_per_m2
 
 
 def test_shadow_passes_can_be_turned_off_and_the_shadows_then_fail(demo: Scene) -> None:

@@ -32,8 +32,11 @@ FloatArray = npt.NDArray[np.float64]
 SLIDE_STEP_M = 0.25
 """A pass's base pose is a job's base pose slid along its heading by a multiple of this [m]."""
 
-SETTLE_S = 1.0
-"""The arm holds still this long before a pass's lamp goes on (as before every lamp path of the job) [s]."""
+SETTLE_S = 0.3
+"""The arm holds still this long before a pass's lamp goes on [s]: one controller time constant, the executor
+commanding τ = 0.3 s ahead. Measured on the demo table's job (16 passes, executed on the simulated Fetch):
+1.0 s → 0.3 s took the job from 183.6 to 172.5 s, the executed minimum 84.33 J/m² both, and 84.49 with the
+simulator lagging 0.45 s; with no hold that lag left a cell at 60.6 J/m² (D_req 79.7)."""
 
 
 SHADOW_ROUNDS = 3
