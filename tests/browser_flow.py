@@ -212,7 +212,7 @@ def click_plan(app: UvApp, page: Page) -> PlanLatency:
     assert timing.preview_sent_at_s is not None
     assert timing.plan_sent_at_s is not None
 
-    page.wait_for_function(f"window.__uvbotLatency.draws.length >= {draws0 + 2}", polling=100, timeout=30_000)
+    page.wait_for_function(f"window.__uvbotLatency.draws.length >= {draws0 + 1}", polling=100, timeout=30_000)
 
     def drawn() -> tuple[dict, dict] | None:
         return _preview_and_plan(page.evaluate(f"window.__uvbotLatency.draws.slice({draws0})"), timing)
@@ -232,12 +232,19 @@ def click_plan(app: UvApp, page: Page) -> PlanLatency:
 
 
 def _preview_and_plan(draws: list[dict], timing: PlanTiming) -> tuple[dict, dict] | None:
-    """The first drawn path geometry with the preview's segment count, then the first later one with the plan's."""
-    for i, d in enumerate(draws):
-        if d["segments"] == timing.preview_segments:
-            plan = next((e for e in draws[i + 1 :] if e["segments"] == timing.plan_segments), None)
-            return None if plan is None else (d, plan)
-    return None
+    """The first drawn path geometry with the plan's segment count, and before it the first with the preview's.
+
+    A plan made ahead of the click reaches the page right after its preview: when they were drawn in one frame
+    (no preview on screen alone), the plan's draw stands for the preview's too.
+    """
+    if timing.preview_segments == timing.plan_segments:  # told apart by their order alone
+        firsts = [d for d in draws if d["segments"] == timing.plan_segments]
+        return (firsts[0], firsts[1]) if len(firsts) >= 2 else None
+    i = next((k for k, d in enumerate(draws) if d["segments"] == timing.plan_segments), None)
+    if i is None:
+        return None
+    preview = next((d for d in draws[:i] if d["segments"] == timing.preview_segments), draws[i])
+    return preview, draws[i]
 
 
 def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0, plan_repeats: int = 0) -> FlowMetrics:
