@@ -2,7 +2,8 @@
 
 The supervisor's flow on the demo scene: "Suggested corners" (the whole table top), 99.9 % Ebola Sudan (the
 default), then "Plan path". Each round drags corner 0 by 1 mm (a new request: no round reuses another's plan)
-and times two clicks in the page (click event → the first WebGL frame with the full plan's path, as bench_ui):
+and times two clicks in the page (click event → the first WebGL frame with the full plan's path:
+``tests.browser_flow.click_plan``, as bench_ui):
 
 * ``after_pause``: the click comes once the supervisor has looked for as long as the plan takes (the web app's
   plan made ahead of the click is ready: ``Session.plan_ready``); how long that took from the drag is printed.
@@ -38,31 +39,6 @@ def _drag(app: object, dx_m: float) -> None:
     session.move_corner(0, session.corners[0] + np.array([dx_m, 0.0, 0.0]))
 
 
-def click_plan(app: object, page: object) -> dict[str, float]:
-    """Click "Plan path"; from the page's click event to the first frame with the plan's path (page clock)."""
-    from app.ui.server import PATH_NODE
-    from tests.browser_flow import PAGE_PROBE_JS, _wait
-
-    page.evaluate(PAGE_PROBE_JS, PATH_NODE)  # type: ignore[attr-defined]
-    clicks0 = page.evaluate("window.__uvbotLatency.clicks.length")  # type: ignore[attr-defined]
-    draws0 = page.evaluate("window.__uvbotLatency.draws.length")  # type: ignore[attr-defined]
-    app.plan_timing = None  # type: ignore[attr-defined]
-    page.get_by_role("button", name="Plan path").click()  # type: ignore[attr-defined]
-    _wait(lambda: app.plan_timing is not None and app.plan_timing.plan_sent_at_s is not None, 120.0, "the plan")  # type: ignore[attr-defined]
-    timing = app.plan_timing  # type: ignore[attr-defined]
-    assert timing is not None
-
-    def plan_draw() -> dict | None:
-        draws = page.evaluate(f"window.__uvbotLatency.draws.slice({draws0})")  # type: ignore[attr-defined]
-        return next((d for d in draws if d["segments"] == timing.plan_segments), None)
-
-    _wait(lambda: plan_draw() is not None, 60.0, "the plan's path in a rendered frame")
-    clicks = page.evaluate(f"window.__uvbotLatency.clicks.slice({clicks0})")  # type: ignore[attr-defined]
-    assert len(clicks) == 1, f"expected one click on 'Plan path', the page saw {len(clicks)}"
-    click_s = clicks[0] / 1000.0
-    return {"drawn_s": plan_draw()["t"] / 1000.0 - click_s, "server_s": timing.plan_sent_at_s - click_s}  # type: ignore[index]
-
-
 def main() -> None:
     from app.ui.server import start
     from tests.browser_flow import (
@@ -72,6 +48,7 @@ def main() -> None:
         _move_camera,
         _wait,
         chromium_page,
+        click_plan,
     )
 
     if not CHROMIUM.exists():
@@ -103,10 +80,10 @@ def main() -> None:
                     at_once = click_plan(app, page)
                     rounds.append({
                         "plan_made_ahead_after_drag_s": round(ready_s, 3),
-                        "after_pause_click_to_plan_drawn_s": round(paused["drawn_s"], 3),
-                        "after_pause_server_s": round(paused["server_s"], 3),
-                        "at_once_click_to_plan_drawn_s": round(at_once["drawn_s"], 3),
-                        "at_once_server_s": round(at_once["server_s"], 3),
+                        "after_pause_click_to_plan_drawn_s": round(paused.click_to_plan_s, 3),
+                        "after_pause_server_s": round(paused.server_plan_s, 3),
+                        "at_once_click_to_plan_drawn_s": round(at_once.click_to_plan_s, 3),
+                        "at_once_server_s": round(at_once.server_plan_s, 3),
                     })  # fmt: skip
                     print(f"round {k}: {rounds[-1]}", file=sys.stderr)
                 corners = len(app.session.corners)

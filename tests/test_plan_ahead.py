@@ -47,6 +47,13 @@ class _Planner:
         return x
 
 
+def _until(holds, timeout_s: float = 10.0) -> None:
+    """Poll until ``holds()`` (the worker thread gets there on its own time)."""
+    deadline = time.monotonic() + timeout_s
+    while not holds() and time.monotonic() < deadline:
+        time.sleep(0.005)
+
+
 def test_cancel_check_raises_only_inside_a_cancelled_block() -> None:
     raise_if_cancelled()  # outside any block: nothing
     event = threading.Event()
@@ -76,9 +83,7 @@ def test_the_click_takes_the_plan_made_ahead() -> None:
     ahead = PlanAhead(planner, delay_s=0.05)
     try:
         ahead.want(_request(0.5))
-        deadline = time.monotonic() + 10.0
-        while not ahead.ready(_request(0.5)) and time.monotonic() < deadline:
-            time.sleep(0.01)
+        _until(lambda: ahead.ready(_request(0.5)))
         assert ahead.ready(_request(0.5))
         assert ahead.take(_request(0.5)) == 0.5
         assert planner.started == [0.5]  # the click computed nothing
@@ -107,9 +112,7 @@ def test_a_stale_plan_in_flight_is_cancelled() -> None:
     ahead = PlanAhead(planner, delay_s=0.0)
     try:
         ahead.want(_request(2.0))  # runs until cancelled
-        deadline = time.monotonic() + 10.0
-        while planner.started != [2.0] and time.monotonic() < deadline:
-            time.sleep(0.005)
+        _until(lambda: planner.started == [2.0])
         assert planner.started == [2.0]
         assert ahead.take(_request(0.5)) == 0.5  # the click's request: the stale plan stops first
         assert planner.ended == [(2.0, "Cancelled"), (0.5, "done")]
@@ -125,9 +128,7 @@ def test_going_back_to_the_request_in_flight_keeps_it() -> None:
     ahead = PlanAhead(planner, delay_s=0.2)
     try:
         ahead.want(_request(2.0), now=True)  # runs until released
-        deadline = time.monotonic() + 10.0
-        while planner.started != [2.0] and time.monotonic() < deadline:
-            time.sleep(0.005)
+        _until(lambda: planner.started == [2.0])
         ahead.want(_request(1.5))
         ahead.want(_request(2.0))  # back: the plan in flight was already cancelled, so it is wanted again
         planner.release.set()
@@ -143,9 +144,7 @@ def test_a_click_whose_plan_another_request_cancelled_gets_it_planned() -> None:
     got: list[float] = []
     try:
         ahead.want(_request(2.0))
-        deadline = time.monotonic() + 10.0
-        while planner.started != [2.0] and time.monotonic() < deadline:
-            time.sleep(0.005)
+        _until(lambda: planner.started == [2.0])
         click = threading.Thread(target=lambda: got.append(ahead.take(_request(2.0))))
         click.start()
         ahead.want(_request(0.5))  # another tab's change cancels the click's plan in flight
@@ -214,9 +213,7 @@ def test_closing_releases_a_waiting_click() -> None:
 
     t = threading.Thread(target=click)
     t.start()
-    deadline = time.monotonic() + 10.0
-    while planner.started != [3.0] and time.monotonic() < deadline:
-        time.sleep(0.005)
+    _until(lambda: planner.started == [3.0])
     ahead.close()
     t.join(timeout=10.0)
     assert not t.is_alive()
