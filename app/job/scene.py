@@ -24,6 +24,10 @@ FloatArray = npt.NDArray[np.float64]
 
 _PREFETCH_LOCK = threading.Lock()
 """Guards a scene's started occluder build (one per scene, whichever thread asks first)."""
+_BUILD_LOCK = threading.Lock()
+"""Held through an occluder build in the asking thread: two threads asking at once (the web app's warm-up and
+its plan made ahead, before the disk cache holds the scan) share one build instead of running two (a cold
+build of the demo is a minute on two cores; two at once took twice that)."""
 
 DEMO_HEAD_PANS_RAD = (-0.55, 0.0, 0.55)
 """The demo robot looks left, ahead and right to see the whole table (the Carmine's FoV is 58°)."""
@@ -92,13 +96,13 @@ class Scene:
         """
         with _PREFETCH_LOCK:
             job = self.__dict__.get("_occluder_job")
-        if job is None:
-            return self._build_occluder()
-        try:
-            return job.result()
-        finally:  # done (a failed build is tried again on the next call, as without the prefetch)
-            with _PREFETCH_LOCK:
-                self.__dict__.pop("_occluder_job", None)
+        if job is not None:
+            try:
+                return job.result()
+            finally:  # done (a failed build is tried again on the next call, as without the prefetch)
+                with _PREFETCH_LOCK:
+                    self.__dict__.pop("_occluder_job", None)
+        return self._build_occluder_once()
 
     @cached_property
     def _occluder_key_of_frames(self) -> str:
@@ -137,7 +141,15 @@ class Scene:
             return
         with _PREFETCH_LOCK:
             if "occluder" not in self.__dict__ and "_occluder_job" not in self.__dict__:
-                self.__dict__["_occluder_job"] = Background(self._build_occluder, name="uvbot-occluder")
+                self.__dict__["_occluder_job"] = Background(self._build_occluder_once, name="uvbot-occluder")
+
+    def _build_occluder_once(self):
+        with _BUILD_LOCK:  # one build: a thread that asks meanwhile (the plan beside the warm-up) waits for it
+            occ = self.__dict__.get("occluder")
+            if occ is None:
+                occ = self._build_occluder()
+                self.__dict__["occluder"] = occ  # seen by a waiting thread before cached_property stores it
+            return occ
 
     def _build_occluder(self):
         if self.depth_images_m is not None and self.camera_K is not None and self.Ts_world_camera is not None:
