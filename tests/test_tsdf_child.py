@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -11,6 +13,7 @@ import pytest
 
 from app.exceptions import CloudError, InputError
 from app.job.scene import Scene
+from app.world import tsdf
 from app.world.cloud import Cloud
 from app.world.tsdf import fused_mesh, tsdf_mesh
 
@@ -81,6 +84,29 @@ def test_errors_in_the_child_are_raised_here() -> None:
         fused_mesh(depth, K, Ts[:3], voxel_m=0.004, trunc_m=0.01, max_depth_m=2.5)
     with pytest.raises(CloudError, match=r"none has a return nearer than 0\.5 m"):
         fused_mesh(depth, K, Ts, voxel_m=0.004, trunc_m=0.01, max_depth_m=0.5)  # everything beyond 0.5 m
+
+
+def test_ctrl_c_while_fusing_stops_the_child() -> None:
+    """Ctrl-C (SIGINT to this process) during a fusion interrupts the wait at once and kills the child."""
+    depth, Ts = _wall_and_box()
+    children: list[int] = []
+
+    def interrupt() -> None:
+        while not tsdf._CHILDREN:  # the child has started
+            time.sleep(0.01)
+        children.extend(p.pid for p in tsdf._CHILDREN)
+        time.sleep(1.0)  # well inside the child's ~4 s of work
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt, daemon=True).start()
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        fused_mesh(depth * 2, K, np.concatenate([Ts, Ts]), voxel_m=0.002, trunc_m=0.006, max_depth_m=2.5)
+    assert time.perf_counter() - t0 < 3.0
+    assert len(children) == 1
+    assert not tsdf._CHILDREN
+    with pytest.raises(ProcessLookupError):  # killed and reaped
+        os.kill(children[0], 0)
 
 
 def test_two_threads_asking_for_the_occluder_share_one_build(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -182,24 +182,24 @@ def fused_mesh(
     )
     root = str(Path(__file__).resolve().parents[2])  # the folder holding the ``app`` package
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p))
-    proc = subprocess.Popen(  # this interpreter, this module
+    with subprocess.Popen(  # this interpreter, this module; its pipes are closed on the way out
         [sys.executable, "-m", "app.world.tsdf"],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         env=env,
         start_new_session=True,
-    )
-    with _CHILDREN_LOCK:
-        _CHILDREN.add(proc)
-    try:
-        out, err = proc.communicate(payload)
-    finally:
-        if proc.poll() is None:  # Ctrl-C (or any error) while waiting
-            proc.kill()
-            proc.wait()
+    ) as proc:
         with _CHILDREN_LOCK:
-            _CHILDREN.discard(proc)
+            _CHILDREN.add(proc)
+        try:
+            out, err = proc.communicate(payload)
+        finally:
+            if proc.poll() is None:  # Ctrl-C (or any error) while waiting
+                proc.kill()
+                proc.wait()
+            with _CHILDREN_LOCK:
+                _CHILDREN.discard(proc)
     try:
         ok, value = pickle.loads(out)  # our own child's answer
     except Exception as exc:
@@ -215,6 +215,11 @@ def fused_mesh(
 
 def _child_main() -> None:
     """``python -m app.world.tsdf``: arguments from stdin, ``(True, mesh)`` or ``(False, error)`` to stdout."""
+    if sys.platform.startswith("linux"):  # killed with its parent, even a parent killed without a word (SIGKILL)
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     answer = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # anything printed (Open3D's warnings) goes to stderr, not into the answer
     depth_images_m, K, Ts, kwargs = pickle.load(sys.stdin.buffer)  # our parent's arguments
