@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,8 +14,9 @@ import pytest
 from viser import _messages
 
 from app import job
+from app.cancel import raise_if_cancelled
 from app.sensors.sim_bar import sensor_bar_on_region
-from app.ui.ahead import _request_key
+from app.ui.ahead import request_key
 from app.ui.server import PATH_NODE, PATH_RGB, TRANSFER_NODE, TRANSFER_RGB, UvApp
 from app.ui.session import Phase, PreviewAhead
 from app.world.demo_scene import DemoSceneParams
@@ -277,7 +279,7 @@ def test_moving_a_corner_cancels_the_plan_in_flight(ui: UvApp, tab: WsTab) -> No
     ahead = ui.session._plans  # the web app's look-ahead, watched from outside
     before = ahead.cancelled
     old = ui.session.request()
-    key = _request_key(old)
+    key = request_key(old)
     in_flight = lambda: ahead._busy is not None and ahead._busy[0] == key  # noqa: E731
     assert tab.wait_for(lambda: in_flight() or ahead.ready(old), timeout_s=30.0)
     if ahead.ready(old):
@@ -286,6 +288,45 @@ def test_moving_a_corner_cancels_the_plan_in_flight(ui: UvApp, tab: WsTab) -> No
     assert tab.wait_for(ui.session.plan_ready, timeout_s=120.0)
     assert ahead.cancelled == before + 1
     assert not ahead.ready(old)
+
+
+def test_a_click_waiting_for_its_plan_leaves_the_page_working(
+    ui: UvApp, tab: WsTab, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """While a click waits for its plan, the menu still answers; a plan the changed request made stale is refused.
+
+    The plan is held here until released (a scan's first plan on an empty disk cache takes a minute): the rate
+    chosen meanwhile reaches the session at once (it used to wait for the plan behind the session's lock), and
+    the click then says that the request changed instead of showing the plan of the old one.
+    """
+    release = threading.Event()
+    entered = threading.Event()
+    plan = object()
+
+    def held_plan(scene, request):
+        entered.set()
+        release.wait(30.0)
+        raise_if_cancelled()  # the changed request cancelled this one: it is planned again, for the click
+        return plan
+
+    monkeypatch.setattr(job, "plan_job", held_plan)
+    for i, (x, y) in enumerate(REGION_XY_M):  # 1 cm off the other tests' region: its plan is kept by no one
+        _click_down_at(tab, x, y + 0.01)
+        assert tab.wait_for(lambda i=i: len(ui.session.corners) == i + 1)
+    assert entered.wait(10.0)  # made ahead of the click, held
+    clicked_at = len(_notifications(tab))
+    tab.click_button(ui.panel.gui_plan)
+    time.sleep(0.2)  # the click is waiting for the held plan
+    tab.click_button(ui.panel.gui_rate, "99.99 %")
+    try:
+        assert tab.wait_for(lambda: ui.session.settings.reduction_percent == 99.99, timeout_s=5.0)
+    finally:
+        release.set()
+    assert tab.wait_for(lambda: any("changed while the plan was made" in b for b in _notifications(tab)[clicked_at:]))
+    assert ui.session.phase == Phase.IDLE
+    assert ui.session.plan is None
+    tab.click_button(ui.panel.gui_rate, "99.9 %")  # the module's other tests expect the default rate
+    assert tab.wait_for(lambda: ui.session.settings.reduction_percent == 99.9)
 
 
 def test_preview_ahead_keeps_only_the_latest_request() -> None:

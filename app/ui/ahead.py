@@ -23,7 +23,7 @@ from app.lamp_path import LampPath
 T = TypeVar("T")
 
 
-def _request_key(request: job.JobRequest) -> tuple:
+def request_key(request: job.JobRequest) -> tuple:
     """A hashable value equal for equal requests (arrays by shape and bytes)."""
     return tuple(
         (f.name, (v.shape, v.tobytes()) if isinstance(v, np.ndarray) else v)
@@ -52,7 +52,7 @@ class PreviewAhead:
 
     def want(self, request: job.JobRequest) -> None:
         """Compute the preview of this request next (a request already done or in flight is not redone)."""
-        key = _request_key(request)
+        key = request_key(request)
         with self._cond:
             if key in (self._busy, self._done[0] if self._done else None):
                 return
@@ -66,7 +66,7 @@ class PreviewAhead:
         it is generous: the survey's 940 000-point demo cloud takes ~1.8 s for its first preview, more when
         the machine is busy drawing it.
         """
-        key = _request_key(request)
+        key = request_key(request)
 
         def pending() -> bool:
             return self._busy == key or (self._wanted is not None and self._wanted[0] == key)
@@ -78,7 +78,7 @@ class PreviewAhead:
     def ready(self, request: job.JobRequest) -> bool:
         """Whether the preview of this request is computed (a click now only shows it)."""
         with self._cond:
-            return self._done is not None and self._done[0] == _request_key(request)
+            return self._done is not None and self._done[0] == request_key(request)
 
     def close(self) -> None:
         """Stop the worker."""
@@ -138,7 +138,7 @@ class PlanAhead(Generic[T]):
     def want(self, request: job.JobRequest, *, now: bool = False) -> None:
         """Plan this request next, after ``delay_s`` without another request (at once with ``now``)."""
         with self._cond:
-            self._want(_request_key(request), request, now=now)
+            self._want(request_key(request), request, now=now)
 
     def _want(self, key: tuple, request: job.JobRequest, *, now: bool) -> None:
         if self._done is not None and self._done[0] == key:
@@ -165,7 +165,7 @@ class PlanAhead(Generic[T]):
     def ready(self, request: job.JobRequest) -> bool:
         """Whether this request's plan (or its error) is made: a click now only shows it."""
         with self._cond:
-            return self._done is not None and self._done[0] == _request_key(request)
+            return self._done is not None and self._done[0] == request_key(request)
 
     def take(self, request: job.JobRequest) -> T:
         """The plan of this request: ready, in flight (waited for), or made now on the worker.
@@ -173,7 +173,7 @@ class PlanAhead(Generic[T]):
         Raises:
             What the plan raised (an ``app.exceptions.UvAppError`` for a request that cannot be planned).
         """
-        key = _request_key(request)
+        key = request_key(request)
         with self._cond:
             while not self._closed and not (self._done is not None and self._done[0] == key):
                 in_flight = self._busy is not None and self._busy[0] == key and not self._busy[1].is_set()

@@ -27,7 +27,7 @@ from app.history.station import Station
 from app.job.interlocks import AreaMonitor, InterlockGuard, InterlockParams
 from app.lamp_path import LampPath
 from app.planning.coverage import CoverageParams, SpeedRule
-from app.ui.ahead import PlanAhead, PreviewAhead
+from app.ui.ahead import PlanAhead, PreviewAhead, request_key
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -336,19 +336,33 @@ class Session:
         )
 
     def make_plan(self) -> job.JobPlan:
-        """Plan the job for the current corners and settings (UvAppError when impossible)."""
+        """Plan the job for the current corners and settings (UvAppError when impossible).
+
+        The plan is waited for outside the session's lock: the page's other callbacks (a corner click in another
+        tab, the menu, the sensors) go on meanwhile — a plan made at the click takes seconds, a scan's first
+        plan on an empty disk cache a minute. If the corners or the settings changed meanwhile, the plan (of
+        the request as it was at the click) is not shown and the click is refused with a message.
+        """
         with self._lock:
             self._require_editable()
             request = self.request()
             ahead = self._previews.take(request)
-            self.preview = ahead if ahead is not None else job.preview_path(self.scene, request)
+            preview = ahead if ahead is not None else job.preview_path(self.scene, request)
+            self.preview = preview
         self._publish(Topic.PREVIEW)
+        try:
+            plan = self._plans.take(request)  # made ahead of the click, or now (app.ui.ahead)
+        finally:
+            with self._lock:
+                if self.preview is preview:
+                    self.preview = None
         with self._lock:
             self._require_editable()
-            try:
-                plan = self._plans.take(request)  # made ahead of the click, or now (app.ui.ahead)
-            finally:
-                self.preview = None
+            if request_key(self.request()) != request_key(request):
+                raise InputError(
+                    'the corners or the settings changed while the plan was made; click "Plan path" again'
+                    " to plan them as they are now"
+                )
             self.plan, self.result, self.decision, self.execution = plan, None, None, None
             self.phase = Phase.PLANNED
         self._publish(Topic.PLAN, Topic.PHASE)
