@@ -247,18 +247,8 @@ def _preview_and_plan(draws: list[dict], timing: PlanTiming) -> tuple[dict, dict
     return preview, draws[i]
 
 
-def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0, plan_repeats: int = 0) -> FlowMetrics:
-    """Open the page, click 4 corners, choose 99.9 %, plan, execute (~run_wall_s), approve; measure on the way.
-
-    ``plan_repeats`` more "Plan path" clicks (each waited out) are timed after the first one.
-    """
-    frames: list[tuple[float, bytes | str]] = []
-    page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.monotonic(), payload))))
-    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
-    page.get_by_role("button", name="Plan path").wait_for(timeout=60_000)
-    _wait(lambda: len(app.server.get_clients()) > 0, 20.0, "the page's websocket client")
-    client = next(iter(app.server.get_clients().values()))
-    _move_camera(client, CAMERA_POSITION_M, CAMERA_LOOK_AT_M)
+def _click_corners(app: UvApp, page: Page, client: viser.ClientHandle, artifacts: Path) -> None:
+    """Click the region's corners on the canvas, one after the other (a screenshot if a click adds none)."""
     for x, y in REGION_XY_M:
         n = len(app.session.corners)
         u, v = _pixel_of(client.camera, (x, y, TABLE_Z_M))
@@ -272,6 +262,37 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
                 f"click at pixel ({u:.0f}, {v:.0f}) for {(x, y)} added no corner; corners {app.session.corners},"
                 f" camera {client.camera.position} {client.camera.wxyz} fov {client.camera.fov}"
             ) from None
+
+
+def _approve(app: UvApp, page: Page) -> None:
+    """Approve the finished run, signing in first; a FAIL is approved with a reason."""
+    page.get_by_role("button", name="Approve").click()
+    dialog = page.get_by_role("dialog")  # the tab's first decision asks the operator's name
+    dialog.get_by_text("Operator name").wait_for(timeout=10_000)
+    dialog.locator("input").first.fill("A. Supervisor")
+    dialog.get_by_role("button", name="Sign in").click()
+    _wait(lambda: app.session.phase == Phase.APPROVED or page.get_by_text("Approve a FAILED run?").count() > 0,
+          30.0, "the approval or the FAIL's reason dialog")  # fmt: skip
+    if app.session.phase != Phase.APPROVED:  # a FAIL (e.g. a cell short of D_req) is approved with a reason
+        page.get_by_role("dialog").locator("textarea").first.fill("test run on the demo scene")
+        page.get_by_role("button", name="Approve despite FAIL").click()
+    _wait(lambda: app.session.phase == Phase.APPROVED, 30.0, "the approval to be recorded")
+    page.get_by_text(re.compile(r"approved( despite FAIL)? at")).first.wait_for(timeout=10_000)
+
+
+def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0, plan_repeats: int = 0) -> FlowMetrics:
+    """Open the page, click 4 corners, choose 99.9 %, plan, execute (~run_wall_s), approve; measure on the way.
+
+    ``plan_repeats`` more "Plan path" clicks (each waited out) are timed after the first one.
+    """
+    frames: list[tuple[float, bytes | str]] = []
+    page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.monotonic(), payload))))
+    page.goto(f"http://127.0.0.1:{app.server.get_port()}")
+    page.get_by_role("button", name="Plan path").wait_for(timeout=60_000)
+    _wait(lambda: len(app.server.get_clients()) > 0, 20.0, "the page's websocket client")
+    client = next(iter(app.server.get_clients().values()))
+    _move_camera(client, CAMERA_POSITION_M, CAMERA_LOOK_AT_M)
+    _click_corners(app, page, client, artifacts)
     page.get_by_text("plane RMS").wait_for(timeout=10_000)
     page.get_by_role("button", name="99.9 %", exact=True).click()
     _wait(lambda: app.session.settings.reduction_percent == 99.9, 10.0, "the 99.9 % choice")
@@ -298,18 +319,7 @@ def run_flow(app: UvApp, page: Page, artifacts: Path, *, run_wall_s: float = 4.0
     heat_frames = [(t, len(raw)) for t, raw in during if isinstance(raw, bytes) and _has_heatmap(raw)]
     heat = [b for _, b in heat_frames]
     gaps = np.diff([t for t, _ in heat_frames])
-    page.get_by_role("button", name="Approve").click()
-    dialog = page.get_by_role("dialog")  # the tab's first decision asks the operator's name
-    dialog.get_by_text("Operator name").wait_for(timeout=10_000)
-    dialog.locator("input").first.fill("A. Supervisor")
-    dialog.get_by_role("button", name="Sign in").click()
-    _wait(lambda: app.session.phase == Phase.APPROVED or page.get_by_text("Approve a FAILED run?").count() > 0,
-          30.0, "the approval or the FAIL's reason dialog")  # fmt: skip
-    if app.session.phase != Phase.APPROVED:  # a FAIL (e.g. a cell short of D_req) is approved with a reason
-        page.get_by_role("dialog").locator("textarea").first.fill("test run on the demo scene")
-        page.get_by_role("button", name="Approve despite FAIL").click()
-    _wait(lambda: app.session.phase == Phase.APPROVED, 30.0, "the approval to be recorded")
-    page.get_by_text(re.compile(r"approved( despite FAIL)? at")).first.wait_for(timeout=10_000)
+    _approve(app, page)
     _move_camera(client, SHOT_CAMERA_POSITION_M, SHOT_CAMERA_LOOK_AT_M)
     time.sleep(1.0)
     artifacts.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from app.exceptions import CloudError, InputError
 from app.job.scene import Scene
 from app.world import tsdf
 from app.world.cloud import Cloud
+from app.world.mesh_occluder import MeshOccluder
 from app.world.tsdf import fused_mesh, tsdf_mesh
 
 K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
@@ -129,3 +131,24 @@ def test_two_threads_asking_for_the_occluder_share_one_build(monkeypatch: pytest
     assert len(builds) == 1
     assert len(got) == 3
     assert got[0] is got[1] is got[2]
+
+
+def test_a_scan_not_on_disk_says_its_occluder_build_is_pending(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Frames not in the disk cache: pending (the page says the first plan builds it); once built, not."""
+    monkeypatch.setenv("UVBOT_CACHE_DIR", str(tmp_path))
+    depth, Ts = _wall_and_box()
+    vv, uu = np.mgrid[0:480:8, 0:640:8]
+    z = depth[0][vv, uu].astype(np.float64).ravel()
+    points = np.stack([(uu.ravel() - K[0, 2]) / K[0, 0] * z, (vv.ravel() - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    scene = Scene(
+        name="wall", cloud=Cloud(points_m=points), depth_images_m=tuple(depth), camera_K=K, Ts_world_camera=Ts
+    )
+    assert scene.occluder_build_pending()
+    assert isinstance(scene.occluder, MeshOccluder)
+    assert scene.occluder.triangle_count > 0
+    assert not scene.occluder_build_pending()
+    again = Scene(
+        name="wall", cloud=Cloud(points_m=points), depth_images_m=tuple(depth), camera_K=K, Ts_world_camera=Ts
+    )
+    assert not again.occluder_build_pending()  # the same frames: on disk now
+    assert not Scene(name="cloud", cloud=Cloud(points_m=points)).occluder_build_pending()  # voxels: nothing to fuse

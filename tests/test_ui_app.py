@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -316,7 +315,8 @@ def test_a_click_waiting_for_its_plan_leaves_the_page_working(
     assert entered.wait(10.0)  # made ahead of the click, held
     clicked_at = len(_notifications(tab))
     tab.click_button(ui.panel.gui_plan)
-    time.sleep(0.2)  # the click is waiting for the held plan
+    assert tab.wait_for(lambda: "Planning the lanes" in ui.panel.gui_plan_hint.content)  # the click waits
+    assert "shadow model" not in ui.panel.gui_plan_hint.content  # built: this plan does not wait for it
     tab.click_button(ui.panel.gui_rate, "99.99 %")
     try:
         assert tab.wait_for(lambda: ui.session.settings.reduction_percent == 99.99, timeout_s=5.0)
@@ -325,6 +325,7 @@ def test_a_click_waiting_for_its_plan_leaves_the_page_working(
     assert tab.wait_for(lambda: any("changed while the plan was made" in b for b in _notifications(tab)[clicked_at:]))
     assert ui.session.phase == Phase.IDLE
     assert ui.session.plan is None
+    assert tab.wait_for(lambda: ui.panel.gui_plan_hint.content == "")
     tab.click_button(ui.panel.gui_rate, "99.9 %")  # the module's other tests expect the default rate
     assert tab.wait_for(lambda: ui.session.settings.reduction_percent == 99.9)
 

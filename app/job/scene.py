@@ -104,6 +104,20 @@ class Scene:
                     self.__dict__.pop("_occluder_job", None)
         return self._build_occluder_once()
 
+    def occluder_build_pending(self) -> bool:
+        """Whether the next use of :attr:`occluder` fuses it from the depth frames: not built, not on disk.
+
+        That build takes about a minute for the demo's survey on two cores (once per scan: it is cached), which
+        the web app says while a plan waits for it.
+        """
+        if "occluder" in self.__dict__ or self.depth_images_m is None:
+            return False
+        if self.camera_K is None or self.Ts_world_camera is None:
+            return False
+        from app.job import scene_cache
+
+        return not scene_cache.has(self._occluder_key_of_frames)
+
     @cached_property
     def _occluder_key_of_frames(self) -> str:
         """The mesh occluder's disk-cache key: a hash of the depth frames (the demo's 64: 79 MB, 0.14 s), once."""

@@ -59,7 +59,7 @@ class RobotBackend(Protocol):
 
     @property
     def name(self) -> str:
-        """"sim", or the robot's address (e.g. the rosbridge URL), for reports."""
+        """The robot's name for reports: "sim", or its address (e.g. the rosbridge URL)."""
         ...
 
     @property

@@ -84,8 +84,6 @@ def _read(args: argparse.Namespace) -> tuple[SensorArrayReader, str]:
     return reader, source
 
 
-
-
 def _wait(args: argparse.Namespace, replay: SensorReplay | None, reader: SensorArrayReader) -> None:
     """Until the replay's end, the duration, or (raised from here) Ctrl-C / SIGTERM."""
     if replay is not None:

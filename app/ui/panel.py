@@ -174,15 +174,16 @@ class Panel:
             self.gui_rate_text.content = f"Selected: **{s.reduction_percent:g} %** ({_log_reduction(s):.0f}-log)"
             self.gui_dose_text.content = f"Required dose D_req = **{s.required_dose_j_per_m2:.1f} J/m²**"
 
-    def show_phase(self, phase: Phase, *, has_plan: bool, corners: int) -> None:
-        """Enable exactly the buttons that make sense in this phase."""
+    def show_phase(self, phase: Phase, *, has_plan: bool, corners: int, planning: str = "") -> None:
+        """Enable exactly the buttons that make sense in this phase; ``planning``: what a waiting click says."""
         executing = phase == Phase.EXECUTING
         with self.server.atomic():
             self.gui_phase_text.content = f"**{phase.value}**"
             self.gui_plan.disabled = executing or corners < 3
             hint = PLAN_HINT_NO_CORNERS if corners < 3 else "" if executing else PLAN_HINT
             self.gui_plan.hint = hint or "The robot is executing: stop it first"
-            self.gui_plan_hint.content = f"<small>{PLAN_HINT_NO_CORNERS}</small>" if corners < 3 else ""
+            hint_text = PLAN_HINT_NO_CORNERS if corners < 3 else planning
+            self.gui_plan_hint.content = f"<small>{hint_text}</small>" if hint_text else ""
             self.gui_speed.disabled = executing or self._paced
             self.gui_execute.disabled = phase != Phase.PLANNED or not has_plan
             self.gui_stop.disabled = not executing

@@ -246,7 +246,7 @@ class UvApp:
                 HeatmapStyle(required_dose_j_per_m2=s.settings.required_dose_j_per_m2)
             )
         elif topic == Topic.PHASE:
-            self.panel.show_phase(s.phase, has_plan=s.plan is not None, corners=len(s.corners))
+            self.panel.show_phase(s.phase, has_plan=s.plan is not None, corners=len(s.corners), planning=s.planning)
             if s.plan is None:
                 self._clear_plan()
         elif topic == Topic.PLAN:

@@ -47,6 +47,12 @@ class Phase(str, enum.Enum):
     REJECTED = "rejected"
 
 
+PLANNING_TEXT = "Planning the lanes, the base and the arm, and the predicted dose…"
+PLANNING_COLD_TEXT = (
+    " The first plan on this scan builds its shadow model from the depth frames first: about a minute (once per scan)."
+)
+
+
 class Topic(str, enum.Enum):
     """What changed, so a view redraws only its part."""
 
@@ -152,6 +158,8 @@ class Session:
         self.base_pose: FloatArray | None = None
         self.plan: job.JobPlan | None = None
         self.preview: LampPath | None = None
+        self.planning = ""
+        """While a "Plan path" click waits for its plan: what the page says of it (else empty)."""
         self.execution: job.JobExecution | None = None
         self.result: job.ExecutionResult | None = None
         self.decision: Decision | None = None
@@ -349,13 +357,19 @@ class Session:
             ahead = self._previews.take(request)
             preview = ahead if ahead is not None else job.preview_path(self.scene, request)
             self.preview = preview
-        self._publish(Topic.PREVIEW)
+            self.planning = PLANNING_TEXT
+            pending = getattr(self.scene, "occluder_build_pending", None)  # a Scene's; not every scene has one
+            if pending is not None and pending():
+                self.planning += PLANNING_COLD_TEXT
+        self._publish(Topic.PREVIEW, Topic.PHASE)
         try:
             plan = self._plans.take(request)  # made ahead of the click, or now (app.ui.ahead)
         finally:
             with self._lock:
                 if self.preview is preview:
                     self.preview = None
+                self.planning = ""
+            self._publish(Topic.PHASE)
         with self._lock:
             self._require_editable()
             if request_key(self.request()) != request_key(request):
