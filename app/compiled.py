@@ -26,13 +26,13 @@ def parallel_thread_safe() -> bool:
     does not, and aborts the process: then a plan runs its parts in turn.
     """
     try:
-        return numba.threading_layer() != "workqueue"
+        return numba.threading_layer() != "workqueue"  # pyright: ignore[reportPrivateImportUsage]
     except ValueError:  # no parallel kernel ran yet: the layer numba will pick, OpenMP first
         pass
-    if str(numba.config.THREADING_LAYER).lower() == "workqueue":  # pyright: ignore[reportAttributeAccessIssue]
+    if str(numba.config.THREADING_LAYER).lower() == "workqueue":  # pyright: ignore[reportAttributeAccessIssue, reportPrivateImportUsage]
         return False
     try:
-        from numba.np.ufunc import omppool  # noqa: F401
+        from numba.np.ufunc import omppool  # noqa: F401  # pyright: ignore[reportAttributeAccessIssue]
     except ImportError:
         return False
     return True

@@ -78,6 +78,7 @@ def test_presence_topic_and_base_laser_through_the_bridge(ros_rig: RosRig):
         person[28:33] = [0.7] * 5
         peer.publish(profile.laser_scan, "sensor_msgs/LaserScan", scan(person))
         _wait(lambda: monitor.cause is not None, 5.0)
+        assert monitor.cause is not None
         assert "0.70 m" in monitor.cause
         assert "5 beams" in monitor.cause
         peer.publish(profile.laser_scan, "sensor_msgs/LaserScan", scan(empty))

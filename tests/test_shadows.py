@@ -81,7 +81,7 @@ def lit_table(demo: Scene) -> dict[float, list[tuple[str, np.ndarray, float, flo
 
 def _seen(scene: Scene, points: list[np.ndarray]) -> list[np.ndarray]:
     """The points the camera saw: a cloud point within 4 mm (table behind an object from the camera is not)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
 
     dist, _ = cKDTree(scene.cloud.points_m).query(np.array(points))
     return [q for q, e in zip(points, dist, strict=True) if e < 0.004]

@@ -654,7 +654,7 @@ def _timed_lanes(
     scaled = []
     for i, ln in enumerate(base_lanes):
         r = row_of_lane[i]
-        v = min(ln.speed_m_per_s * f_rows[r], v_cap)
+        v = float(min(ln.speed_m_per_s * f_rows[r], v_cap))
         slow: tuple[tuple[float, float, float], ...] = ()
         if stretches is not None and stretches.factor[r] < 1.0:
             slow = ((float(stretches.lo_m[r]), float(stretches.hi_m[r]), v * float(stretches.factor[r])),)
@@ -716,7 +716,7 @@ def _refine_speeds(
             # Some lanes fall short more than others (raised over an object, or the polygon's shape):
             # slow those lanes alone (or their stretch over the object), then check again.
             if stretches is not None:
-                f_rows = f_rows * _localise(d / target, row_of_cell, u_cells, row_ratio, lane_length, reach, stretches)
+                f_rows = f_rows * _localise(d / target, row_of_cell, u_cells, row_ratio, lane_length, reach, stretches)  # pyright: ignore[reportPossiblyUnboundVariable]
             else:
                 f_rows = f_rows * np.clip(row_ratio / 1.005, 0.5, 2.0)
             notes.append(

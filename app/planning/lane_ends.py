@@ -79,7 +79,8 @@ class EndModel:
         brake_m = speed_m_per_s**2 / (2 * accel_m_per_s2)
         m = int(np.ceil((brake_m + 2 * self.radius_m) / step)) + 2
         p = np.arange(-m, 1) * step  # lamp positions, ascending, the stop last
-        lo, hi = np.minimum(p + step / 2, 0.0), p - step / 2
+        lo = np.asarray(np.minimum(p + step / 2, 0.0), dtype=np.float64)
+        hi = np.asarray(p - step / 2, dtype=np.float64)
         t_hi = np.maximum(_time_to_stop_s(hi, speed_m_per_s, accel_m_per_s2), self.uncredited_s)
         dt = t_hi - np.maximum(_time_to_stop_s(lo, speed_m_per_s, accel_m_per_s2), self.uncredited_s)
         # out[j] at q = p[0] + x[0] + j·step: every column convolved with dt at once by numpy's FFT (one column at a

@@ -98,7 +98,7 @@ def _groups(points_m: FloatArray, cell_m: float) -> npt.NDArray[np.int64]:
     ij -= ij.min(axis=0) - 1
     grid = np.zeros(tuple(ij.max(axis=0) + 2), dtype=bool)
     grid[ij[:, 0], ij[:, 1]] = True
-    labels, _ = label(grid, structure=np.ones((3, 3)))
+    labels = np.asarray(label(grid, structure=np.ones((3, 3)))[0], dtype=np.int64)  # pyright: ignore[reportIndexIssue]
     return labels[ij[:, 0], ij[:, 1]] - 1
 
 

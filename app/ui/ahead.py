@@ -18,7 +18,6 @@ import numpy as np
 from app import job
 from app.cancel import Cancelled, cancellable
 from app.exceptions import UvAppError
-from app.lamp_path import LampPath
 
 T = TypeVar("T")
 
@@ -32,7 +31,7 @@ def request_key(request: job.JobRequest) -> tuple:
     )
 
 
-class PreviewAhead:
+class PreviewAhead(Generic[T]):
     """The lanes' preview of the latest request, computed in a background thread before "Plan path" is clicked.
 
     The corners and the menu are set before the click; the preview depends on nothing else, so the click
@@ -40,13 +39,13 @@ class PreviewAhead:
     request is kept; a failed preview is not kept (the click then computes it and reports the error).
     """
 
-    def __init__(self, compute: Callable[[job.JobRequest], LampPath]) -> None:
+    def __init__(self, compute: Callable[[job.JobRequest], T]) -> None:
         """Start the worker; ``compute(request)`` makes a preview."""
         self._compute = compute
         self._cond = threading.Condition()
         self._wanted: tuple[tuple, job.JobRequest] | None = None
         self._busy: tuple | None = None
-        self._done: tuple[tuple, LampPath] | None = None
+        self._done: tuple[tuple, T] | None = None
         self._closed = False
         threading.Thread(target=self._loop, name="uvbot-preview", daemon=True).start()
 
@@ -59,7 +58,7 @@ class PreviewAhead:
             self._wanted = (key, request)
             self._cond.notify_all()
 
-    def take(self, request: job.JobRequest, timeout_s: float = 30.0) -> LampPath | None:
+    def take(self, request: job.JobRequest, timeout_s: float = 30.0) -> T | None:
         """The preview of this request if it is ready, queued or in flight (waited for), else None.
 
         The wait is never longer than computing it afresh would be (the one in flight finishes first), so
@@ -95,7 +94,7 @@ class PreviewAhead:
                 (key, request), self._wanted = self._wanted, None
                 self._busy = key
             try:
-                done: tuple[tuple, LampPath] | None = (key, self._compute(request))
+                done: tuple[tuple, T] | None = (key, self._compute(request))
             except Exception:  # the click computes it again and reports the error
                 done = None
             with self._cond:

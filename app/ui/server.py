@@ -359,11 +359,12 @@ class UvApp:
 
     def _show_surface(self, plan: Any, dose: Any, *, force: bool = False) -> None:
         """The real surface's dose on the reconstructed mesh, with failing and unreachable points (≤ 2.5 Hz)."""
-        occ = getattr(self.scene, "occluder", None) if plan.predicted.surface is not None else None
-        if dose is not None and hasattr(occ, "vertices_m"):
+        surface = plan.predicted.surface
+        occ = getattr(self.scene, "occluder", None) if surface is not None else None
+        if dose is not None and surface is not None and hasattr(occ, "vertices_m"):
             style = HeatmapStyle(required_dose_j_per_m2=plan.required_dose_j_per_m2)
             mesh_vertices_m, mesh_triangles = occ.vertices_m, occ.triangles  # type: ignore[union-attr]
-            self.surface_mesh.show(mesh_vertices_m, mesh_triangles, plan.predicted.surface, dose, style, force=force)
+            self.surface_mesh.show(mesh_vertices_m, mesh_triangles, surface, dose, style, force=force)
 
     def _show_live(self) -> None:
         s = self.session

@@ -33,7 +33,7 @@ def region_mesh(
         Vertices (P, 3) [m], triangles (F, 3) and, per vertex, the index of its nearest sample.
     """
     import open3d as o3d
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
 
     lo, hi = samples.points_m.min(axis=0) - 0.02, samples.points_m.max(axis=0) + 0.02
     keep_v = np.all((vertices_m >= lo) & (vertices_m <= hi), axis=1)

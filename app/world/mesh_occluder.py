@@ -313,7 +313,7 @@ class MeshOccluder:
         self.cell_m, self.reach_m, self.n_sectors = float(cell_m), float(reach_m), int(n_sectors)
         self.clearance_m = float(clearance_m)
         self.viewpoint_m = None if viewpoint_m is None else np.asarray(viewpoint_m, dtype=np.float64)
-        self._eyes = None if viewpoint_m is None else distinct_eyes(self.viewpoint_m)
+        self._eyes = None if self.viewpoint_m is None else distinct_eyes(self.viewpoint_m)
         self._surface = _ray_scene([(v, f)])
         fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 × area: area-weighted
         # Σ of each vertex's triangles' normals, added corner by corner in triangle order (as np.add.at did, 5x slower)

@@ -100,7 +100,7 @@ def tsdf_mesh(
     grid = o3d.t.geometry.VoxelBlockGrid(
         attr_names=("tsdf", "weight"),
         attr_dtypes=(o3d.core.float32, o3d.core.float32),
-        attr_channels=((1), (1)),
+        attr_channels=((1), (1)),  # pyright: ignore[reportArgumentType]
         voxel_size=voxel_m,
         block_resolution=res,
         block_count=200_000,
