@@ -6,8 +6,10 @@ Unit tests drive ``PlanAhead`` with a stand-in computation that checks for cance
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ import pytest
 from app import job
 from app.cancel import Cancelled, cancellable, raise_if_cancelled
 from app.exceptions import InputError, UnreachableError
+from app.formats.lamp_files import load_lamp
 from app.ui.ahead import PlanAhead
 
 
@@ -89,6 +92,34 @@ def test_the_click_takes_the_plan_made_ahead() -> None:
         assert planner.started == [0.5]  # the click computed nothing
         assert ahead.take(_request(0.6)) == 0.6  # another request is planned at the click
         assert planner.started == [0.5, 0.6]
+    finally:
+        ahead.close()
+
+
+def test_a_lamp_file_edited_under_the_same_path_is_planned_again(tmp_path: Path) -> None:
+    """The plan made ahead with a lamp file's old profile is not handed to a click after the file changed.
+
+    The stand-in plan is the real lamp's on-axis irradiance at 0.30 m: the seed profile's 26.96 mW/cm² =
+    269.6 W/m², and twice that once the file's readings are doubled.
+    """
+    seed = (Path(__file__).resolve().parents[1] / "app" / "data" / "seed_lamp_profile_0.30m.csv").read_text()
+    lamp_csv = tmp_path / "lamp.csv"
+    lamp_csv.write_text(seed)
+
+    def on_axis_w_per_m2(r: job.JobRequest) -> float:
+        return float(load_lamp(r.lamp).perpendicular_irradiance_w_per_m2(np.zeros(1), np.full(1, 0.30))[0])
+
+    request = dataclasses.replace(_request(0.5), lamp=str(lamp_csv))
+    ahead = PlanAhead(on_axis_w_per_m2, delay_s=0.0)
+    try:
+        ahead.want(request)
+        _until(lambda: ahead.ready(request))
+        assert ahead.take(request) == pytest.approx(269.6, rel=1e-6)
+        rows = [ln.split(",") for ln in seed.splitlines()]
+        doubled = [f"{r[0]},{2 * float(r[1])}" if len(r) == 2 and r[0][0].isdigit() else ",".join(r) for r in rows]
+        lamp_csv.write_text("\n".join(doubled) + "\n")
+        assert not ahead.ready(request)  # the same path, another file
+        assert ahead.take(request) == pytest.approx(539.2, rel=1e-6)
     finally:
         ahead.close()
 

@@ -8,9 +8,11 @@ ready (or waits for the one in flight) instead of computing them. Only the lates
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Generic, TypeVar
 
 import numpy as np
@@ -23,12 +25,26 @@ T = TypeVar("T")
 
 
 def request_key(request: job.JobRequest) -> tuple:
-    """A hashable value equal for equal requests (arrays by shape and bytes)."""
-    return tuple(
+    """A hashable value equal for equal requests (arrays by shape and bytes; a lamp file by its content).
+
+    A lamp file edited under the same path is another request: a plan made ahead with the old profile is not
+    the plan of the file as it is now (its speed, its predicted dose).
+    """
+    fields = tuple(
         (f.name, (v.shape, v.tobytes()) if isinstance(v, np.ndarray) else v)
         for f in dataclasses.fields(request)
         for v in (getattr(request, f.name),)
     )
+    return (*fields, ("lamp_file_sha256", _file_digest(request.lamp)))
+
+
+def _file_digest(spec: str) -> str | None:
+    """SHA-256 of the file ``spec`` names (None for a built-in lamp's name or a missing file)."""
+    path = Path(spec)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+    except OSError:  # unreadable: the plan itself reports it
+        return None
 
 
 class PreviewAhead(Generic[T]):
