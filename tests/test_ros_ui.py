@@ -35,7 +35,8 @@ def ui(ros_rig: RosRig, robot: SimRobot, tmp_path_factory: pytest.TempPathFactor
         warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
         server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path_factory.mktemp("reports"),
                             robot=ros_rig.url)  # fmt: skip
-    yield app
+    _ = app.scene.occluder  # the world model first (built cold, ~1 min, when this module runs alone): the
+    yield app  # test's timeouts are about the run on ROS
     app.close()
     app.session.backend.close()
     server.stop()
