@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import collections
 import time
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -12,8 +11,9 @@ import numpy as np
 import pytest
 
 from app.geometry import planar_pose
-from app.ui.server import UvApp, start
+from app.ui.server import UvApp
 from app.ui.session import Phase
+from tests.app_runner import running_app
 from tests.ros_rig import RosRig, SimRobot, start_sim_robot
 from tests.viser_ws import WsTab
 
@@ -31,15 +31,9 @@ def robot(ros_rig: RosRig, tmp_path_factory: pytest.TempPathFactory) -> Iterator
 @pytest.fixture(scope="module")
 def ui(ros_rig: RosRig, robot: SimRobot, tmp_path_factory: pytest.TempPathFactory) -> Iterator[UvApp]:
     """The app on the demo scene with ``--robot ws://...`` (the simulated Fetch on ROS stands at the demo's origin)."""
-    with warnings.catch_warnings():  # guv-calcs sets a pandas option that pandas 3 deprecates (on first load only)
-        warnings.filterwarnings("ignore", message=".*mode.chained_assignment.*")
-        server, app = start("demo", host="127.0.0.1", port=0, report_root=tmp_path_factory.mktemp("reports"),
-                            robot=ros_rig.url)  # fmt: skip
-    _ = app.scene.occluder  # the world model first (built cold, ~1 min, when this module runs alone): the
-    yield app  # test's timeouts are about the run on ROS
-    app.close()
+    with running_app("demo", report_root=tmp_path_factory.mktemp("reports"), robot=ros_rig.url) as (_, app):
+        yield app
     app.session.backend.close()
-    server.stop()
 
 
 def _notifications(t: WsTab) -> list[str]:

@@ -110,13 +110,15 @@ class Scene:
         That build takes about a minute for the demo's survey on two cores (once per scan: it is cached), which
         the web app says while a plan waits for it.
         """
-        if "occluder" in self.__dict__ or self.depth_images_m is None:
-            return False
-        if self.camera_K is None or self.Ts_world_camera is None:
-            return False
+        return "occluder" not in self.__dict__ and self._frames_on_disk() is False
+
+    def _frames_on_disk(self) -> bool | None:
+        """Whether the disk cache holds the mesh occluder of the scan's depth frames (None: no frames to fuse)."""
+        if self.depth_images_m is None or self.camera_K is None or self.Ts_world_camera is None:
+            return None
         from app.job import scene_cache
 
-        return not scene_cache.has(self._occluder_key_of_frames)
+        return scene_cache.has(self._occluder_key_of_frames)
 
     @cached_property
     def _occluder_key_of_frames(self) -> str:
@@ -144,14 +146,10 @@ class Scene:
         from app.compiled import parallel_thread_safe
         from app.job.background import Background
 
-        if self.depth_images_m is None or not parallel_thread_safe():  # the voxel occluder: nothing slow to start;
-            return  # a build from the depth frames runs parallel kernels, beside the plan's only where that is safe
-        if self.camera_K is None or self.Ts_world_camera is None:
-            return
-        from app.job import scene_cache
-
-        key = self._occluder_key_of_frames
-        if not scene_cache.has(key):  # a whole build (tens of seconds): in turn, where Ctrl-C stops it
+        # No frames: the voxel occluder, nothing slow to start. A build from the depth frames runs parallel kernels,
+        # beside the plan's only where that is safe. Not on disk: a whole build (tens of seconds), in turn, where
+        # Ctrl-C stops it.
+        if not self._frames_on_disk() or not parallel_thread_safe():
             return
         with _PREFETCH_LOCK:
             if "occluder" not in self.__dict__ and "_occluder_job" not in self.__dict__:

@@ -358,8 +358,7 @@ class Session:
             preview = ahead if ahead is not None else job.preview_path(self.scene, request)
             self.preview = preview
             self.planning = PLANNING_TEXT
-            pending = getattr(self.scene, "occluder_build_pending", None)  # a Scene's; not every scene has one
-            if pending is not None and pending():
+            if self.scene.occluder_build_pending():
                 self.planning += PLANNING_COLD_TEXT
         self._publish(Topic.PREVIEW, Topic.PHASE)
         try:
