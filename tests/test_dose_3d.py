@@ -185,3 +185,63 @@ def test_demo_box_is_dosed_on_top_and_shadows_the_table(lamp: Lamp) -> None:
     assert band.sum() > 50
     assert np.all(lit[band] > 1.0)
     assert np.mean(dark[band] == 0.0) > 0.98
+
+
+def test_voxel_means_are_each_voxels_mean_on_a_grid_fixed_to_the_world() -> None:
+    """Each sample is the mean of the cloud points in its 5 mm voxel, the voxels at whole multiples of 5 mm."""
+    from app.planning.surface_samples_3d import voxel_means
+
+    rng = np.random.default_rng(7)
+    p = rng.uniform([0.101, -0.2, 0.70], [0.2, -0.1, 0.75], size=(4000, 3))
+    got = voxel_means(p, 0.005)
+    cells = {tuple(c) for c in np.floor(p / 0.005).astype(int)}
+    assert got.shape == (len(cells), 3)
+    for c in list(cells)[:50]:
+        inside = np.all(np.floor(p / 0.005).astype(int) == c, axis=1)
+        mean = p[inside].mean(axis=0)
+        assert np.min(np.linalg.norm(got - mean, axis=1)) < 1e-12
+    # Shifting the points' bounds (one far point added) moves no voxel: the same means, plus that point.
+    more = voxel_means(np.vstack([p, [[0.0, -0.3, 0.6]]]), 0.005)
+    assert {tuple(r) for r in got} <= {tuple(r) for r in more}
+
+
+def test_a_corner_drag_keeps_the_samples_of_the_overlap(lamp: Lamp) -> None:
+    """Two regions 7 mm apart share their samples bit for bit away from their borders.
+
+    So the shadow model's per-point rows are made once; Open3D's voxel filter, fixed to the cloud's bounds,
+    shared none.
+    """
+    rng = np.random.default_rng(3)
+    cloud = _table() + rng.normal(0.0, 0.0015, size=(_table().shape[0], 3))
+    a = surface_samples_on_cloud(cloud, _region(), viewpoint_m=VIEW_M)
+    shifted = make_region([[-0.243, -0.25, TABLE_Z_M], [0.257, -0.25, TABLE_Z_M], [0.257, 0.25, TABLE_Z_M],
+                           [-0.243, 0.25, TABLE_Z_M]])  # fmt: skip
+    b = surface_samples_on_cloud(cloud, shifted, viewpoint_m=VIEW_M)
+    inner = lambda s: s.points_m[np.all(np.abs(s.points_m[:, :2]) < 0.2, axis=1)]  # noqa: E731
+    ka, kb = {r.tobytes() for r in inner(a)}, {r.tobytes() for r in inner(b)}
+    assert len(ka) > 1000
+    assert len(ka & kb) >= 0.99 * len(ka)
+
+
+def test_preparing_the_occluder_changes_no_answer() -> None:
+    """An occluder whose tables were made for the surface at once answers as one that made them chunk by chunk.
+
+    The horizon's highest sector per row is kept in step as rows are merged in.
+    """
+    from app.world.mesh_occluder import MeshOccluder
+
+    table = _table(half_m=0.3, step_m=0.02)
+    xy = np.array([[-0.4, -0.4], [0.4, -0.4], [0.4, 0.4], [-0.4, 0.4]])
+    square = np.array([[-0.05, -0.05], [0.05, -0.05], [0.05, 0.05], [-0.05, 0.05]])
+    v = np.vstack([np.column_stack([xy, np.full(4, TABLE_Z_M)]), np.column_stack([square, np.full(4, 0.82)])])
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]], dtype=np.int32)
+    lamps = np.array([[x, 0.02, 1.05] for x in np.linspace(-0.3, 0.3, 9)])
+    chunked, prepared = MeshOccluder(v, f), MeshOccluder(v, f)
+    prepared.prepare(table)
+    for part in np.array_split(np.arange(table.shape[0]), 5)[::-1]:  # rows arrive out of key order
+        assert np.array_equal(chunked.visible(lamps, table[part]), prepared.visible(lamps, table[part]))
+    assert np.array_equal(chunked.visible(lamps, table), prepared.visible(lamps, table))
+    assert np.array_equal(prepared.visible(lamps, table), prepared.visible_exact(lamps, table))
+    assert not prepared.visible(lamps, table).all()  # the raised square shadows part of the table
+    for occ in (chunked, prepared):
+        assert np.array_equal(occ._tops, occ._horizons.max(axis=1, initial=0.0))

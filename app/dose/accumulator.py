@@ -84,6 +84,7 @@ class DoseAccumulator:
             self._dose[:] = start[self._order]
         self._last: tuple[float, FloatArray, FloatArray, bool] | None = None
         self._lock = threading.Lock()
+        self._prepared = False
         self._tan_cone = float(np.tan(min(lamp.cone_half_angle_rad, np.deg2rad(89.0))))
         self.samples_integrated = 0
 
@@ -226,6 +227,12 @@ class DoseAccumulator:
                 np.ascontiguousarray(axis_step), w_s)  # fmt: skip
         visible = _ALL_VISIBLE
         if self.occluder is not None:
+            if not self._prepared:
+                # An occluder that keeps per-point tables makes them for the whole surface at once.
+                prepare = getattr(self.occluder, "prepare", None)
+                if prepare is not None:
+                    prepare(points)
+                self._prepared = True
             # Shadow tests only for the points a footprint reaches (the kernel adds nothing to the others).
             bounds = step_bounds_of(args[2], args[3])
             cand = lit_candidates(*self.lamp.beam_tables, args[0], args[1], bounds, points, cand)

@@ -81,8 +81,7 @@ def surface_samples_on_cloud(
             f"no cloud point lies over the region ({region.area_m2:.3f} m², between {max_below_m} m below and"
             f" {max_above_m} m above its plane): is the region on the scanned surface?"
         )
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(p[box])))
-    pc = pc.voxel_down_sample(float(voxel_m))
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(voxel_means(p[box], float(voxel_m))))
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(normal_radius_m), max_nn=30))
     pts = np.asarray(pc.points)
     nrm = np.asarray(pc.normals).copy()
@@ -100,6 +99,26 @@ def surface_samples_on_cloud(
         nrm = normals_facing(pts, nrm, viewpoint_m, p[in_sight_of(pts, viewpoint_m, p)])
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     return SurfaceSamples(points_m=pts, normals=nrm, area_m2=area)
+
+
+def voxel_means(points_m: FloatArray, voxel_m: float) -> FloatArray:
+    """The mean of the points in each voxel of a grid fixed to the world (edges at whole multiples of voxel_m).
+
+    Fixed to the world, not to the points' bounds (as Open3D's ``voxel_down_sample``): a region whose corners
+    move keeps the very same samples where it overlaps its old self, so the shadow model's per-point tables
+    made for the last plan serve the next. In the voxels' (x, y, z) index order; each mean sums its points in
+    their order in the input (the same points give the same sample, bit for bit).
+    """
+    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    if p.shape[0] == 0:
+        return np.empty((0, 3))
+    ijk = np.floor(p / voxel_m).astype(np.int64)
+    ijk -= ijk.min(axis=0)
+    span = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * span[1] + ijk[:, 1]) * span[2] + ijk[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    sums = np.column_stack([np.bincount(inverse, weights=p[:, a], minlength=counts.size) for a in range(3)])
+    return sums / counts[:, None]
 
 
 @functools.cache

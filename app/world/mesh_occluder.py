@@ -440,16 +440,32 @@ class MeshOccluder:
                     self._top_z, self._origin, self.cell_m, np.ascontiguousarray(starts[:, :3]), self.n_sectors,
                     self.reach_m, self.clearance_m, 0.0,
                 )  # fmt: skip
+                if self._tops.shape[0] != self._horizons.shape[0]:  # a stored table put in
+                    self._tops = np.ascontiguousarray(self._horizons.max(axis=1, initial=0.0))
+                # The new rows go in where their keys sort (one merge, no sort of the whole table); the old
+                # rows' highest horizons are kept, the new ones' computed.
                 keys_all = np.concatenate([self._keys, new_keys])
                 order = np.argsort(keys_all, kind="stable")
                 self._keys = keys_all[order]
                 self._starts = np.concatenate([self._starts, starts])[order]
                 self._horizons = np.concatenate([self._horizons, hz])[order]
+                self._tops = np.concatenate([self._tops, hz.max(axis=1, initial=0.0)])[order]
                 self._blockers = np.concatenate([self._blockers, np.full(len(hz), -1, np.int64)])[order]
                 idx = np.searchsorted(self._keys, keys)
-            if self._tops.shape[0] != self._horizons.shape[0]:  # rows added (or a stored table put in)
+            if self._tops.shape[0] != self._horizons.shape[0]:  # a stored table put in
                 self._tops = np.ascontiguousarray(self._horizons.max(axis=1, initial=0.0))
             return idx, self._starts, self._horizons, self._tops, self._blockers
+
+    def prepare(self, points_m: npt.ArrayLike) -> None:
+        """Make the table rows (ray start, normal, horizons) of all the points not seen yet, in one batch.
+
+        An accumulator asks this of its whole surface before its first lamp pose: the chunks' queries then
+        find every row made, instead of each chunk adding its few hundred new rows to the sorted table (a
+        copy of the whole table each time: 1.5 s of a 2.4 s dose map on a freshly sampled demo table).
+        """
+        pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
+        if pts.shape[0]:
+            self._table(pts)
 
     def visible(self, lamp_positions_m: npt.ArrayLike, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Whether the segment from just off each point's surface to each lamp position is free.
