@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -90,3 +91,66 @@ def test_dose_maps_beside_each_other_or_in_turn_are_the_same(monkeypatch: pytest
     assert np.array_equal(beside.grid_dose_j_per_m2, in_turn.grid_dose_j_per_m2)
     assert np.array_equal(beside.surface_dose_j_per_m2, in_turn.surface_dose_j_per_m2)
     assert np.array_equal(beside.surface_dose_j_per_m2, beside.grid_dose_j_per_m2)
+
+
+def _shadowed_table():
+    """A 0.6 m table lattice (4 mm) with a 10 cm square 10 cm above it, its mesh occluder, and a lamp lane."""
+    from app.dose.surface import SurfaceSamples
+    from app.formats.lamp_files import load_lamp
+    from app.lamp_path import LampPath
+    from app.world.mesh_occluder import MeshOccluder
+
+    g = np.arange(-0.3, 0.3 + 1e-9, 0.004)
+    x, y = np.meshgrid(g, g)
+    pts = np.c_[x.ravel(), y.ravel(), np.full(x.size, 0.72)]
+    surface = SurfaceSamples(points_m=pts, normals=np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1)),
+                             area_m2=np.full(pts.shape[0], 0.004**2))  # fmt: skip
+    xy = np.array([[-0.4, -0.4], [0.4, -0.4], [0.4, 0.4], [-0.4, 0.4]])
+    sq = 0.5 * xy / 4
+    v = np.vstack([np.column_stack([xy, np.full(4, 0.72)]), np.column_stack([sq, np.full(4, 0.82)])])
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]], dtype=np.int32)
+    t = np.linspace(0.0, 6.0, 61)
+    path = LampPath(times_s=t, positions_m=np.c_[-0.3 + 0.1 * t, np.full(t.size, 0.03), np.full(t.size, 1.02)],
+                    axes=np.tile([0.0, 0.0, -1.0], (t.size, 1)), lamp_on=np.ones(t.size, bool))  # fmt: skip
+    return load_lamp("seed-flashlight"), surface, (v, f), path, MeshOccluder
+
+
+def test_surface_blocks_on_two_threads_give_the_whole_map_bit_for_bit() -> None:
+    """The real surface's map cut into blocks, shared by two threads, equals the one accumulator's, shadows and all.
+
+    Each sample's dose is summed in the same order and its shadow tests asked in the same order whichever
+    block and thread it falls in; any number of blocks.
+    """
+    from app.dose.accumulator import DoseAccumulator
+    from app.job.maps import run_shared
+
+    lamp, surface, (v, f), path, MeshOccluder = _shadowed_table()
+    whole = DoseAccumulator(lamp, surface, occluder=MeshOccluder(v, f))
+    whole.add_path(path)
+    ref = whole.dose_j_per_m2
+    centre = np.argmin(np.linalg.norm(surface.points_m[:, :2] - [0.0, -0.1], axis=1))  # behind the square
+    assert ref[centre] < 0.8 * np.median(ref[ref > 0])  # the square shadows the table
+    for n in (1, 2, 3, 7):
+        acc = DoseAccumulator(lamp, surface, occluder=MeshOccluder(v, f))
+        run_shared([lambda b=b: b.add_path(path) for b in acc.parts(n)], name="test-dose")
+        assert np.array_equal(acc.dose_j_per_m2, ref), n
+
+
+def test_shared_tasks_stop_at_the_first_error() -> None:
+    """A task's error is raised to the caller; no task begins after it (the others already running finish)."""
+    from app.job.maps import run_shared
+
+    begun: list[int] = []
+    lock = threading.Lock()
+
+    def task(i: int) -> None:
+        with lock:
+            begun.append(i)
+        if i == 1:
+            raise CloudError("task 1 failed")
+        time.sleep(0.01)  # the others take a while: the error comes while they run
+
+    with pytest.raises(CloudError, match="task 1 failed"):
+        run_shared([lambda i=i: task(i) for i in range(20)], name="test-shared")
+    assert len(begun) <= 3  # task 1, and at most the one each thread had begun beside it
+    assert 1 in begun

@@ -6,6 +6,7 @@ The same accumulator computes the predicted map (fed the planned lamp path) and 
 
 from __future__ import annotations
 
+import itertools
 import threading
 
 import numpy as np
@@ -95,6 +96,33 @@ class DoseAccumulator:
             out = np.empty_like(self._dose)
             out[self._order] = self._dose
             return out
+
+    def parts(self, n: int) -> list[DoseAccumulator]:
+        """Accumulators over n contiguous blocks of this one's samples (in its spatial order) that add into it.
+
+        Each part holds views of this accumulator's arrays: a path added to every part adds it here, each
+        sample's dose summed in the very order the whole accumulator sums it (its sub-steps and chunks do
+        not depend on the other samples, nor its shadow tests — an occluder's memory is per sample), so the
+        parts may run on different threads and give this accumulator's map bit for bit. An occluder's
+        per-point tables are made for all the samples first (once, not by each part).
+        """
+        if n < 1:
+            raise InputError(f"need at least one part; got {n}")
+        if self.occluder is not None and not self._prepared:
+            prepare = getattr(self.occluder, "prepare", None)
+            if prepare is not None:
+                prepare(self._points)
+            self._prepared = True
+        bounds = np.linspace(0, self._points.shape[0], n + 1).round().astype(np.intp)
+        out = []
+        for lo, hi in itertools.pairwise(bounds.tolist()):
+            part = object.__new__(DoseAccumulator)
+            part.__dict__.update(self.__dict__)
+            part._points, part._normals, part._dose = self._points[lo:hi], self._normals[lo:hi], self._dose[lo:hi]
+            part._order = np.arange(hi - lo)
+            part._last, part._lock, part.samples_integrated = None, threading.Lock(), 0
+            out.append(part)
+        return out
 
     def reset(self) -> None:
         """Forget all dose and the last sample."""

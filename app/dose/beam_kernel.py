@@ -475,7 +475,7 @@ def step_bounds_of(steps: FloatArray, axis_steps: FloatArray) -> FloatArray:
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def merge_starts(
     move: FloatArray, rate: FloatArray, joined: npt.NDArray[np.bool_], max_step: float, steady: float
 ) -> npt.NDArray[np.bool_]:

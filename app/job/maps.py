@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
+import threading
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -75,17 +78,44 @@ def dose_maps(
             if acc_surf is not None:
                 acc_surf.add_path(p)
     else:
-        # The two maps share nothing but the (read-only) lamp and paths: the real surface's, with its shadow
-        # tests, fills on the other core meanwhile. Each accumulator sums its cells in the same order as
-        # before, and the occluder is asked the same questions in the same order: the same maps bit for bit.
-        surface_job = Background(_add_paths, acc_surf, paths, name="uvbot-dose")
-        try:
-            _add_paths(acc_grid, paths)
-        except Exception:
-            surface_job.failed()  # the occluder is asked nothing more once this returns
-            raise
-        surface_job.result()
+        # The grid's map and blocks of the real surface's (with its shadow tests) fill on both cores. A sample's
+        # dose is summed in the same order whichever thread takes its block, and the occluder is asked the same
+        # questions of it in the same order: the same maps bit for bit (DoseAccumulator.parts).
+        blocks = acc_surf.parts(SURFACE_BLOCKS)
+        run_shared([functools.partial(_add_paths, acc, paths) for acc in (acc_grid, *blocks)], name="uvbot-dose")
     return maps_from(acc_grid, acc_surf, required_dose_j_per_m2), acc_grid, acc_surf
+
+
+SURFACE_BLOCKS = 2
+"""Blocks the real surface's dose map is cut into, for the two threads to share with the grid's map."""
+
+
+def run_shared(tasks: list[Callable[[], object]], *, name: str) -> None:
+    """Run the tasks on this thread and one other, each thread taking the next task not yet begun.
+
+    Once a task raises, no further task begins; the first error is raised here after both threads stopped.
+    """
+    lock, pending, stop = threading.Lock(), iter(tasks), threading.Event()
+
+    def work() -> None:
+        while not stop.is_set():
+            with lock:
+                task = next(pending, None)
+            if task is None:
+                return
+            try:
+                task()
+            except BaseException:
+                stop.set()
+                raise
+
+    other = Background(work, name=name)
+    try:
+        work()
+    except BaseException:
+        other.failed()  # nothing of this map is left running
+        raise
+    other.result()
 
 
 def _add_paths(acc: DoseAccumulator, paths: list[LampPath]) -> None:

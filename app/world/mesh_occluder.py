@@ -190,7 +190,7 @@ def _balls(lamps, first, stop):  # pragma: no cover - compiled
     return c, radius
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _sky_pairs(lamps, starts, horizons, tops, rows, n_sectors, reach_m):  # pragma: no cover - compiled
     """Visibility settled by the horizons, per pair (point k, lamp m): (lit, behind the point's own surface).
 
@@ -662,7 +662,7 @@ def _march(
     return 2 if unsure else 0
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, start_offset_m, v, f, boxes, top,
                    top_lo, cell_m, ceiling_m, solid, solid_lo, voxel_m):  # fmt: skip  # pragma: no cover
     """Per undecided pair: its segment (as ``MeshOccluder._segments``) and 0 lit, 1 blocked, 2 to be ray cast.

@@ -219,7 +219,7 @@ def first_occupied_batch(
     return out
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def point_horizons(
     top_z: FloatArray,
     origin: FloatArray,
@@ -291,7 +291,7 @@ def point_horizons(
     return out
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def visible_pairs(
     occ: npt.NDArray[np.bool_],
     top_z: FloatArray,
