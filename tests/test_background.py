@@ -46,6 +46,9 @@ class _Scene:
     def prefetch_occluder(self) -> None:
         pass
 
+    def built_occluder(self) -> None:
+        return None
+
     def surface_offset(self, points_m: np.ndarray, direction: np.ndarray) -> np.ndarray:
         return np.zeros(len(points_m))
 

@@ -112,7 +112,7 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
     if scene is not None:
         scene.prefetch_occluder()
     surface_job = (
-        Background(surface_samples_3d, scene, region, name="uvbot-surface")
+        Background(_surface_with_shadow_rows, scene, region, name="uvbot-surface")
         if scene is not None and request.real_surface_dose
         else None
     )
@@ -163,6 +163,20 @@ def plan_job(scene: Scene | None, request: JobRequest) -> JobPlan:
         notes=tuple(dict.fromkeys(notes)),
         planning_time_s=time.perf_counter() - t0,
     )
+
+
+def _surface_with_shadow_rows(scene: Scene, region: Region) -> SurfaceSamples | None:
+    """The real surface's samples, and the built occluder's per-point rows for them.
+
+    The rows are made while the robot side is planned, not on the predicted map's first lamp pose (they are
+    pure functions of each point: the map is the same bit for bit).
+    """
+    samples = surface_samples_3d(scene, region)
+    occluder = scene.built_occluder()
+    prepare = getattr(occluder, "prepare", None)
+    if samples is not None and prepare is not None:
+        prepare(samples.points_m)
+    return samples
 
 
 def _surface_and_occluder(

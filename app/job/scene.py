@@ -104,6 +104,10 @@ class Scene:
                     self.__dict__.pop("_occluder_job", None)
         return self._build_occluder_once()
 
+    def built_occluder(self):
+        """The occluder when it is built already, else None: no waiting for a build, none started."""
+        return self.__dict__.get("occluder")
+
     def occluder_build_pending(self) -> bool:
         """Whether the next use of :attr:`occluder` fuses it from the depth frames: not built, not on disk.
 
