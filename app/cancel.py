@@ -4,7 +4,7 @@ The web app plans the supervisor's request ahead of the "Plan path" click (``app
 the request changes meanwhile, that plan is of no use and would hold both cores for seconds. Its thread runs it
 inside :func:`cancellable`; the long loops call :func:`raise_if_cancelled` (the dose accumulator once per chunk of
 sub-steps, every few milliseconds; the plan between its stages), which raises :class:`Cancelled` once the event is
-set. Outside :func:`cancellable` the check does nothing. Threads started by ``app.job.background.Background``
+set. Outside :func:`cancellable` the check does nothing. Threads started by ``app.background.Background``
 inherit the caller's event (they run in a copy of its context).
 """
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import app.job.plan as plan_module
+from app.background import Background
 from app.exceptions import CloudError, UnreachableError
 from app.job import JobRequest, plan_job
 from app.job import robot_plan as robot_plan_module
-from app.job.background import Background
 
 CORNERS = np.array([[0.50, -0.2, 0.72], [0.70, -0.2, 0.72], [0.70, 0.2, 0.72], [0.50, 0.2, 0.72]])
 
@@ -124,8 +124,8 @@ def test_surface_blocks_on_two_threads_give_the_whole_map_bit_for_bit() -> None:
     Each sample's dose is summed in the same order and its shadow tests asked in the same order whichever
     block and thread it falls in; any number of blocks.
     """
+    from app.background import run_shared
     from app.dose.accumulator import DoseAccumulator
-    from app.job.maps import run_shared
 
     lamp, surface, (v, f), path, MeshOccluder = _shadowed_table()
     whole = DoseAccumulator(lamp, surface, occluder=MeshOccluder(v, f))
@@ -141,7 +141,7 @@ def test_surface_blocks_on_two_threads_give_the_whole_map_bit_for_bit() -> None:
 
 def test_shared_tasks_stop_at_the_first_error() -> None:
     """A task's error is raised to the caller; no task begins after it (the others already running finish)."""
-    from app.job.maps import run_shared
+    from app.background import run_shared
 
     begun: list[int] = []
     lock = threading.Lock()

@@ -3,8 +3,8 @@
 Dependency order, lowest first (a module imports only from its own layer or below, and no two modules import
 each other, directly or round a circle):
 
-    exceptions, compiled, geometry, lamp_path, signals, lazy_imports, cancel  <  dose  <  world, formats  <  planning
-    <  robot, sensors, ros  <  job  <  io, history  <  ui, cli (and its progress bar, cli_progress)
+    exceptions, compiled, geometry, lamp_path, signals, lazy_imports, cancel, background  <  dose  <  world, formats
+    <  planning  <  robot, sensors, ros  <  job  <  io, history  <  ui, cli (and its progress bar, cli_progress)
 
 app/dose is pure maths (no viser, serial, robot, open3d or file I/O); app/planning is pure too but may use
 Open3D's geometry (normals of the real surface's points), never its file readers.
@@ -28,6 +28,7 @@ LAYERS: dict[str, int] = {
     "app.lamp_path": 0,
     "app.signals": 0,
     "app.cancel": 0,
+    "app.background": 0,
     "app.lazy_imports": 0,
     "app.dose": 1,
     "app.world": 2,

@@ -71,7 +71,7 @@ def test_cancel_check_raises_only_inside_a_cancelled_block() -> None:
 
 def test_cancellation_reaches_the_plans_background_threads() -> None:
     """A thread the plan starts (``Background``) checks the caller's event too."""
-    from app.job.background import Background
+    from app.background import Background
 
     event = threading.Event()
     with cancellable(event):

@@ -4,20 +4,18 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import threading
-from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
+from app.background import run_shared
 from app.compiled import parallel_thread_safe
 from app.dose.accumulator import DoseAccumulator
 from app.dose.irradiance import Occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.dose.verdict import Verdict, judge
-from app.job.background import Background
 from app.lamp_path import LampPath
 from app.planning.region import Region
 
@@ -88,34 +86,6 @@ def dose_maps(
 
 SURFACE_BLOCKS = 2
 """Blocks the real surface's dose map is cut into, for the two threads to share with the grid's map."""
-
-
-def run_shared(tasks: list[Callable[[], object]], *, name: str) -> None:
-    """Run the tasks on this thread and one other, each thread taking the next task not yet begun.
-
-    Once a task raises, no further task begins; the first error is raised here after both threads stopped.
-    """
-    lock, pending, stop = threading.Lock(), iter(tasks), threading.Event()
-
-    def work() -> None:
-        while not stop.is_set():
-            with lock:
-                task = next(pending, None)
-            if task is None:
-                return
-            try:
-                task()
-            except BaseException:
-                stop.set()
-                raise
-
-    other = Background(work, name=name)
-    try:
-        work()
-    except BaseException:
-        other.failed()  # nothing of this map is left running
-        raise
-    other.result()
 
 
 def _add_paths(acc: DoseAccumulator, paths: list[LampPath]) -> None:

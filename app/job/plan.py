@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from app.background import Background
 from app.cancel import raise_if_cancelled
 from app.dose.accumulator import DoseAccumulator
 from app.dose.irradiance import Occluder
@@ -17,7 +18,6 @@ from app.dose.pathogens import Pathogen
 from app.dose.surface import SurfaceSamples
 from app.exceptions import CloudError, InputError
 from app.formats.lamp_files import load_lamp
-from app.job.background import Background
 from app.job.budget import check_job_size
 from app.job.maps import DoseMaps, dose_maps, surface_samples_3d
 from app.job.request import JobRequest, resolve_dose

@@ -147,8 +147,8 @@ class Scene:
         tens of seconds, runs in turn, where Ctrl-C stops it), or where parallel kernels may not run from two
         threads at once (``app.compiled.parallel_thread_safe``), nothing is started.
         """
+        from app.background import Background
         from app.compiled import parallel_thread_safe
-        from app.job.background import Background
 
         # No frames: the voxel occluder, nothing slow to start. A build from the depth frames runs parallel kernels,
         # beside the plan's only where that is safe. Not on disk: a whole build (tens of seconds), in turn, where

@@ -1,4 +1,4 @@
-"""Work a plan starts on another thread and waits for later: the other core of the machine meanwhile.
+"""Work started on another thread and waited for later: the other core of the machine meanwhile.
 
 Only work that shares nothing mutable with what the caller does meanwhile is started this way (the real
 surface's samples, the scene's occluder, the real surface's dose map), so a plan is the same bit for bit as
@@ -46,3 +46,31 @@ class Background(Generic[T]):
         if self._error is not None:
             raise self._error
         return self._value  # type: ignore[return-value]
+
+
+def run_shared(tasks: list[Callable[[], object]], *, name: str) -> None:
+    """Run the tasks on this thread and one other, each thread taking the next task not yet begun.
+
+    Once a task raises, no further task begins; the first error is raised here after both threads stopped.
+    """
+    lock, pending, stop = threading.Lock(), iter(tasks), threading.Event()
+
+    def work() -> None:
+        while not stop.is_set():
+            with lock:
+                task = next(pending, None)
+            if task is None:
+                return
+            try:
+                task()
+            except BaseException:
+                stop.set()
+                raise
+
+    other = Background(work, name=name)
+    try:
+        work()
+    except BaseException:
+        other.failed()  # nothing of this map is left running
+        raise
+    other.result()
