@@ -80,7 +80,7 @@ def _demo_mesh_rates(scene, K, run, cpu_rates: dict[str, float]) -> dict[str, di
         demo_rates[name] = {
             "views": len(Ts_views),
             "frames": len(Ts_demo),
-            "triangles": occ_demo.triangle_count + int(occ_demo.solid_triangles.shape[0]),
+            "triangles": occ_demo.triangle_count,
             "build_cpu_s": round(build_cpu, 2),
             "solid_voxels": int(occ_demo.solid_voxels[0].sum()),
             "solid_boxes": int(occ_demo.solid_boxes_m.shape[0]),
@@ -174,7 +174,7 @@ def main() -> None:
         "mesh_occluder_build_s": round(mesh_build_s, 2),
         "mesh_occluder_build_cpu_s": round(mesh_build_cpu_s, 2),
         "mesh_occluder_solid_boxes": int(mesh.solid_boxes_m.shape[0]),
-        "mesh_occluder_triangles": mesh.triangle_count + int(mesh.solid_triangles.shape[0]),
+        "mesh_occluder_triangles": mesh.triangle_count,
         "samples_per_s_with_mesh_occluder": round(rate_mesh, 1),
         "samples_per_cpu_s_no_occluder": round(cpu_rates["open"], 1),
         "samples_per_cpu_s_with_occluder": round(cpu_rates["voxel"], 1),

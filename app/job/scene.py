@@ -67,8 +67,8 @@ class Scene:
     cloud: Cloud
     """The cloud, world frame."""
     voxel_resolution_m: float = 0.01
-    demo: DemoScene | None = None
-    """The ``app.world.DemoScene`` ground truth when the scene is the demo."""
+    is_demo: bool = False
+    """The scene is the built-in demo: :attr:`demo` is its ground truth."""
     Ts_world_camera: FloatArray | None = None
     """Camera poses of the scan's depth images (one per image, a pose held for several frames repeats), when known."""
     viewpoint_m: FloatArray | None = None
@@ -78,6 +78,19 @@ class Scene:
     """The scan's depth images, one per camera pose (H, W) [m], 0 where no return, when known."""
     camera_K: FloatArray | None = None
     """Intrinsics of those images, shape (3, 3) [px]."""
+
+    @cached_property
+    def demo(self) -> DemoScene | None:
+        """The ``app.world.DemoScene`` ground truth when the scene is the demo, else None.
+
+        Its meshes are built when first asked for: a plan from the cached scan needs none of them, nor trimesh
+        (a second's import).
+        """
+        if not self.is_demo:
+            return None
+        from app.world.demo_scene import build_demo_scene
+
+        return build_demo_scene()
 
     @cached_property
     def voxels(self):
@@ -269,14 +282,12 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
         from app.job import scene_cache
         from app.robot.kinematics import FetchKinematics
         from app.world.cloud import Cloud
-        from app.world.demo_scene import build_demo_scene
-        from app.world.depth_camera import DepthCameraParams, scan_frames
 
-        demo = build_demo_scene()
         key = scene_cache.key_of(
             "demo-scan", seed, DEMO_SURVEY_POSES, DEMO_HEAD_TILT_RAD, DEMO_CLOUD_VOXEL_M, DEMO_FRAMES_PER_VIEW
         )
         stored = scene_cache.load(key)
+        demo = None
         if stored is not None and {"points_m", "frame", "source", "Ts", "K", "depths"} <= stored.keys():
             cloud = Cloud(
                 points_m=stored["points_m"], colors_rgb=stored.get("colors_rgb"), frame=str(stored["frame"]),
@@ -284,6 +295,10 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
             )  # fmt: skip
             Ts, K, depths = stored["Ts"], stored["K"], tuple(stored["depths"])
         else:
+            from app.world.demo_scene import build_demo_scene
+            from app.world.depth_camera import DepthCameraParams, scan_frames
+
+            demo = build_demo_scene()
             Ts = demo_camera_poses(FetchKinematics(), DEMO_SURVEY_POSES)
             frames = scan_frames(demo, Ts, seed=seed)
             cloud = voxel_downsample(Cloud.concatenate([f.cloud_world() for f in frames]), DEMO_CLOUD_VOXEL_M)
@@ -294,11 +309,14 @@ def load_scene(spec: str = "demo", *, cloud_to_base: str | None = None, seed: in
             if cloud.colors_rgb is not None:
                 arrays["colors_rgb"] = cloud.colors_rgb
             scene_cache.store(key, arrays)
-        return Scene(
-            name="demo", cloud=cloud, demo=demo, Ts_world_camera=Ts,
+        scene = Scene(
+            name="demo", cloud=cloud, is_demo=True, Ts_world_camera=Ts,
             viewpoint_m=Ts[: len(Ts) // DEMO_FRAMES_PER_VIEW, :3, 3].copy(),
             depth_images_m=depths, camera_K=K,
         )  # fmt: skip
+        if demo is not None:
+            scene.__dict__["demo"] = demo  # the ground truth the scan was just made from (cached_property's slot)
+        return scene
     path = Path(spec)
     T = parse_cloud_to_base(cloud_to_base) if cloud_to_base is not None else None
     cloud = load_cloud(path, T_world_cloud=T, voxel_m=0.005)

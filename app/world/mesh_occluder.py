@@ -126,17 +126,6 @@ def _column_tops(tri_ij, tri_top, box_ij, box_top, nx, ny):  # pragma: no cover 
     return top
 
 
-def _box_triangles(boxes_m: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int32]]:
-    """The 12 triangles of each box's faces (box b owns triangles 12b … 12b + 11), vertices 8 per box."""
-    corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-    lo, hi = boxes_m[:, 0], boxes_m[:, 1]
-    v = np.where(corners[None] == 1, hi[:, None, :], lo[:, None, :]).reshape(-1, 3)
-    quads = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]])
-    tri = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
-    f = (8 * np.arange(boxes_m.shape[0])[:, None, None] + tri[None]).reshape(-1, 3)
-    return np.ascontiguousarray(v), np.ascontiguousarray(f.astype(np.int32))
-
-
 @numba.njit(cache=True)
 def _ball_sees(
     sx, sy, sz, nx, ny, nz, cx, cy, cz, radius, horizons_r, top_r, n_sectors, reach_m
@@ -322,8 +311,6 @@ class MeshOccluder:
         self._vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
         self._solid, self._solid_origin_m, self._solid_voxel_m = _cropped(solid_voxels)
         self.solid_boxes_m = solid_boxes(self._solid, self._solid_origin_m, self._solid_voxel_m)
-        self.solid_vertices_m, self.solid_triangles = _box_triangles(self.solid_boxes_m)
-        self._rays = _ray_scene([(v, f), (self.solid_vertices_m, self.solid_triangles)])
         self._origin, self._top_z = self._height_map()  # exact column tops: horizons need no growth
         self._z_ceiling_m = float(np.max(self._top_z[np.isfinite(self._top_z)]))
         self._keys = np.empty(0, dtype=np.int64)
@@ -486,11 +473,13 @@ class MeshOccluder:
         pair_k, pair_m = np.nonzero(~(out | back))
         self.pairs_total += out.size
         if pair_m.size:
-            origin, seg, status = _resolve_pairs(
+            origin, seg, status, voxel = _resolve_pairs(
                 lamps, starts, rows, pair_m, pair_k, blockers, self.clearance_m, self.start_offset_m,
-                self.vertices_m, self.triangles, self.solid_boxes_m, self._top_z, self._origin, self.cell_m,
+                self.vertices_m, self.triangles, self._top_z, self._origin, self.cell_m,
                 self._z_ceiling_m, self._solid, self._solid_origin_m, self._solid_voxel_m,
             )  # fmt: skip
+            in_solid = np.flatnonzero(voxel >= 0)
+            blockers[rows[pair_k[in_solid]]] = self.triangles.shape[0] + voxel[in_solid]
             rest = np.flatnonzero(status == 2)
             self.pairs_cast += rest.size
             free, tri = self._cast_segments(origin[rest], seg[rest])
@@ -530,37 +519,39 @@ class MeshOccluder:
     def _cast_segments(
         self, origin: FloatArray, seg: FloatArray
     ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]]:
-        """(free, the hit triangle's index in the joined mesh) per segment, by Embree."""
+        """(free of the mesh, the hit triangle's index) per segment, by Embree (the solid is walked apart)."""
         rays = np.hstack([origin, seg]).astype(np.float32)
-        hit = self._rays.cast_rays(o3d.core.Tensor(rays), nthreads=numba.get_num_threads())  # pyright: ignore[reportCallIssue]
-        free = ~(hit["t_hit"].numpy() < 1.0)
-        tri = hit["primitive_ids"].numpy().astype(np.int64)
-        tri = np.where(hit["geometry_ids"].numpy() == 1, tri + self.triangles.shape[0], tri)
-        return free, tri
+        hit = self._surface.cast_rays(o3d.core.Tensor(rays), nthreads=numba.get_num_threads())  # pyright: ignore[reportCallIssue]
+        return ~(hit["t_hit"].numpy() < 1.0), hit["primitive_ids"].numpy().astype(np.int64)
 
     def _cast(self, starts: FloatArray, lamps_m: FloatArray) -> npt.NDArray[np.bool_]:
-        """True where the segment from the start (K, 6) to the lamp meets nothing."""
-        return self._cast_segments(*self._segments(starts, lamps_m))[0]
+        """True where the segment from the start (K, 6) to the lamp meets neither the mesh nor a solid voxel."""
+        origin, seg = self._segments(starts, lamps_m)
+        solid = _solid_walks(origin, seg, self._solid, self._solid_origin_m, self._solid_voxel_m)
+        return self._cast_segments(origin, seg)[0] & (solid < 0)
 
 
 @numba.njit(cache=True)
-def _hits_blocker(ox, oy, oz, dx, dy, dz, t, v, f, boxes):  # noqa: PLR0911  # pragma: no cover - compiled
+def _hits_blocker(ox, oy, oz, dx, dy, dz, t, v, f, solid, solid_lo, voxel_m):  # noqa: PLR0911  # pragma: no cover
     """Whether the segment o + s·d, 0 < s < 1, crosses its remembered blocker t (−1: none).
 
-    A blocker below ``f.shape[0]`` is a mesh triangle (Möller–Trumbore); above, triangle 12b … 12b + 11 of
-    solid box b, and the segment is tested against the whole box (slab test): any segment meeting a solid
-    box's volume crosses its faces, unless it starts inside it — then Embree hits them too.
+    A blocker below ``f.shape[0]`` is a mesh triangle (Möller–Trumbore); above, the solid voxel of flat index
+    t − ``f.shape[0]`` (``(i·ny + j)·nz + k``), tested whole (slab test): a segment that meets a solid voxel's
+    volume is blocked by it, as the walk over the solid (:func:`_solid_walk`) finds.
     """
     if t < 0:
         return False
     n_tri = f.shape[0]
     if t >= n_tri:
-        b = (t - n_tri) // 12
+        _, sy, sz = solid.shape
+        q = t - n_tri
+        idx = (q // (sy * sz), (q // sz) % sy, q % sz)
         t0, t1 = 0.0, 1.0
         for c in range(3):
             o = ox if c == 0 else (oy if c == 1 else oz)
             d = dx if c == 0 else (dy if c == 1 else dz)
-            lo, hi = boxes[b, 0, c], boxes[b, 1, c]
+            lo = solid_lo[c] + idx[c] * voxel_m
+            hi = lo + voxel_m
             if abs(d) < 1e-15:
                 if o < lo or o > hi:
                     return False
@@ -571,7 +562,7 @@ def _hits_blocker(ox, oy, oz, dx, dy, dz, t, v, f, boxes):  # noqa: PLR0911  # p
             t0, t1 = max(t0, a0), min(t1, a1)
             if t0 > t1:
                 return False
-        return t0 > 0.0
+        return True
     a, bb, cc = f[t, 0], f[t, 1], f[t, 2]
     e1x, e1y, e1z = v[bb, 0] - v[a, 0], v[bb, 1] - v[a, 1], v[bb, 2] - v[a, 2]
     e2x, e2y, e2z = v[cc, 0] - v[a, 0], v[cc, 1] - v[a, 1], v[cc, 2] - v[a, 2]
@@ -608,23 +599,19 @@ def _cropped(
 
 
 @numba.njit(cache=True)
-def _march(
-    ox, oy, oz, dx, dy, dz, top, top_lo, cell_m, ceiling_m, solid, solid_lo, voxel_m, prove_block
-):  # pragma: no cover
-    """One segment o + s·d: 0 lit (above every column it crosses), 1 blocked (through a solid voxel), 2 cast it.
+def _march(ox, oy, oz, dx, dy, dz, top, top_lo, cell_m, ceiling_m):  # pragma: no cover - compiled
+    """One segment o + s·d: (0, 1) lit (above every column it crosses), or (2, s₀): it may meet something past s₀.
 
-    Rising segments only (others: 2). The columns crossed are walked exactly (2D Amanatides–Woo); a rising
-    segment is lowest where it enters a column, and nothing reaches above that column's top; past
-    ``ceiling_m`` (the highest top) nothing is left to hit. At the first column it does not clear the pair is
-    left to Embree — or, with ``prove_block``, samples half a voxel apart look for a solid voxel there, which
-    proves the block (measured slower than Embree's cast on the demo: off by default).
+    Rising segments only (others: (2, 0)). The columns crossed are walked exactly (2D Amanatides–Woo); a rising
+    segment is lowest where it enters a column, and nothing reaches above that column's top (the mesh's and the
+    solid's); past ``ceiling_m`` (the highest top) nothing is left to hit. s₀ is where it enters the first column
+    it does not clear: nothing lies on it before.
     """
     if dz <= 0.0:
-        return 2
+        return 2, 0.0
     if oz > ceiling_m:
-        return 0
+        return 0, 1.0
     nx, ny = top.shape
-    sx, sy, sz = solid.shape
     t_end = min(1.0, (ceiling_m - oz) / dz)
     ci = math.floor((ox - top_lo[0]) / cell_m)
     cj = math.floor((oy - top_lo[1]) / cell_m)
@@ -635,23 +622,11 @@ def _march(
     t_max_j = ((top_lo[1] + (cj + (1 if step_j > 0 else 0)) * cell_m) - oy) / dy if abs(dy) > 1e-15 else big
     t_delta_i = cell_m / abs(dx) if abs(dx) > 1e-15 else big
     t_delta_j = cell_m / abs(dy) if abs(dy) > 1e-15 else big
-    length = math.sqrt(dx * dx + dy * dy + dz * dz)
     t_in = 0.0
-    unsure = False
     while t_in < t_end:
         t_out = min(t_max_i, t_max_j, t_end)
         if 0 <= ci < nx and 0 <= cj < ny and not oz + t_in * dz > top[ci, cj]:
-            if not prove_block:
-                return 2
-            unsure = True
-            n = math.ceil((t_out - t_in) * length / (0.5 * voxel_m)) + 1
-            for q in range(n + 1):
-                t = t_in + (t_out - t_in) * q / n
-                vi = math.floor((ox + t * dx - solid_lo[0]) / voxel_m)
-                vj = math.floor((oy + t * dy - solid_lo[1]) / voxel_m)
-                vk = math.floor((oz + t * dz - solid_lo[2]) / voxel_m)
-                if 0 <= vi < sx and 0 <= vj < sy and 0 <= vk < sz and solid[vi, vj, vk]:
-                    return 1
+            return 2, t_in
         if t_max_i < t_max_j:
             ci += step_i
             t_max_i += t_delta_i
@@ -659,21 +634,28 @@ def _march(
             cj += step_j
             t_max_j += t_delta_j
         t_in = t_out
-    return 2 if unsure else 0
+    return 0, 1.0
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, start_offset_m, v, f, boxes, top,
+def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, start_offset_m, v, f, top,
                    top_lo, cell_m, ceiling_m, solid, solid_lo, voxel_m):  # fmt: skip  # pragma: no cover
-    """Per undecided pair: its segment (as ``MeshOccluder._segments``) and 0 lit, 1 blocked, 2 to be ray cast.
+    """Per undecided pair: its segment, 0 lit / 1 blocked / 2 to be ray cast, and the solid voxel blocking it.
+
+    The segment as ``MeshOccluder._segments``; 2: to be ray cast against the mesh; the voxel −1 where none
+    was found.
 
     Shadows move little between lamp poses: first the blocker that last shadowed the point; then the march
-    over the height map and the solid voxels (:func:`_march`).
+    over the height map (:func:`_march`); then, from where the march stopped, the walk through the solid voxels
+    (:func:`_solid_walk`). Embree is given the mesh alone: its 1.6 M box faces of the demo's solid cost 1.1 s of
+    BVH build (holding the GIL) in every new process, and the walk gives the same shadows (the demo's predicted
+    map bit for bit).
     """
     n = pair_m.shape[0]
     origin = np.empty((n, 3))
     seg = np.empty((n, 3))
     status = np.empty(n, dtype=np.int8)
+    voxel = np.full(n, -1, dtype=np.int64)
     for i in numba.prange(n):
         r = rows[pair_k[i]]
         m = pair_m[i]
@@ -688,11 +670,88 @@ def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, s
         sx, sy, sz = lamps[m, 0] - ox, lamps[m, 1] - oy, lamps[m, 2] - oz
         origin[i, 0], origin[i, 1], origin[i, 2] = ox, oy, oz
         seg[i, 0], seg[i, 1], seg[i, 2] = sx, sy, sz
-        if _hits_blocker(ox, oy, oz, sx, sy, sz, blockers[r], v, f, boxes):
+        if _hits_blocker(ox, oy, oz, sx, sy, sz, blockers[r], v, f, solid, solid_lo, voxel_m):
             status[i] = 1
+            continue
+        status[i], t_from = _march(ox, oy, oz, sx, sy, sz, top, top_lo, cell_m, ceiling_m)
+        if status[i] == 2:  # the solid from a voxel before where the march stopped (rounding spared)
+            t_from = max(0.0, t_from - voxel_m / max(math.sqrt(sx * sx + sy * sy + sz * sz), 1e-12))
+            voxel[i] = _solid_walk(ox, oy, oz, sx, sy, sz, solid, solid_lo, voxel_m, t_from)
+            if voxel[i] >= 0:
+                status[i] = 1
+    return origin, seg, status, voxel
+
+
+@numba.njit(cache=True)
+def _solid_walk(ox, oy, oz, dx, dy, dz, solid, lo, voxel_m, s_from):  # noqa: PLR0911, PLR0912  # pragma: no cover
+    """Flat index ``(i·ny + j)·nz + k`` of the first solid voxel the segment o + s·d, s_from ≤ s ≤ 1, meets; −1: none.
+
+    The voxels it crosses are walked exactly (3D Amanatides–Woo), from where it enters the grid to where it
+    leaves it or ends. Exact where the box faces Embree was given before (their union is the same solid) were
+    exact; only segments grazing a voxel's edge within rounding may differ.
+    """
+    nx, ny, nz = solid.shape
+    t0, t1 = s_from, 1.0
+    for c in range(3):
+        o = ox if c == 0 else (oy if c == 1 else oz)
+        d = dx if c == 0 else (dy if c == 1 else dz)
+        n = nx if c == 0 else (ny if c == 1 else nz)
+        a, b = lo[c] - o, lo[c] + n * voxel_m - o
+        if abs(d) < 1e-15:
+            if a > 0.0 or b < 0.0:
+                return -1
+            continue
+        ta, tb = a / d, b / d
+        if ta > tb:
+            ta, tb = tb, ta
+        t0, t1 = max(t0, ta), min(t1, tb)
+        if t0 > t1:
+            return -1
+    i = min(max(math.floor((ox + t0 * dx - lo[0]) / voxel_m), 0), nx - 1)
+    j = min(max(math.floor((oy + t0 * dy - lo[1]) / voxel_m), 0), ny - 1)
+    k = min(max(math.floor((oz + t0 * dz - lo[2]) / voxel_m), 0), nz - 1)
+    big = 1e30
+    si, sj, sk = (1 if dx > 0.0 else -1), (1 if dy > 0.0 else -1), (1 if dz > 0.0 else -1)
+    ti = ((lo[0] + (i + (1 if dx > 0.0 else 0)) * voxel_m) - ox) / dx if abs(dx) > 1e-15 else big
+    tj = ((lo[1] + (j + (1 if dy > 0.0 else 0)) * voxel_m) - oy) / dy if abs(dy) > 1e-15 else big
+    tk = ((lo[2] + (k + (1 if dz > 0.0 else 0)) * voxel_m) - oz) / dz if abs(dz) > 1e-15 else big
+    di = voxel_m / abs(dx) if abs(dx) > 1e-15 else big
+    dj = voxel_m / abs(dy) if abs(dy) > 1e-15 else big
+    dk = voxel_m / abs(dz) if abs(dz) > 1e-15 else big
+    while True:
+        if solid[i, j, k]:
+            return (i * ny + j) * nz + k
+        if ti <= tj and ti <= tk:
+            if ti > t1:
+                return -1
+            i += si
+            ti += di
+            if i < 0 or i >= nx:
+                return -1
+        elif tj <= tk:
+            if tj > t1:
+                return -1
+            j += sj
+            tj += dj
+            if j < 0 or j >= ny:
+                return -1
         else:
-            status[i] = _march(ox, oy, oz, sx, sy, sz, top, top_lo, cell_m, ceiling_m, solid, solid_lo, voxel_m, False)
-    return origin, seg, status
+            if tk > t1:
+                return -1
+            k += sk
+            tk += dk
+            if k < 0 or k >= nz:
+                return -1
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _solid_walks(origin, seg, solid, lo, voxel_m):  # pragma: no cover - compiled
+    """:func:`_solid_walk` of each segment (origin (n, 3), origin → end (n, 3))."""
+    out = np.empty(origin.shape[0], dtype=np.int64)
+    for i in numba.prange(origin.shape[0]):
+        out[i] = _solid_walk(origin[i, 0], origin[i, 1], origin[i, 2], seg[i, 0], seg[i, 1], seg[i, 2], solid, lo,
+                             voxel_m, 0.0)  # fmt: skip
+    return out
 
 
 FINE_TSDF_FRAMES = 8
