@@ -37,7 +37,7 @@ from app.job import JobRequest, plan_job, warm_up  # noqa: E402
 from app.job.scene import load_scene  # noqa: E402
 from app.world.surface_helpers import auto_corners  # noqa: E402
 
-REPEATS = 3
+REPEATS = 6
 
 
 def _timed_parts() -> dict[str, float]:
