@@ -24,7 +24,8 @@ from app.world.occluder import find_keys, point_keys
 from app.world.space_carving import solid_boxes
 from app.world.tsdf import fused_mesh
 from app.world.viewpoints import distinct_eyes
-from app.world.voxel_raycast import point_horizons
+from app.world.voxel_model import column_tops_m
+from app.world.voxel_raycast import point_horizons, segment_blocker, segment_hits_voxel
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -311,6 +312,7 @@ class MeshOccluder:
         self._vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
         self._solid, self._solid_origin_m, self._solid_voxel_m = _cropped(solid_voxels)
         self.solid_boxes_m = solid_boxes(self._solid, self._solid_origin_m, self._solid_voxel_m)
+        self._solid_top_z = column_tops_m(self._solid, self._solid_origin_m, self._solid_voxel_m)
         self._origin, self._top_z = self._height_map()  # exact column tops: horizons need no growth
         self._z_ceiling_m = float(np.max(self._top_z[np.isfinite(self._top_z)]))
         self._keys = np.empty(0, dtype=np.int64)
@@ -476,7 +478,7 @@ class MeshOccluder:
             origin, seg, status, voxel = _resolve_pairs(
                 lamps, starts, rows, pair_m, pair_k, blockers, self.clearance_m, self.start_offset_m,
                 self.vertices_m, self.triangles, self._top_z, self._origin, self.cell_m,
-                self._z_ceiling_m, self._solid, self._solid_origin_m, self._solid_voxel_m,
+                self._z_ceiling_m, self._solid, self._solid_top_z, self._solid_origin_m, self._solid_voxel_m,
             )  # fmt: skip
             in_solid = np.flatnonzero(voxel >= 0)
             blockers[rows[pair_k[in_solid]]] = self.triangles.shape[0] + voxel[in_solid]
@@ -527,42 +529,24 @@ class MeshOccluder:
     def _cast(self, starts: FloatArray, lamps_m: FloatArray) -> npt.NDArray[np.bool_]:
         """True where the segment from the start (K, 6) to the lamp meets neither the mesh nor a solid voxel."""
         origin, seg = self._segments(starts, lamps_m)
-        solid = _solid_walks(origin, seg, self._solid, self._solid_origin_m, self._solid_voxel_m)
+        solid = _solid_blockers(origin, seg, self._solid, self._solid_top_z, self._solid_origin_m, self._solid_voxel_m)
         return self._cast_segments(origin, seg)[0] & (solid < 0)
 
 
 @numba.njit(cache=True)
-def _hits_blocker(ox, oy, oz, dx, dy, dz, t, v, f, solid, solid_lo, voxel_m):  # noqa: PLR0911  # pragma: no cover
+def _hits_blocker(ox, oy, oz, dx, dy, dz, t, v, f, solid, solid_lo, voxel_m):  # pragma: no cover - compiled
     """Whether the segment o + s·d, 0 < s < 1, crosses its remembered blocker t (−1: none).
 
     A blocker below ``f.shape[0]`` is a mesh triangle (Möller–Trumbore); above, the solid voxel of flat index
     t − ``f.shape[0]`` (``(i·ny + j)·nz + k``), tested whole (slab test): a segment that meets a solid voxel's
-    volume is blocked by it, as the walk over the solid (:func:`_solid_walk`) finds.
+    volume is blocked by it, as the walk over the solid (``segment_blocker``) finds.
     """
     if t < 0:
         return False
     n_tri = f.shape[0]
     if t >= n_tri:
         _, sy, sz = solid.shape
-        q = t - n_tri
-        idx = (q // (sy * sz), (q // sz) % sy, q % sz)
-        t0, t1 = 0.0, 1.0
-        for c in range(3):
-            o = ox if c == 0 else (oy if c == 1 else oz)
-            d = dx if c == 0 else (dy if c == 1 else dz)
-            lo = solid_lo[c] + idx[c] * voxel_m
-            hi = lo + voxel_m
-            if abs(d) < 1e-15:
-                if o < lo or o > hi:
-                    return False
-                continue
-            a0, a1 = (lo - o) / d, (hi - o) / d
-            if a0 > a1:
-                a0, a1 = a1, a0
-            t0, t1 = max(t0, a0), min(t1, a1)
-            if t0 > t1:
-                return False
-        return True
+        return segment_hits_voxel(solid_lo, voxel_m, sy, sz, t - n_tri, ox, oy, oz, dx, dy, dz, 0.0, 1.0)
     a, bb, cc = f[t, 0], f[t, 1], f[t, 2]
     e1x, e1y, e1z = v[bb, 0] - v[a, 0], v[bb, 1] - v[a, 1], v[bb, 2] - v[a, 2]
     e2x, e2y, e2z = v[cc, 0] - v[a, 0], v[cc, 1] - v[a, 1], v[cc, 2] - v[a, 2]
@@ -639,7 +623,7 @@ def _march(ox, oy, oz, dx, dy, dz, top, top_lo, cell_m, ceiling_m):  # pragma: n
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, start_offset_m, v, f, top,
-                   top_lo, cell_m, ceiling_m, solid, solid_lo, voxel_m):  # fmt: skip  # pragma: no cover
+                   top_lo, cell_m, ceiling_m, solid, solid_top, solid_lo, voxel_m):  # fmt: skip  # pragma: no cover
     """Per undecided pair: its segment, 0 lit / 1 blocked / 2 to be ray cast, and the solid voxel blocking it.
 
     The segment as ``MeshOccluder._segments``; 2: to be ray cast against the mesh; the voxel −1 where none
@@ -647,9 +631,8 @@ def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, s
 
     Shadows move little between lamp poses: first the blocker that last shadowed the point; then the march
     over the height map (:func:`_march`); then, from where the march stopped, the walk through the solid voxels
-    (:func:`_solid_walk`). Embree is given the mesh alone: its 1.6 M box faces of the demo's solid cost 1.1 s of
-    BVH build (holding the GIL) in every new process, and the walk gives the same shadows (the demo's predicted
-    map bit for bit).
+    (``segment_blocker``, the voxel occluder's). Embree is given the mesh alone: the 1.6 M faces of the demo's
+    solid boxes cost 1.1 s of BVH build (holding the GIL) in every new process.
     """
     n = pair_m.shape[0]
     origin = np.empty((n, 3))
@@ -674,83 +657,24 @@ def _resolve_pairs(lamps, starts, rows, pair_m, pair_k, blockers, clearance_m, s
             status[i] = 1
             continue
         status[i], t_from = _march(ox, oy, oz, sx, sy, sz, top, top_lo, cell_m, ceiling_m)
-        if status[i] == 2:  # the solid from a voxel before where the march stopped (rounding spared)
-            t_from = max(0.0, t_from - voxel_m / max(math.sqrt(sx * sx + sy * sy + sz * sz), 1e-12))
-            voxel[i] = _solid_walk(ox, oy, oz, sx, sy, sz, solid, solid_lo, voxel_m, t_from)
+        if status[i] == 2:  # the solid, from a voxel before where the march stopped (rounding spared)
+            length = max(math.sqrt(sx * sx + sy * sy + sz * sz), 1e-12)
+            start = max(0.0, t_from * length - voxel_m)
+            voxel[i] = segment_blocker(solid, solid_top, solid_lo, voxel_m, ox, oy, oz, sx / length, sy / length,
+                                       sz / length, start, length)  # fmt: skip
             if voxel[i] >= 0:
                 status[i] = 1
     return origin, seg, status, voxel
 
 
-@numba.njit(cache=True)
-def _solid_walk(ox, oy, oz, dx, dy, dz, solid, lo, voxel_m, s_from):  # noqa: PLR0911, PLR0912  # pragma: no cover
-    """Flat index ``(i·ny + j)·nz + k`` of the first solid voxel the segment o + s·d, s_from ≤ s ≤ 1, meets; −1: none.
-
-    The voxels it crosses are walked exactly (3D Amanatides–Woo), from where it enters the grid to where it
-    leaves it or ends. Exact where the box faces Embree was given before (their union is the same solid) were
-    exact; only segments grazing a voxel's edge within rounding may differ.
-    """
-    nx, ny, nz = solid.shape
-    t0, t1 = s_from, 1.0
-    for c in range(3):
-        o = ox if c == 0 else (oy if c == 1 else oz)
-        d = dx if c == 0 else (dy if c == 1 else dz)
-        n = nx if c == 0 else (ny if c == 1 else nz)
-        a, b = lo[c] - o, lo[c] + n * voxel_m - o
-        if abs(d) < 1e-15:
-            if a > 0.0 or b < 0.0:
-                return -1
-            continue
-        ta, tb = a / d, b / d
-        if ta > tb:
-            ta, tb = tb, ta
-        t0, t1 = max(t0, ta), min(t1, tb)
-        if t0 > t1:
-            return -1
-    i = min(max(math.floor((ox + t0 * dx - lo[0]) / voxel_m), 0), nx - 1)
-    j = min(max(math.floor((oy + t0 * dy - lo[1]) / voxel_m), 0), ny - 1)
-    k = min(max(math.floor((oz + t0 * dz - lo[2]) / voxel_m), 0), nz - 1)
-    big = 1e30
-    si, sj, sk = (1 if dx > 0.0 else -1), (1 if dy > 0.0 else -1), (1 if dz > 0.0 else -1)
-    ti = ((lo[0] + (i + (1 if dx > 0.0 else 0)) * voxel_m) - ox) / dx if abs(dx) > 1e-15 else big
-    tj = ((lo[1] + (j + (1 if dy > 0.0 else 0)) * voxel_m) - oy) / dy if abs(dy) > 1e-15 else big
-    tk = ((lo[2] + (k + (1 if dz > 0.0 else 0)) * voxel_m) - oz) / dz if abs(dz) > 1e-15 else big
-    di = voxel_m / abs(dx) if abs(dx) > 1e-15 else big
-    dj = voxel_m / abs(dy) if abs(dy) > 1e-15 else big
-    dk = voxel_m / abs(dz) if abs(dz) > 1e-15 else big
-    while True:
-        if solid[i, j, k]:
-            return (i * ny + j) * nz + k
-        if ti <= tj and ti <= tk:
-            if ti > t1:
-                return -1
-            i += si
-            ti += di
-            if i < 0 or i >= nx:
-                return -1
-        elif tj <= tk:
-            if tj > t1:
-                return -1
-            j += sj
-            tj += dj
-            if j < 0 or j >= ny:
-                return -1
-        else:
-            if tk > t1:
-                return -1
-            k += sk
-            tk += dk
-            if k < 0 or k >= nz:
-                return -1
-
-
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _solid_walks(origin, seg, solid, lo, voxel_m):  # pragma: no cover - compiled
-    """:func:`_solid_walk` of each segment (origin (n, 3), origin → end (n, 3))."""
+def _solid_blockers(origin, seg, solid, solid_top, lo, voxel_m):  # pragma: no cover - compiled
+    """The first solid voxel (flat index, −1: none) on each segment (origin (n, 3), origin → end (n, 3))."""
     out = np.empty(origin.shape[0], dtype=np.int64)
     for i in numba.prange(origin.shape[0]):
-        out[i] = _solid_walk(origin[i, 0], origin[i, 1], origin[i, 2], seg[i, 0], seg[i, 1], seg[i, 2], solid, lo,
-                             voxel_m, 0.0)  # fmt: skip
+        length = max(math.sqrt(seg[i, 0] ** 2 + seg[i, 1] ** 2 + seg[i, 2] ** 2), 1e-12)
+        out[i] = segment_blocker(solid, solid_top, lo, voxel_m, origin[i, 0], origin[i, 1], origin[i, 2],
+                                 seg[i, 0] / length, seg[i, 1] / length, seg[i, 2] / length, 0.0, length)  # fmt: skip
     return out
 
 

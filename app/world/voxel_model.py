@@ -189,10 +189,7 @@ class VoxelModel:
 
     def top_z_m(self) -> FloatArray:
         """Height of the top face of each column's highest occupied voxel, shape (nx, ny) [m]; −inf if empty."""
-        nz = self.shape[2]
-        any_occ = self.occupancy.any(axis=2)
-        top_k = nz - 1 - np.argmax(self.occupancy[:, :, ::-1], axis=2)
-        return np.where(any_occ, self.origin_m[2] + (top_k + 1) * self.resolution_m, -np.inf)
+        return column_tops_m(self.occupancy, self.origin_m, self.resolution_m)
 
     def boundary_mesh(self) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32], npt.NDArray[np.int64]]:
         """The faces between occupied and free voxels as triangles (for ray casting and a voxel view).
@@ -221,3 +218,14 @@ class VoxelModel:
         first = 4 * np.arange(q.shape[0], dtype=np.uint32)[:, None]
         faces = np.concatenate([first + np.array([0, 1, 2]), first + np.array([0, 2, 3])]).astype(np.uint32)
         return vertices, faces, np.concatenate(owners).astype(np.int64)
+
+
+def column_tops_m(occupancy: npt.NDArray[np.bool_], origin_m: FloatArray, resolution_m: float) -> FloatArray:
+    """Height of the top face of each column's highest occupied voxel, shape (nx, ny) [m]; −inf if empty.
+
+    The column tops :func:`app.world.voxel_raycast.segment_blocker` walks a grid by.
+    """
+    nz = occupancy.shape[2]
+    any_occ = occupancy.any(axis=2)
+    top_k = nz - 1 - np.argmax(occupancy[:, :, ::-1], axis=2)
+    return np.where(any_occ, origin_m[2] + (top_k + 1) * resolution_m, -np.inf)
