@@ -245,3 +245,16 @@ def test_preparing_the_occluder_changes_no_answer() -> None:
     assert not prepared.visible(lamps, table).all()  # the raised square shadows part of the table
     for occ in (chunked, prepared):
         assert np.array_equal(occ._tops, occ._horizons.max(axis=1, initial=0.0))
+
+
+def test_preparing_the_voxel_occluder_changes_no_answer() -> None:
+    """The voxel occluder's horizons made for the surface at once answer as those made chunk by chunk."""
+    table = _table(half_m=0.3, step_m=0.02)
+    box = _faces((0.0, 0.0, 0.77), (0.1, 0.1, 0.1), "+z -x +x -y +y")
+    model = VoxelModel.from_points(np.vstack([_table(), box]), resolution_m=0.01)
+    lamps = np.array([[x, 0.02, 1.05] for x in np.linspace(-0.3, 0.3, 9)])
+    chunked, prepared = VoxelOccluder(model), VoxelOccluder(model)
+    prepared.prepare(table)
+    for part in np.array_split(np.arange(table.shape[0]), 5)[::-1]:
+        assert np.array_equal(chunked.visible(lamps, table[part]), prepared.visible(lamps, table[part]))
+    assert not prepared.visible(lamps, table).all()  # the box shadows part of the table

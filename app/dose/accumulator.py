@@ -14,7 +14,7 @@ import numpy.typing as npt
 
 from app.cancel import raise_if_cancelled
 from app.dose.beam_kernel import accumulate, cone_candidates, lit_candidates, merge_starts, step_bounds_of
-from app.dose.irradiance import FloatArray, Occluder
+from app.dose.irradiance import FloatArray, Occluder, prepare_occluder
 from app.dose.lamp import Lamp
 from app.dose.surface import SurfaceSamples
 from app.exceptions import InputError
@@ -108,11 +108,7 @@ class DoseAccumulator:
         """
         if n < 1:
             raise InputError(f"need at least one part; got {n}")
-        if self.occluder is not None and not self._prepared:
-            prepare = getattr(self.occluder, "prepare", None)
-            if prepare is not None:
-                prepare(self._points)
-            self._prepared = True
+        self._prepare_occluder()
         bounds = np.linspace(0, self._points.shape[0], n + 1).round().astype(np.intp)
         out = []
         for lo, hi in itertools.pairwise(bounds.tolist()):
@@ -123,6 +119,12 @@ class DoseAccumulator:
             part._last, part._lock, part.samples_integrated = None, threading.Lock(), 0
             out.append(part)
         return out
+
+    def _prepare_occluder(self) -> None:
+        """Once: an occluder that keeps per-point tables makes them for all the samples at once."""
+        if self.occluder is not None and not self._prepared:
+            prepare_occluder(self.occluder, self._points)
+            self._prepared = True
 
     def reset(self) -> None:
         """Forget all dose and the last sample."""
@@ -255,12 +257,7 @@ class DoseAccumulator:
                 np.ascontiguousarray(axis_step), w_s)  # fmt: skip
         visible = _ALL_VISIBLE
         if self.occluder is not None:
-            if not self._prepared:
-                # An occluder that keeps per-point tables makes them for the whole surface at once.
-                prepare = getattr(self.occluder, "prepare", None)
-                if prepare is not None:
-                    prepare(points)
-                self._prepared = True
+            self._prepare_occluder()
             # Shadow tests only for the points a footprint reaches (the kernel adds nothing to the others).
             bounds = step_bounds_of(args[2], args[3])
             cand = lit_candidates(*self.lamp.beam_tables, args[0], args[1], bounds, points, cand)

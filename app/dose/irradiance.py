@@ -34,6 +34,16 @@ class Occluder(Protocol):
         ...
 
 
+def prepare_occluder(occluder: Occluder | None, points_m: FloatArray) -> None:
+    """Let an occluder that keeps per-point tables (a ``prepare`` method) make them for these points at once.
+
+    An occluder without one is asked nothing; either way its answers do not change, only when they are paid.
+    """
+    prepare = getattr(occluder, "prepare", None)
+    if prepare is not None:
+        prepare(points_m)
+
+
 def irradiance_w_per_m2(
     lamp: Lamp,
     lamp_positions_m: npt.ArrayLike,

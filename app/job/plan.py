@@ -12,7 +12,7 @@ import numpy.typing as npt
 from app.background import Background
 from app.cancel import raise_if_cancelled
 from app.dose.accumulator import DoseAccumulator
-from app.dose.irradiance import Occluder
+from app.dose.irradiance import Occluder, prepare_occluder
 from app.dose.lamp import Lamp
 from app.dose.pathogens import Pathogen
 from app.dose.surface import SurfaceSamples
@@ -172,10 +172,8 @@ def _surface_with_shadow_rows(scene: Scene, region: Region) -> SurfaceSamples | 
     pure functions of each point: the map is the same bit for bit).
     """
     samples = surface_samples_3d(scene, region)
-    occluder = scene.built_occluder()
-    prepare = getattr(occluder, "prepare", None)
-    if samples is not None and prepare is not None:
-        prepare(samples.points_m)
+    if samples is not None:
+        prepare_occluder(scene.built_occluder(), samples.points_m)
     return samples
 
 

@@ -138,6 +138,12 @@ class VoxelOccluder:
                 idx = np.searchsorted(self._keys, keys)
             return idx, self._horizons, self._blockers
 
+    def prepare(self, points_m: npt.ArrayLike) -> None:
+        """Compute the horizons of all the points not seen yet in one batch (as ``MeshOccluder.prepare``)."""
+        pts = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
+        if pts.shape[0]:
+            self._table(pts)
+
     def horizons(self, points_m: FloatArray) -> npt.NDArray[np.float32]:
         """Each point's horizon (tan of the obstacle elevation) per azimuth sector, shape (K, n_sectors)."""
         rows, table, _ = self._table(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
